@@ -1,0 +1,1 @@
+"""What Kestrel flies: mission files, the process runner, experiments and the ``kestrel`` CLI."""
