@@ -1,0 +1,655 @@
+"""The bridge: one simulated PX4 vehicle behind MAVLink endpoints.
+
+It owns the vehicle (JSBSim + controller), the commander (modes and rules), the world, the
+camera and the endpoints, and runs one of two loops:
+
+- real time: simulated time follows wall time × speed; telemetry streams at its intervals;
+- lockstep: each SET_POSITION_TARGET_LOCAL_NED advances ``KS_STEP_S`` and is answered by a step
+  reply ending with SYSTEM_TIME (docs/mavlink.md, "Clocks and lockstep").
+"""
+
+from __future__ import annotations
+
+import math
+import select
+import threading
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from pymavlink.dialects.v20 import common as mavlink
+
+from sim_bridge.autopilot.commander import (
+    FORCE_MAGIC,
+    CommandOutcome,
+    CommandResult,
+    Commander,
+    Severity,
+    StartState,
+    VehicleView,
+)
+from sim_bridge.autopilot.params import ParamError, ParamStore, decode_value, encode_value
+from sim_bridge.autopilot.setpoints import SetpointRejected, decode_setpoint
+from sim_bridge.camera import Camera, encode_depth_png16, encode_rgb_jpeg
+from sim_bridge.config import BridgeConfig, ClockMode
+from sim_bridge.mavlink_io import telemetry as tm
+from sim_bridge.mavlink_io.codec import AUTOPILOT_COMPID, Codec, load_signing_key
+from sim_bridge.mavlink_io.endpoint import EndpointUrl, UdpEndpoint
+from sim_bridge.mavlink_io.frames import CapturePose, FrameEncoding, FrameStream, pack_frame
+from sim_bridge.vehicle import Vehicle
+from sim_bridge.world import World, load_world
+
+MAV_CMD_KESTREL_SIM_RESET = mavlink.MAV_CMD_USER_1
+SIM_EPOCH_US = 1_767_225_600_000_000  # 2026-01-01T00:00:00Z: simulated UTC starts here
+GROUND_CRASH_DESCENT_M_S = 1.5
+GROUND_CRASH_HORIZONTAL_M_S = 1.0
+PERSON_ID = 1000
+
+# message id → default interval (simulated seconds) in real time
+DEFAULT_INTERVALS_S: dict[int, float] = {
+    mavlink.MAVLINK_MSG_ID_SYS_STATUS: 1.0,
+    mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 0.5,
+    mavlink.MAVLINK_MSG_ID_ATTITUDE: 0.05,
+    mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: 0.05,
+    mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 0.05,
+    mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 0.1,
+    mavlink.MAVLINK_MSG_ID_ALTITUDE: 0.1,
+    mavlink.MAVLINK_MSG_ID_GPS_RAW_INT: 0.5,
+    mavlink.MAVLINK_MSG_ID_BATTERY_STATUS: 1.0,
+    mavlink.MAVLINK_MSG_ID_HOME_POSITION: 5.0,
+    mavlink.MAVLINK_MSG_ID_SYSTEM_TIME: 1.0,
+}
+STEP_REPLY_IDS = (
+    mavlink.MAVLINK_MSG_ID_ATTITUDE,
+    mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION,
+    mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
+    mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
+    mavlink.MAVLINK_MSG_ID_ALTITUDE,
+    mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE,
+)
+REQUESTABLE_ONCE = (mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION, mavlink.MAVLINK_MSG_ID_HOME_POSITION)
+
+
+@dataclass
+class BridgeStats:
+    """Counters of what the bridge received and did (printed on exit)."""
+
+    packets_in: int = 0
+    bad_data: int = 0
+    signing_rejected: int = 0
+    setpoints: int = 0
+    setpoints_rejected: int = 0
+    commands: int = 0
+    commands_unsupported: int = 0
+    ignored: int = 0
+    steps: int = 0
+    frames_sent: int = 0
+    collisions: int = 0
+    resets: int = 0
+    rejections_by_reason: dict[str, int] = field(default_factory=dict)
+
+    def as_dict(self) -> dict[str, object]:
+        return dict(self.__dict__)
+
+
+def episode_seed(base_seed: int, episode: int) -> int:
+    """World seed of episode ``episode`` in the sequence that starts at ``base_seed``."""
+    return (base_seed * 1_000_003 + episode * 7_919 + 1) & 0x7FFFFFFF
+
+
+class Bridge:
+    """One simulated vehicle behind MAVLink. Use :meth:`run` (blocking) or :meth:`start`."""
+
+    def __init__(self, config: BridgeConfig) -> None:
+        self.config = config
+        key = load_signing_key(config.signing_key_path) if config.signing_key_path else None
+        self.codec = Codec(config.sysid, key)
+        urls = [EndpointUrl.parse(u) for u in config.mavlink_urls]
+        self.endpoints = [UdpEndpoint(u) for u in urls]
+        self.parsers = [self.codec.parser() for _ in self.endpoints]
+        self.params = ParamStore(config.params)
+        self.commander = Commander(self.params)
+        self.stats = BridgeStats()
+        self.battery = tm.Battery()
+        self.camera = Camera(config.camera)
+        self.vehicle = Vehicle()
+        self.world_name = config.world
+        self.spec = load_world(config.world, config.seed)
+        self.world = World(self.spec)
+        self.episode = 0
+        self.world_seed = config.seed
+        self.time_s = 0.0
+        self.intervals_s = dict(DEFAULT_INTERVALS_S)
+        self._last_sent_s: dict[int, float] = {}
+        self._frame_index = {FrameStream.DEPTH: 0, FrameStream.RGB: 0}
+        self._last_frame_s = -math.inf
+        self._last_heartbeat_wall = -math.inf
+        self._last_statustext_wall = -math.inf
+        self._collision_id: int | None = None
+        self._prev_velocity = (0.0, 0.0, 0.0)
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._steps_requested = 0
+        self.params.set("KS_CAM_MAX_M", config.camera.max_depth_m, force=True)
+        self._apply_params()
+        start = StartState.HOVER_HOLD if config.start_airborne else StartState.GROUND
+        self._reset_vehicle(start)
+
+    # ------------------------------------------------------------------ setup
+    def _apply_params(self) -> None:
+        """Map PX4 parameters onto the controller configuration."""
+        p = self.params
+        self.vehicle.configure(
+            xy_vel_max_m_s=p["MPC_XY_VEL_MAX"],
+            z_vel_max_up_m_s=p["MPC_Z_VEL_MAX_UP"],
+            z_vel_max_dn_m_s=p["MPC_Z_VEL_MAX_DN"],
+            tilt_max_rad=math.radians(p["MPC_TILTMAX_AIR"]),
+            yaw_rate_max_rad_s=math.radians(p["MPC_YAWRAUTO_MAX"]),
+        )
+        half = getattr(self.spec, "bounds_half_extent_m", 0.0) or 0.0
+        self.params.set("GF_MAX_HOR_DIST", float(min(max(half, 0.0), 10000.0)), force=True)
+
+    def _reset_vehicle(self, start: StartState) -> None:
+        spec = self.world.spec
+        pos = tuple(float(v) for v in spec.start_position_ned_m)
+        yaw = float(spec.start_yaw_rad)
+        airborne = start is not StartState.GROUND
+        if not airborne:
+            pos = (pos[0], pos[1], 0.0)
+        self.vehicle.reset(pos, yaw, airborne=airborne)
+        self._collision_id = None
+        self._prev_velocity = (0.0, 0.0, 0.0)
+        self.commander.reset(start, self._view())
+
+    # ------------------------------------------------------------------- view
+    def _view(self) -> VehicleView:
+        s = self.vehicle.state
+        return VehicleView(
+            time_s=self.time_s,
+            position_ned_m=tuple(float(v) for v in s.position_ned_m),
+            velocity_ned_m_s=tuple(float(v) for v in s.velocity_ned_m_s),
+            yaw_rad=float(s.euler_rad[2]),
+            landed=bool(self.vehicle.landed),
+        )
+
+    # -------------------------------------------------------------------- I/O
+    def _send(self, data: bytes) -> None:
+        for ep in self.endpoints:
+            ep.send(data)
+
+    def _send_msgs(self, msgs, encoder=None) -> None:
+        if msgs:
+            self._send(b"".join(self.codec.pack(m, encoder) for m in msgs))
+
+    def _statustext(self, severity: int, text: str, *, throttle: bool = False) -> None:
+        now = time.monotonic()
+        if throttle and now - self._last_statustext_wall < 1.0:
+            return
+        if throttle:
+            self._last_statustext_wall = now
+        self._send_msgs([tm.statustext(severity, text)])
+
+    def _heartbeats(self) -> bytes:
+        airborne = not self.vehicle.landed
+        return self.codec.pack(tm.heartbeat(self.commander, airborne)) + self.codec.pack(
+            tm.camera_heartbeat(), self.codec.camera
+        )
+
+    def _flush_events(self) -> None:
+        """STATUSTEXTs the commander produced, and a heartbeat right after any state change."""
+        cmd = self.commander
+        if cmd.events:
+            self._send_msgs([tm.statustext(int(sev), text) for sev, text in cmd.events])
+            cmd.events.clear()
+        if cmd.changed:
+            cmd.changed = False
+            self._send(self.codec.pack(tm.heartbeat(cmd, not self.vehicle.landed)))
+
+    def poll(self, timeout_s: float) -> None:
+        """Wait up to ``timeout_s`` for input and handle everything that arrived."""
+        socks = [ep.sock for ep in self.endpoints]
+        try:
+            ready, _, _ = select.select(socks, [], [], max(0.0, timeout_s))
+        except (OSError, ValueError):
+            return
+        for i, ep in enumerate(self.endpoints):
+            if ep.sock not in ready:
+                continue
+            for datagram in ep.receive():
+                try:
+                    msgs = self.parsers[i].parse_buffer(datagram) or []
+                except Exception:  # noqa: BLE001 - a parser error must never stop the bridge
+                    self.stats.bad_data += 1
+                    self.parsers[i] = self.codec.parser()
+                    continue
+                for msg in msgs:
+                    self._handle(msg)
+
+    # ---------------------------------------------------------------- dispatch
+    def _handle(self, msg) -> None:
+        self.stats.packets_in += 1
+        mtype = msg.get_type()
+        if mtype == "BAD_DATA":
+            reason = str(getattr(msg, "reason", ""))
+            if "ignat" in reason.lower() or "unsigned" in reason.lower():
+                self.stats.signing_rejected += 1
+            else:
+                self.stats.bad_data += 1
+            return
+        if self.codec.signing_key is not None and msg.get_signed() is False:
+            self.stats.signing_rejected += 1
+            return
+        handler = self._handlers.get(mtype)
+        if handler is None:
+            self.stats.ignored += 1
+            return
+        handler(self, msg)
+
+    def _for_me(self, msg) -> bool:
+        ts = getattr(msg, "target_system", 0)
+        tc = getattr(msg, "target_component", 0)
+        return ts in (0, self.config.sysid) and tc in (0, AUTOPILOT_COMPID)
+
+    def _on_command_long(self, msg) -> None:
+        if not self._for_me(msg):
+            self.stats.ignored += 1
+            return
+        params = [msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7]
+        self._command(msg, msg.command, params)
+
+    def _on_command_int(self, msg) -> None:
+        if not self._for_me(msg):
+            self.stats.ignored += 1
+            return
+        params = [msg.param1, msg.param2, msg.param3, msg.param4, float(msg.x), float(msg.y), msg.z]
+        self._command(msg, msg.command, params)
+
+    def _command(self, msg, command: int, p: list[float]) -> None:
+        self.stats.commands += 1
+        try:
+            outcome = self._execute(command, p)
+        except Exception as exc:  # noqa: BLE001 - a failing command must be answered, not crash
+            outcome = CommandOutcome(CommandResult.FAILED, f"Command {command} failed: {exc}"[:50])
+        if outcome.result is CommandResult.UNSUPPORTED:
+            self.stats.commands_unsupported += 1
+        ack = mavlink.MAVLink_command_ack_message(
+            command, int(outcome.result), 0, outcome.result_param2,
+            msg.get_srcSystem(), msg.get_srcComponent(),
+        )
+        out = [self.codec.pack(ack)]
+        if outcome.text:
+            sev = Severity.INFO if outcome.result is CommandResult.ACCEPTED else Severity.WARNING
+            out.append(self.codec.pack(tm.statustext(int(sev), outcome.text)))
+        self._send(b"".join(out))
+        self._flush_events()
+        after = getattr(self, "_after_ack", None)
+        if after is not None:
+            self._after_ack = None
+            after()
+
+    def _execute(self, command: int, p: list[float]) -> CommandOutcome:
+        view = self._view()
+        cmd = self.commander
+        finite = [v == v for v in p]
+        if command == mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
+            if not finite[0] or p[0] not in (0.0, 1.0):
+                return CommandOutcome(CommandResult.DENIED, "Arm/disarm: param1 must be 0 or 1")
+            force = finite[1] and int(p[1]) == FORCE_MAGIC
+            return cmd.arm(p[0] == 1.0, force, view)
+        if command == mavlink.MAV_CMD_NAV_TAKEOFF:
+            alt = p[6] - tm.HOME_ALT_AMSL_M if finite[6] else math.nan
+            return cmd.takeoff(alt, view)
+        if command == mavlink.MAV_CMD_NAV_LAND:
+            return cmd.land(view)
+        if command == mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH:
+            return cmd.return_to_launch(view)
+        if command == mavlink.MAV_CMD_DO_SET_MODE:
+            return cmd.set_mode(p[0], p[1], p[2], view)
+        if command == mavlink.MAV_CMD_REQUEST_MESSAGE:
+            return self._request_message(p[0])
+        if command == mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
+            self._after_ack = lambda: self._send_msgs([tm.autopilot_version(self.config.sysid)])
+            return CommandOutcome(CommandResult.ACCEPTED)
+        if command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
+            return self._set_interval(p[0], p[1])
+        if command == MAV_CMD_KESTREL_SIM_RESET:
+            return self._sim_reset(p)
+        return CommandOutcome(CommandResult.UNSUPPORTED)
+
+    def _request_message(self, msg_id: float) -> CommandOutcome:
+        if msg_id != msg_id or msg_id < 0:
+            return CommandOutcome(CommandResult.DENIED, "Request message: invalid id")
+        mid = int(msg_id)
+        if mid in REQUESTABLE_ONCE or mid in DEFAULT_INTERVALS_S:
+            self._after_ack = lambda: self._send_msgs([self._build(mid)])
+            return CommandOutcome(CommandResult.ACCEPTED)
+        return CommandOutcome(CommandResult.UNSUPPORTED)
+
+    def _set_interval(self, msg_id: float, interval_us: float) -> CommandOutcome:
+        if msg_id != msg_id or interval_us != interval_us or not math.isfinite(interval_us):
+            return CommandOutcome(CommandResult.DENIED, "Message interval: invalid params")
+        mid = int(msg_id)
+        if mid not in DEFAULT_INTERVALS_S:
+            return CommandOutcome(CommandResult.UNSUPPORTED)
+        if interval_us == -1:
+            self.intervals_s[mid] = math.inf
+        elif interval_us == 0:
+            self.intervals_s[mid] = DEFAULT_INTERVALS_S[mid]
+        elif interval_us < 0:
+            return CommandOutcome(CommandResult.DENIED, "Message interval: negative")
+        else:
+            self.intervals_s[mid] = max(interval_us * 1e-6, 0.005)
+        return CommandOutcome(CommandResult.ACCEPTED)
+
+    def _sim_reset(self, p: list[float]) -> CommandOutcome:
+        seed_p, start_p, episode_p = p[0], p[1], p[2]
+        if seed_p == seed_p and seed_p >= 0:
+            if seed_p != int(seed_p) or seed_p > 0x7FFFFFFF:
+                return CommandOutcome(CommandResult.DENIED, "Sim reset: seed must be an integer")
+            seed = int(seed_p)
+        else:
+            seed = episode_seed(self.config.seed, self.episode + 1)
+        start_code = 1 if start_p != start_p else int(start_p)
+        try:
+            start = StartState(start_code)
+        except ValueError:
+            return CommandOutcome(CommandResult.DENIED, f"Sim reset: unknown start state {start_code}")
+        self.episode = int(episode_p) if episode_p == episode_p else self.episode + 1
+        self.reset_episode(seed, start)
+        self._after_ack = self._send_step_reply
+        return CommandOutcome(CommandResult.ACCEPTED, None, seed)
+
+    def reset_episode(self, seed: int, start: StartState = StartState.HOVER_HOLD) -> None:
+        """Rebuild the world for ``seed`` and put the vehicle in ``start``."""
+        self.world_seed = seed
+        self.world.reset(seed)
+        self._reset_vehicle(start)
+        self.stats.resets += 1
+
+    def _on_setpoint(self, msg) -> None:
+        if not self._for_me(msg):
+            self.stats.ignored += 1
+            return
+        self.stats.setpoints += 1
+        view = self._view()
+        try:
+            sp = decode_setpoint(msg, self.commander.limits(), view.position_ned_m, view.yaw_rad)
+        except SetpointRejected as exc:
+            self.stats.setpoints_rejected += 1
+            key = exc.reason.name
+            self.stats.rejections_by_reason[key] = self.stats.rejections_by_reason.get(key, 0) + 1
+            self._statustext(int(Severity.WARNING), f"Setpoint rejected: {exc.reason.value}", throttle=True)
+        else:
+            self.commander.on_setpoint(sp, self.time_s)
+        if self.config.clock is ClockMode.LOCKSTEP:
+            self._steps_requested += 1
+
+    def _on_param_request_list(self, msg) -> None:
+        if not self._for_me(msg):
+            return
+        self._send_msgs([self._param_value(name) for name in self.params.names()])
+
+    def _on_param_request_read(self, msg) -> None:
+        if not self._for_me(msg):
+            return
+        name = msg.param_id if msg.param_index < 0 else self.params.name_at(msg.param_index)
+        if isinstance(name, bytes):
+            name = name.decode("ascii", "replace")
+        name = (name or "").rstrip("\0")
+        if name not in self.params.names():
+            self._statustext(int(Severity.WARNING), f"Unknown parameter {name[:30]}", throttle=True)
+            return
+        self._send_msgs([self._param_value(name)])
+
+    def _on_param_set(self, msg) -> None:
+        if not self._for_me(msg):
+            return
+        name = msg.param_id.rstrip("\0") if isinstance(msg.param_id, str) else msg.param_id.decode().rstrip("\0")
+        if name not in self.params.names():
+            self._statustext(int(Severity.WARNING), f"Param set: unknown {name[:30]}")
+            return
+        spec = self.params.spec(name)
+        try:
+            if int(msg.param_type) != int(spec.type):
+                raise ParamError(f"{name}: wrong type {msg.param_type}")
+            self.params.set(name, decode_value(spec, msg.param_value))
+        except ParamError as exc:
+            self._statustext(int(Severity.WARNING), f"Param set: {exc}"[:50])
+        else:
+            self._apply_params()
+        self._send_msgs([self._param_value(name)])
+
+    def _param_value(self, name: str):
+        spec = self.params.spec(name)
+        return mavlink.MAVLink_param_value_message(
+            name.encode("ascii"), encode_value(spec, self.params[name]), int(spec.type),
+            len(self.params), self.params.index_of(name),
+        )
+
+    def _on_timesync(self, msg) -> None:
+        if msg.tc1 == 0:
+            now_ns = int(self.time_s * 1e9) if self.config.clock is ClockMode.LOCKSTEP else time.monotonic_ns()
+            self._send_msgs([mavlink.MAVLink_timesync_message(now_ns, msg.ts1, msg.get_srcSystem(), msg.get_srcComponent())])
+
+    def _on_mission_request_list(self, msg) -> None:
+        if self._for_me(msg):
+            self._send_msgs([mavlink.MAVLink_mission_count_message(
+                msg.get_srcSystem(), msg.get_srcComponent(), 0, getattr(msg, "mission_type", 0))])
+
+    def _on_quiet(self, msg) -> None:
+        """Messages that need no answer (heartbeats of peers, legacy stream requests)."""
+
+    _handlers = {
+        "COMMAND_LONG": _on_command_long,
+        "COMMAND_INT": _on_command_int,
+        "SET_POSITION_TARGET_LOCAL_NED": _on_setpoint,
+        "PARAM_REQUEST_LIST": _on_param_request_list,
+        "PARAM_REQUEST_READ": _on_param_request_read,
+        "PARAM_SET": _on_param_set,
+        "TIMESYNC": _on_timesync,
+        "MISSION_REQUEST_LIST": _on_mission_request_list,
+        "HEARTBEAT": _on_quiet,
+        "REQUEST_DATA_STREAM": _on_quiet,
+        "SYSTEM_TIME": _on_quiet,
+    }
+
+    # ------------------------------------------------------------- simulation
+    def advance(self, duration_s: float) -> None:
+        """Advance the simulation by ``duration_s`` in control updates of 1/control_rate_hz."""
+        dt = 1.0 / self.config.control_rate_hz
+        n = max(1, int(round(duration_s / dt)))
+        for _ in range(n):
+            self._control_update(dt)
+
+    def _control_update(self, dt: float) -> None:
+        cmd = self.commander
+        target = cmd.update(self._view())
+        self.vehicle.armed = cmd.armed and not cmd.crashed
+        self.vehicle.step(target, dt)
+        self.time_s += dt
+        self.battery.update(dt, cmd.armed)
+        s = self.vehicle.state
+        pos = s.position_ned_m
+        self.world.step(dt, pos, float(s.euler_rad[2]))
+        if not cmd.crashed:
+            self._check_collision(s)
+        self._prev_velocity = tuple(float(v) for v in s.velocity_ned_m_s)
+
+    def _check_collision(self, s) -> None:
+        radius = self.params["KS_COLL_RADIUS"]
+        hit = self.world.collide(s.position_ned_m - np.array([0.0, 0.0, self.vehicle.cg_height_m]), radius)
+        what = None
+        if hit is not None:
+            self._collision_id = int(hit.id)
+            what = hit.name
+        elif s.on_ground:
+            vx, vy, vz = self._prev_velocity
+            if vz > GROUND_CRASH_DESCENT_M_S or math.hypot(vx, vy) > GROUND_CRASH_HORIZONTAL_M_S:
+                self._collision_id = 0
+                what = f"ground at {vz:.1f} m/s down, {math.hypot(vx, vy):.1f} m/s across"
+        if what is not None:
+            self.stats.collisions += 1
+            self.commander.crash(what)
+            self.vehicle.kill()
+            self._send_msgs([tm.collision(self._collision_id)])
+
+    # ----------------------------------------------------------------- output
+    def _build(self, mid: int):
+        s = self.vehicle.state
+        cmd = self.commander
+        if mid == mavlink.MAVLINK_MSG_ID_ATTITUDE:
+            return tm.attitude(s)
+        if mid == mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION:
+            return tm.attitude_quaternion(s)
+        if mid == mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
+            return tm.local_position_ned(s)
+        if mid == mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
+            return tm.global_position_int(s)
+        if mid == mavlink.MAVLINK_MSG_ID_ALTITUDE:
+            return tm.altitude(s)
+        if mid == mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
+            return tm.extended_sys_state(cmd)
+        if mid == mavlink.MAVLINK_MSG_ID_SYS_STATUS:
+            return tm.sys_status(cmd, self.battery, cmd.prearm_ok(self._view()) is None)
+        if mid == mavlink.MAVLINK_MSG_ID_GPS_RAW_INT:
+            return tm.gps_raw_int(s)
+        if mid == mavlink.MAVLINK_MSG_ID_BATTERY_STATUS:
+            return tm.battery_status(self.battery, cmd.armed)
+        if mid == mavlink.MAVLINK_MSG_ID_HOME_POSITION:
+            return tm.home_position()
+        if mid == mavlink.MAVLINK_MSG_ID_SYSTEM_TIME:
+            return tm.system_time(self.time_s, SIM_EPOCH_US)
+        if mid == mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
+            return tm.autopilot_version(self.config.sysid)
+        raise KeyError(mid)
+
+    def _capture_pose(self) -> CapturePose:
+        s = self.vehicle.state
+        return CapturePose(
+            time_boot_ms=int(round(self.time_s * 1000)),
+            time_utc_us=SIM_EPOCH_US + int(round(self.time_s * 1e6)),
+            lat_e7=int(round(s.lat_deg * 1e7)),
+            lon_e7=int(round(s.lon_deg * 1e7)),
+            alt_mm=int(round(s.alt_amsl_m * 1000)),
+            relative_alt_mm=int(round(-s.position_ned_m[2] * 1000)),
+            quaternion_wxyz=tuple(float(v) for v in s.quaternion_wxyz),
+        )
+
+    def frames(self) -> list[bytes]:
+        """Render both cameras at the current pose; one datagram per frame."""
+        s = self.vehicle.state
+        frame = self.camera.render(self.world, s.position_ned_m, s.quaternion_wxyz)
+        pose = self._capture_pose()
+        cfg = self.config.camera
+        depth_png = encode_depth_png16(frame.depth_m, cfg.max_depth_m)
+        rgb_jpg = encode_rgb_jpeg(frame.rgb, cfg.jpeg_quality)
+        out = []
+        for stream, enc, data, w, h, scale, q in (
+            (FrameStream.DEPTH, FrameEncoding.PNG16, depth_png, cfg.depth_width_px, cfg.depth_height_px, 0.001, 0),
+            (FrameStream.RGB, FrameEncoding.JPEG, rgb_jpg, cfg.rgb_width_px, cfg.rgb_height_px, None, cfg.jpeg_quality),
+        ):
+            idx = self._frame_index[stream]
+            self._frame_index[stream] = idx + 1
+            out.append(pack_frame(self.codec, stream, idx, enc, w, h, data, pose, scale, q))
+        self.stats.frames_sent += len(out)
+        return out
+
+    def _send_step_reply(self) -> None:
+        """The lockstep reply: events, telemetry, frames, then SYSTEM_TIME (end of step)."""
+        self._flush_events()
+        msgs = [self._build(mid) for mid in STEP_REPLY_IDS]
+        if self.commander.crashed and self._collision_id is not None:
+            msgs.insert(0, tm.collision(self._collision_id))
+        self._send_msgs(msgs)
+        if self.config.camera_enabled:
+            for datagram in self.frames():
+                self._send(datagram)
+        self._send_msgs([tm.system_time(self.time_s, SIM_EPOCH_US)])
+
+    def _stream_telemetry(self) -> None:
+        due = []
+        for mid, interval in self.intervals_s.items():
+            if interval == math.inf:
+                continue
+            last = self._last_sent_s.get(mid, -math.inf)
+            if self.time_s - last >= interval - 1e-9:
+                self._last_sent_s[mid] = self.time_s
+                due.append(self._build(mid))
+        if self.commander.crashed and self._collision_id is not None:
+            last = self._last_sent_s.get(-1, -math.inf)
+            if self.time_s - last >= 1.0:
+                self._last_sent_s[-1] = self.time_s
+                due.append(tm.collision(self._collision_id))
+        self._send_msgs(due)
+        rate = self.params["KS_CAM_RATE"]
+        if self.config.camera_enabled and rate > 0 and self.time_s - self._last_frame_s >= 1.0 / rate - 1e-9:
+            self._last_frame_s = self.time_s
+            for datagram in self.frames():
+                self._send(datagram)
+
+    def _wall_heartbeat(self) -> None:
+        now = time.monotonic()
+        if now - self._last_heartbeat_wall >= 1.0:
+            self._last_heartbeat_wall = now
+            self._send(self._heartbeats())
+
+    # ------------------------------------------------------------------ loops
+    def run(self) -> None:
+        """Run until :meth:`stop` (or Ctrl-C in the caller)."""
+        if self.config.clock is ClockMode.LOCKSTEP:
+            self._run_lockstep()
+        else:
+            self._run_realtime()
+
+    def _run_lockstep(self) -> None:
+        step_s = lambda: self.params["KS_STEP_S"]  # noqa: E731 - param may change at run time
+        self._wall_heartbeat()
+        while not self._stop.is_set():
+            self.poll(0.1)
+            self._flush_events()
+            while self._steps_requested > 0:
+                self._steps_requested -= 1
+                self.advance(step_s())
+                self.stats.steps += 1
+                self._send_step_reply()
+            self._wall_heartbeat()
+
+    def _run_realtime(self) -> None:
+        dt = 1.0 / self.config.control_rate_hz
+        speed = max(self.config.speed, 1e-3)
+        t0_wall = time.monotonic()
+        t0_sim = self.time_s
+        self._wall_heartbeat()
+        while not self._stop.is_set():
+            target_sim = t0_sim + (time.monotonic() - t0_wall) * speed
+            behind = 0
+            while self.time_s + dt <= target_sim + 1e-9:
+                self._control_update(dt)
+                self._flush_events()
+                behind += 1
+                if behind > 20 * speed + 20:  # far behind (debugger, suspend): skip, don't spiral
+                    t0_sim, t0_wall = self.time_s, time.monotonic()
+                    break
+            if behind:
+                self._stream_telemetry()
+            self._wall_heartbeat()
+            next_sim = self.time_s + dt
+            wait = (next_sim - t0_sim) / speed - (time.monotonic() - t0_wall)
+            self.poll(min(max(wait, 0.0), 0.05))
+            self._flush_events()
+
+    def start(self) -> "Bridge":
+        """Run in a background thread (for embedding and tests)."""
+        self._thread = threading.Thread(target=self.run, name="kestrel-bridge", daemon=True)
+        self._thread.start()
+        return self
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread is not None and self._thread is not threading.current_thread():
+            self._thread.join(timeout=5)
+
+    def close(self) -> None:
+        self.stop()
+        for ep in self.endpoints:
+            ep.close()

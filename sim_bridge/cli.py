@@ -1,0 +1,118 @@
+"""``kestrel bridge``: run the simulated vehicle behind MAVLink until Ctrl-C."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+import sys
+
+from sim_bridge.camera import CameraConfig
+from sim_bridge.config import PX4_SITL_URLS, BridgeConfig, ClockMode
+from sim_bridge.mavlink_io.codec import SigningKeyError
+from sim_bridge.mavlink_io.endpoint import EndpointUrl, EndpointUrlError
+
+
+def _camera_size(text: str) -> tuple[int, int]:
+    try:
+        w, h = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--camera {text!r}: expected WxH, e.g. 84x84") from None
+    if not (8 <= w <= 1024 and 8 <= h <= 1024):
+        raise argparse.ArgumentTypeError(f"--camera {text!r}: width and height must be 8..1024")
+    return w, h
+
+
+def _speed(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--speed {text!r}: not a number") from None
+    if not (0.01 <= v <= 1000):
+        raise argparse.ArgumentTypeError(f"--speed {v}: must be between 0.01 and 1000")
+    return v
+
+
+def _url(text: str) -> str:
+    try:
+        EndpointUrl.parse(text)
+    except EndpointUrlError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+    return text
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--world", default="simple", help="empty | simple | complex | path to a TOML/JSON world file (default: simple)")
+    p.add_argument("--seed", type=int, default=0, help="world seed (default 0)")
+    p.add_argument("--clock", choices=[c.value for c in ClockMode], default="realtime",
+                   help="realtime (default) or lockstep (one KS_STEP_S per setpoint)")
+    p.add_argument("--speed", type=_speed, default=1.0, help="real-time speed factor (default 1)")
+    p.add_argument("--mavlink", type=_url, action="append", metavar="URL",
+                   help="udpout:HOST:PORT or udpin:HOST:PORT; repeatable (default: PX4 SITL ports 14540, 14550)")
+    p.add_argument("--camera", type=_camera_size, default=None, metavar="WxH",
+                   help="depth camera resolution (default 84x84); RGB keeps its own size")
+    p.add_argument("--rgb", type=_camera_size, default=None, metavar="WxH", help="RGB camera resolution (default 256x256)")
+    p.add_argument("--no-camera", action="store_true", help="do not render or send frames")
+    p.add_argument("--signing-key", metavar="FILE", help="MAVLink 2 signing key (32 bytes or 64 hex chars)")
+    p.add_argument("--airborne", action="store_true", help="start hovering, armed, in Hold")
+    p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE", help="PX4 parameter override")
+
+
+def config_from_args(args: argparse.Namespace) -> BridgeConfig:
+    cam = CameraConfig()
+    if args.camera:
+        cam.depth_width_px, cam.depth_height_px = args.camera
+    if args.rgb:
+        cam.rgb_width_px, cam.rgb_height_px = args.rgb
+    params = {}
+    for item in args.param:
+        name, sep, value = item.partition("=")
+        try:
+            params[name.strip().upper()] = float(value)
+        except ValueError:
+            raise SystemExit(f"kestrel bridge: --param {item!r}: expected NAME=NUMBER")
+        if not sep:
+            raise SystemExit(f"kestrel bridge: --param {item!r}: expected NAME=NUMBER")
+    return BridgeConfig(
+        world=args.world,
+        seed=args.seed,
+        clock=ClockMode(args.clock),
+        speed=args.speed,
+        mavlink_urls=tuple(args.mavlink or PX4_SITL_URLS),
+        camera=cam,
+        signing_key_path=args.signing_key,
+        params=params,
+        start_airborne=args.airborne,
+        camera_enabled=not args.no_camera,
+    )
+
+
+def run(args: argparse.Namespace) -> int:
+    from sim_bridge.autopilot.params import ParamError
+    from sim_bridge.bridge import Bridge
+    from sim_bridge.world import WorldFileError
+
+    config = config_from_args(args)
+    try:
+        bridge = Bridge(config)
+    except (WorldFileError, SigningKeyError, ParamError, EndpointUrlError, OSError) as exc:
+        print(f"kestrel bridge: {exc}", file=sys.stderr)
+        return 2
+    ports = ", ".join(f"{ep.url} (local port {ep.local_port})" for ep in bridge.endpoints)
+    print(f"kestrel bridge: world {config.world} seed {config.seed}, clock {config.clock.value}"
+          f"{'' if config.clock is ClockMode.LOCKSTEP else f' x{config.speed:g}'}; MAVLink {ports}", flush=True)
+    signal.signal(signal.SIGTERM, lambda *_: bridge.stop())
+    try:
+        bridge.run()
+    except KeyboardInterrupt:
+        pass
+    finally:
+        bridge.close()
+        print("kestrel bridge: stopped; " + json.dumps(bridge.stats.as_dict()), flush=True)
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="kestrel bridge", description=__doc__)
+    add_arguments(p)
+    return run(p.parse_args(argv))
