@@ -30,19 +30,20 @@ from sim_bridge.autopilot.commander import (
 )
 from sim_bridge.autopilot.params import ParamError, ParamStore, decode_value, encode_value
 from sim_bridge.autopilot.setpoints import SetpointRejected, decode_setpoint
-from sim_bridge.camera import Camera, encode_depth_png16, encode_rgb_jpeg
+from sim_bridge.camera import Camera, encode_depth_png, encode_rgb_jpeg
 from sim_bridge.config import BridgeConfig, ClockMode
 from sim_bridge.mavlink_io import telemetry as tm
 from sim_bridge.mavlink_io.codec import AUTOPILOT_COMPID, Codec, load_signing_key
 from sim_bridge.mavlink_io.endpoint import EndpointUrl, UdpEndpoint
 from sim_bridge.mavlink_io.frames import CapturePose, FrameEncoding, FrameStream, pack_frame
+from sim_bridge.fdm import CG_HEIGHT_ON_GEAR_M
 from sim_bridge.vehicle import Vehicle
 from sim_bridge.world import World, load_world
 
 MAV_CMD_KESTREL_SIM_RESET = mavlink.MAV_CMD_USER_1
 SIM_EPOCH_US = 1_767_225_600_000_000  # 2026-01-01T00:00:00Z: simulated UTC starts here
-GROUND_CRASH_DESCENT_M_S = 1.5
-GROUND_CRASH_HORIZONTAL_M_S = 1.0
+GROUND_CRASH_DESCENT_M_S = 1.0
+GROUND_CRASH_HORIZONTAL_M_S = 0.5
 PERSON_ID = 1000
 
 # message id → default interval (simulated seconds) in real time
@@ -115,7 +116,7 @@ class Bridge:
         self.vehicle = Vehicle()
         self.world_name = config.world
         self.spec = load_world(config.world, config.seed)
-        self.world = World(self.spec)
+        self.world = World(self.spec, config.seed)
         self.episode = 0
         self.world_seed = config.seed
         self.time_s = 0.0
@@ -139,20 +140,20 @@ class Bridge:
     def _apply_params(self) -> None:
         """Map PX4 parameters onto the controller configuration."""
         p = self.params
-        self.vehicle.configure(
+        self.vehicle.set_config(self.vehicle.config.replace(
             xy_vel_max_m_s=p["MPC_XY_VEL_MAX"],
             z_vel_max_up_m_s=p["MPC_Z_VEL_MAX_UP"],
             z_vel_max_dn_m_s=p["MPC_Z_VEL_MAX_DN"],
             tilt_max_rad=math.radians(p["MPC_TILTMAX_AIR"]),
             yaw_rate_max_rad_s=math.radians(p["MPC_YAWRAUTO_MAX"]),
-        )
+        ))
         half = getattr(self.spec, "bounds_half_extent_m", 0.0) or 0.0
         self.params.set("GF_MAX_HOR_DIST", float(min(max(half, 0.0), 10000.0)), force=True)
 
     def _reset_vehicle(self, start: StartState) -> None:
-        spec = self.world.spec
-        pos = tuple(float(v) for v in spec.start_position_ned_m)
-        yaw = float(spec.start_yaw_rad)
+        start_pose = self.world.start
+        pos = tuple(float(v) for v in start_pose.position_ned_m)
+        yaw = float(start_pose.yaw_rad)
         airborne = start is not StartState.GROUND
         if not airborne:
             pos = (pos[0], pos[1], 0.0)
@@ -477,7 +478,7 @@ class Bridge:
 
     def _check_collision(self, s) -> None:
         radius = self.params["KS_COLL_RADIUS"]
-        hit = self.world.collide(s.position_ned_m - np.array([0.0, 0.0, self.vehicle.cg_height_m]), radius)
+        hit = self.world.collide(s.position_ned_m - np.array([0.0, 0.0, CG_HEIGHT_ON_GEAR_M]), radius)
         what = None
         if hit is not None:
             self._collision_id = int(hit.id)
@@ -541,7 +542,7 @@ class Bridge:
         frame = self.camera.render(self.world, s.position_ned_m, s.quaternion_wxyz)
         pose = self._capture_pose()
         cfg = self.config.camera
-        depth_png = encode_depth_png16(frame.depth_m, cfg.max_depth_m)
+        depth_png = encode_depth_png(frame.depth_m, cfg.max_depth_m)
         rgb_jpg = encode_rgb_jpeg(frame.rgb, cfg.jpeg_quality)
         out = []
         for stream, enc, data, w, h, scale, q in (

@@ -19,7 +19,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 ROOT = Path(__file__).resolve().parents[1]
 NAN = float("nan")
-VELOCITY_MASK = 0x0DC7  # ignore position, accel, yaw; use velocity and yaw rate
+VELOCITY_MASK = 0x05C7  # ignore position, accel, yaw; use velocity and yaw rate
 
 
 def free_udp_port() -> int:

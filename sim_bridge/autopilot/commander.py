@@ -270,7 +270,8 @@ class Commander:
 
     # ----------------------------------------------------------------- update
     def update(self, view: VehicleView) -> ControlTarget | None:
-        """Advance the mode logic to ``view.time_s``; the controller's target (None: idle)."""
+        """Advance the mode logic to ``view.time_s``; the controller's target (None when
+        disarmed: the vehicle's motors are off anyway)."""
         now = view.time_s
         self._update_landed(view)
         if not self.armed:
@@ -293,7 +294,8 @@ class Commander:
         mode = self.mode
         if mode is FlightMode.HOLD:
             if view.landed and self.landed_state is LandedState.ON_GROUND:
-                return None
+                x, y, _ = view.position_ned_m  # armed on the ground: idle until told to climb
+                return targets.hold((x, y, 0.0), self._hold_yaw_rad)
             return targets.hold(self._hold_position, self._hold_yaw_rad)
         if mode is FlightMode.TAKEOFF:
             x, y, _ = self._hold_position
@@ -302,8 +304,7 @@ class Commander:
                 self._hold_position = (x, y, self._takeoff_z_m)
                 self._say(Severity.INFO, "Takeoff complete")
                 return targets.hold(self._hold_position, self._hold_yaw_rad)
-            return targets.climb(x, y, self._takeoff_z_m, self.params["MPC_TKO_SPEED"], self._hold_yaw_rad,
-                                 view.position_ned_m[2])
+            return targets.climb(x, y, self._takeoff_z_m, self.params["MPC_TKO_SPEED"], self._hold_yaw_rad)
         if mode is FlightMode.LAND:
             x, y, _ = self._hold_position
             return targets.descend(x, y, self.params["MPC_LAND_SPEED"], self._hold_yaw_rad)
@@ -326,7 +327,7 @@ class Commander:
                 self._rtl_phase = 1
             else:
                 return targets.climb(self._hold_position[0], self._hold_position[1], rtl_z,
-                                     self.params["MPC_Z_VEL_MAX_UP"], self._hold_yaw_rad, z)
+                                     self.params["MPC_Z_VEL_MAX_UP"], self._hold_yaw_rad)
         if self._rtl_phase == 1:  # fly home at altitude
             if math.hypot(x, y) < 0.3:
                 self._rtl_phase = 2

@@ -16,14 +16,10 @@ def hold(position_ned_m: tuple[float, float, float], yaw_rad: float) -> ControlT
     return offboard(position_ned_m, (NAN, NAN, NAN), yaw_rad, NAN)
 
 
-def climb(x_m: float, y_m: float, z_target_m: float, speed_m_s: float, yaw_rad: float,
-          z_now_m: float, capture_m: float = 0.5) -> ControlTarget:
-    """Hold x, y and climb (or descend) toward ``z_target_m`` at ``speed_m_s``; the last
-    ``capture_m`` metres are flown as a position target so that it settles without overshoot."""
-    dz = z_target_m - z_now_m
-    if abs(dz) > capture_m:
-        return offboard((x_m, y_m, NAN), (NAN, NAN, speed_m_s if dz > 0 else -speed_m_s), yaw_rad, NAN)
-    return offboard((x_m, y_m, z_target_m), (NAN, NAN, NAN), yaw_rad, NAN)
+def climb(x_m: float, y_m: float, z_target_m: float, speed_m_s: float, yaw_rad: float) -> ControlTarget:
+    """Hold x, y and climb (or descend) to ``z_target_m`` at no more than ``speed_m_s``."""
+    return ControlTarget(position_ned_m=(x_m, y_m, z_target_m), yaw_rad=yaw_rad,
+                         climb_rate_max_m_s=speed_m_s, descent_rate_max_m_s=speed_m_s)
 
 
 def descend(x_m: float, y_m: float, speed_m_s: float, yaw_rad: float) -> ControlTarget:

@@ -52,6 +52,8 @@ class EndpointUrl:
         if not sep or not port_s.isdigit():
             raise EndpointUrlError(f"{url!r}: expected a port number after HOST:")
         port = int(port_s)
+        if port == 0 and kind is EndpointKind.UDP_IN:
+            return cls(kind, host or "127.0.0.1", 0)  # udpin on an ephemeral port
         if not 0 < port < 65536:
             raise EndpointUrlError(f"{url!r}: port {port} out of range 1-65535")
         return cls(kind, host or "127.0.0.1", port)

@@ -1,0 +1,120 @@
+"""Link health with real packets over real UDP: sequence loss, duplicates, reorders,
+wraparound, heartbeat loss."""
+from __future__ import annotations
+
+import time
+
+import pytest
+from pymavlink.dialects.v20 import common as mavlink2
+
+from agent.link import LinkConfig, LinkLost
+from agent.link.health import SendJitter, SequenceTracker
+from agent.link.pymavlink_link import PymavlinkLink
+from tests.mavlink_sender import Encoder, FakeAutopilot, UdpPeer
+
+
+@pytest.fixture
+def link():
+    lk = PymavlinkLink(LinkConfig(url="udpin:127.0.0.1:0", heartbeat_timeout_s=0.5))
+    lk.open()
+    yield lk
+    lk.close()
+
+
+def send_seqs(link, seqs, sysid=1, compid=1):
+    peer = UdpPeer(link.local_address)
+    enc = Encoder(sysid, compid)
+    for s in seqs:
+        enc.mav.seq = s
+        peer.send(enc.pack(mavlink2.MAVLink_system_time_message(0, 0)))
+    peer.close()
+    deadline = time.monotonic() + 2.0
+    while time.monotonic() < deadline:
+        st = link.health().sequence.get((sysid, compid))
+        if st is not None and st.received + st.duplicates >= len(set(seqs)) and \
+                link.health().parser.packets_ok >= len(seqs):
+            break
+        time.sleep(0.01)
+    return link.health().sequence[(sysid, compid)]
+
+
+def test_clean_stream_has_no_loss(link):
+    st = send_seqs(link, range(200))
+    assert (st.received, st.lost, st.duplicates, st.reordered) == (200, 0, 0, 0)
+
+
+def test_drops_counted_exactly(link):
+    seqs = [s for s in range(100) if s not in (10, 11, 12, 50, 77)]
+    st = send_seqs(link, seqs)
+    assert st.lost == 5 and st.received == 95 and st.duplicates == 0
+    assert st.loss_fraction == pytest.approx(5 / 100)
+
+
+def test_duplicate_is_not_loss(link):
+    st = send_seqs(link, [0, 1, 2, 2, 3, 4, 4, 4, 5])
+    assert st.lost == 0 and st.duplicates == 3 and st.received == 6
+
+
+def test_one_step_reorder_is_not_loss(link):
+    st = send_seqs(link, [0, 1, 2, 4, 3, 5, 6])
+    assert st.lost == 0 and st.reordered == 1 and st.received == 7 and st.duplicates == 0
+
+
+def test_wraparound(link):
+    seqs = [(250 + i) & 0xFF for i in range(20)]  # 250..255, 0..13
+    st = send_seqs(link, seqs)
+    assert (st.received, st.lost) == (20, 0)
+    st = send_seqs(link, [(14 + i) & 0xFF for i in range(240) if i != 245 - 14], sysid=1)
+    assert st.lost == 1 and st.duplicates == 0  # a drop across 255 → 0 counted once
+
+
+def test_streams_are_separate(link):
+    send_seqs(link, [0, 1, 2], sysid=1, compid=1)
+    st = send_seqs(link, [100, 101, 103], sysid=1, compid=100)
+    assert st.lost == 1
+    assert link.health().sequence[(1, 1)].lost == 0
+
+
+def test_tracker_unit_cases():
+    t = SequenceTracker()
+    for s in [5, 7, 6, 6, 8, 8, 150]:  # jump of 142: 141 lost
+        t.observe(1, 1, s)
+    st = t.stats()[(1, 1)]
+    assert st.reordered == 1 and st.duplicates == 2
+    assert st.lost == 141
+
+
+def test_jitter_stats():
+    j = SendJitter()
+    for k in range(11):
+        j.record(k * 0.1)
+    s = j.stats()
+    assert s.count == 11 and s.median_interval_s == pytest.approx(0.1)
+    assert s.max_interval_s == pytest.approx(0.1) and s.mean_rate_hz == pytest.approx(10.0)
+
+
+def test_heartbeat_loss_detected_and_raised():
+    link = PymavlinkLink(LinkConfig(url="udpin:127.0.0.1:0", heartbeat_timeout_s=0.4,
+                                    command_timeout_s=2.0))
+    link.open()
+    ap = FakeAutopilot(link.local_address, heartbeat_hz=10)
+    try:
+        link.connect(timeout_s=2.0)
+        assert link.health().connected and not link.health().link_lost
+        assert link.health().heartbeat_age_s < 0.4
+        ap.heartbeats = False
+        ap.results[400] = None  # the autopilot goes silent
+        t0 = time.monotonic()
+        with pytest.raises(LinkLost):
+            link.arm()
+        assert time.monotonic() - t0 < 1.5
+        h = link.health()
+        assert h.link_lost and h.heartbeat_losses == 1 and h.heartbeat_age_s > 0.4
+        ap.heartbeats = True  # it comes back
+        deadline = time.monotonic() + 2
+        while link.health().link_lost and time.monotonic() < deadline:
+            time.sleep(0.02)
+        assert not link.health().link_lost
+    finally:
+        ap.close()
+        link.close()
