@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import signal
 import sys
@@ -61,9 +62,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def config_from_args(args: argparse.Namespace) -> BridgeConfig:
     cam = CameraConfig()
     if args.camera:
-        cam.depth_width_px, cam.depth_height_px = args.camera
+        cam = dataclasses.replace(cam, depth_width_px=args.camera[0], depth_height_px=args.camera[1])
     if args.rgb:
-        cam.rgb_width_px, cam.rgb_height_px = args.rgb
+        cam = dataclasses.replace(cam, rgb_width_px=args.rgb[0], rgb_height_px=args.rgb[1])
     params = {}
     for item in args.param:
         name, sep, value = item.partition("=")

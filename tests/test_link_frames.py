@@ -77,10 +77,6 @@ def test_whole_depth_and_rgb_frames_decode_exactly(link, peer):
     assert not drops(link)
 
 
-def _corrupt_crc(pkts, blob, enc):
-    return frame_packets(enc, "depth", 1, blob, W, H, url_overrides={"crc": "deadbeef"})
-
-
 BAD_CASES = {
     "crc": (lambda enc, blob: frame_packets(enc, "depth", 1, blob, W, H,
                                             url_overrides={"crc": "deadbeef"}),

@@ -118,3 +118,37 @@ def test_heartbeat_loss_detected_and_raised():
     finally:
         ap.close()
         link.close()
+
+
+def test_signing_rejects_unsigned_and_accepts_signed(tmp_path):
+    key = bytes(range(32))
+    kf = tmp_path / "key.hex"
+    kf.write_text(key.hex())
+    link = PymavlinkLink(LinkConfig(url="udpin:127.0.0.1:0", signing_key_path=str(kf)))
+    link.open()
+    peer = UdpPeer(link.local_address)
+    try:
+        hb = mavlink2.MAVLink_heartbeat_message(2, 12, 1, 0, 3, 3)
+        peer.send(Encoder(1, 1).pack(hb))  # unsigned
+        with pytest.raises(LinkLost):
+            link.connect(timeout_s=0.3)
+        assert link.health().parser.unsigned_rejected == 1
+        bad = Encoder(1, 1)
+        bad.mav.signing.secret_key = bytes(32)
+        bad.mav.signing.sign_outgoing = True
+        bad.mav.signing.timestamp = 1
+        peer.send(bad.pack(hb))  # wrong key
+        good = Encoder(1, 1)
+        good.mav.signing.secret_key = key
+        good.mav.signing.sign_outgoing = True
+        good.mav.signing.timestamp = 10
+        pkt = good.pack(hb)
+        peer.send(pkt)
+        link.connect(timeout_s=1.0)
+        peer.send(pkt)  # a replay
+        time.sleep(0.1)
+        p = link.health().parser
+        assert p.bad_signature == 1 and p.replayed == 1
+    finally:
+        peer.close()
+        link.close()

@@ -1,0 +1,338 @@
+"""Camera frames over MAVLink: reassembly and verification (docs/mavlink.md, 'Camera frames').
+
+One frame = CAMERA_IMAGE_CAPTURED, DATA_TRANSMISSION_HANDSHAKE, ENCAPSULATED_DATA × packets,
+in that order, in one UDP datagram. A frame is handed out only when every check passed:
+URL index = image_index, handshake size/width/height/packets/payload/type match the URL,
+every seqnr arrived exactly once and in order, CRC-32 of the encoded bytes matches, and the
+image decodes to the announced shape. Anything else is dropped and counted by reason.
+
+Images: depth → float32 metres, shape (h, w) (PNG16 units × ``scale``); RGB → uint8,
+shape (h, w, 3), channel order R, G, B.
+"""
+from __future__ import annotations
+
+import enum
+import time
+import zlib
+from collections import Counter, deque
+from dataclasses import dataclass
+from urllib.parse import parse_qs
+
+import cv2
+import numpy as np
+
+CHUNK_BYTES = 253
+"""ENCAPSULATED_DATA payload bytes per packet."""
+
+HANDSHAKE_TYPE_JPEG = 0
+HANDSHAKE_TYPE_PNG = 5
+
+
+class Stream(enum.Enum):
+    """Camera stream, with its CAMERA_IMAGE_CAPTURED ``camera_id``."""
+
+    DEPTH = "depth"
+    RGB = "rgb"
+
+    @property
+    def camera_id(self) -> int:
+        return 1 if self is Stream.DEPTH else 2
+
+
+_ENCODINGS = {Stream.DEPTH: {"png16": HANDSHAKE_TYPE_PNG, "png": HANDSHAKE_TYPE_PNG},
+              Stream.RGB: {"jpeg": HANDSHAKE_TYPE_JPEG, "jpg": HANDSHAKE_TYPE_JPEG}}
+
+
+class FrameDropReason(enum.Enum):
+    """Why a frame was not handed out."""
+
+    BAD_URL = "bad_url"  #: file_url missing a field, malformed, or an unknown stream/encoding
+    INDEX_MISMATCH = "index_mismatch"  #: URL index != image_index
+    STREAM_MISMATCH = "stream_mismatch"  #: camera_id does not match the URL's stream
+    CAPTURE_FAILED = "capture_failed"  #: capture_result != 1
+    HANDSHAKE_WITHOUT_CAPTURE = "handshake_without_capture"
+    MISSING_HANDSHAKE = "missing_handshake"  #: chunks or a new capture before the handshake
+    DUPLICATE_HANDSHAKE = "duplicate_handshake"
+    HANDSHAKE_MISMATCH = "handshake_mismatch"  #: size/w/h/packets/payload/type vs URL
+    MISSING_CHUNK = "missing_chunk"  #: a seqnr was skipped
+    DUPLICATE_CHUNK = "duplicate_chunk"  #: a seqnr repeated or went backwards
+    EXTRA_CHUNK = "extra_chunk"  #: more chunks than announced
+    INCOMPLETE = "incomplete"  #: the datagram / stream ended before the last chunk
+    CRC_MISMATCH = "crc_mismatch"
+    DECODE_ERROR = "decode_error"  #: the image codec refused the bytes
+    SHAPE_MISMATCH = "shape_mismatch"  #: decoded image is not (h, w[, 3]) of the right type
+    DUPLICATE_FRAME = "duplicate_frame"  #: same stream and index as the previous frame
+
+
+@dataclass(frozen=True)
+class CapturePose:
+    """Vehicle pose at capture (CAMERA_IMAGE_CAPTURED): degrees, metres, q NED → body FRD."""
+
+    lat_deg: float
+    lon_deg: float
+    alt_amsl_m: float
+    relative_alt_m: float
+    q_wxyz: tuple[float, float, float, float]
+
+
+@dataclass(frozen=True)
+class CameraFrame:
+    """A whole, verified, decoded camera frame."""
+
+    stream: Stream
+    index: int  #: per-stream frame index (never reset over the bridge's lifetime)
+    time_boot_ms: int  #: simulated capture time
+    width: int
+    height: int
+    image: np.ndarray  #: depth float32 metres (h, w) or RGB uint8 (h, w, 3)
+    encoded_size_bytes: int
+    crc32: int
+    pose: CapturePose
+    source_system_id: int
+    source_component_id: int
+    received_wall_s: float  #: time.monotonic() when it was completed
+    raw: np.ndarray | None = None  #: depth: the PNG's uint16 units (mm) as sent; RGB: None
+
+    @property
+    def capture_time_s(self) -> float:
+        return self.time_boot_ms / 1000.0
+
+
+@dataclass
+class _Url:
+    stream: Stream
+    index: int
+    enc: str
+    w: int
+    h: int
+    size: int
+    crc: int
+    scale: float
+
+
+def parse_frame_url(url: str) -> _Url | None:
+    """Parse ``kestrel:frame?stream=…&index=…&enc=…&w=…&h=…&size=…&crc=…[&scale=…]``;
+    None when malformed."""
+    if not url.startswith("kestrel:frame?"):
+        return None
+    try:
+        q = {k: v[0] for k, v in parse_qs(url[len("kestrel:frame?"):], strict_parsing=True,
+                                           keep_blank_values=False).items()}
+        stream = Stream(q["stream"])
+        enc = q["enc"]
+        if enc not in _ENCODINGS[stream]:
+            return None
+        crc_s = q["crc"]
+        if len(crc_s) != 8:
+            return None
+        scale = float(q.get("scale", "0.001" if stream is Stream.DEPTH else "1"))
+        u = _Url(stream, int(q["index"]), enc, int(q["w"]), int(q["h"]), int(q["size"]),
+                 int(crc_s, 16), scale)
+    except (KeyError, ValueError):
+        return None
+    if u.index < 0 or u.w <= 0 or u.h <= 0 or u.size <= 0 or not scale > 0:
+        return None
+    return u
+
+
+class _State(enum.Enum):
+    IDLE = 0  #: nothing pending; stray chunks are ignored (counted as orphan chunks)
+    CAPTURED = 1  #: capture seen, waiting for the handshake
+    RECEIVING = 2  #: handshake seen, chunks arriving
+    STAGED = 3  #: all chunks arrived and checked; committed at the next non-chunk / datagram end
+    DISCARD = 4  #: pending frame dropped; swallow its remaining chunks silently
+
+
+class FrameAssembler:
+    """State machine that turns the message sequence into verified frames.
+
+    Feed it in wire order: ``on_capture(msg)``, ``on_handshake(msg)``,
+    ``on_chunk(seqnr, data)``, ``on_other()`` for any other message, and ``end_of_datagram()``
+    after each UDP datagram (stream transports never call it). Not thread-safe.
+    """
+
+    def __init__(self, history: int = 64) -> None:
+        self.drops: Counter = Counter()
+        self.ok: Counter = Counter()
+        self.orphan_chunks = 0
+        self._latest: dict[Stream, CameraFrame] = {}
+        self._completed: deque[tuple[int, CameraFrame]] = deque(maxlen=history)
+        self.completed_count = 0  #: number of frames handed out so far (a sequence counter)
+        self._last_index: dict[Stream, int] = {}
+        self._reset_pending()
+
+    # -- public queries
+    def latest(self, stream: Stream) -> CameraFrame | None:
+        """The newest whole frame of ``stream``, or None."""
+        return self._latest.get(stream)
+
+    def completed_since(self, count: int) -> list[CameraFrame]:
+        """Frames completed after the ``completed_count`` value ``count`` (oldest first)."""
+        return [f for n, f in self._completed if n > count]
+
+    # -- feeding
+    def on_capture(self, m, sysid: int = 0, compid: int = 0) -> None:
+        """CAMERA_IMAGE_CAPTURED."""
+        self._commit_or_abort()
+        url = m.file_url if isinstance(m.file_url, str) else m.file_url.decode("ascii", "replace")
+        if not url.startswith("kestrel:"):
+            return  # a foreign camera's capture: not a Kestrel frame, not ours to judge
+        u = parse_frame_url(url)
+        if u is None:
+            return self._drop_new(FrameDropReason.BAD_URL)
+        if u.index != m.image_index:
+            return self._drop_new(FrameDropReason.INDEX_MISMATCH)
+        if m.camera_id != u.stream.camera_id:
+            return self._drop_new(FrameDropReason.STREAM_MISMATCH)
+        if m.capture_result != 1:
+            return self._drop_new(FrameDropReason.CAPTURE_FAILED)
+        self._url = u
+        self._cap = m
+        self._src = (sysid, compid)
+        self._state = _State.CAPTURED
+
+    def on_handshake(self, m) -> None:
+        """DATA_TRANSMISSION_HANDSHAKE."""
+        st = self._state
+        if st is _State.STAGED:
+            self._commit_or_abort()
+            st = self._state
+        if st is _State.DISCARD:
+            return  # part of a frame already dropped and counted
+        if st is _State.IDLE:
+            self._state = _State.DISCARD
+            self.drops[FrameDropReason.HANDSHAKE_WITHOUT_CAPTURE] += 1
+            return
+        if st is _State.RECEIVING:
+            return self._drop_pending(FrameDropReason.DUPLICATE_HANDSHAKE)
+        u = self._url
+        packets = -(-u.size // CHUNK_BYTES)
+        if (m.size != u.size or m.width != u.w or m.height != u.h or m.packets != packets
+                or m.payload != CHUNK_BYTES or m.type != _ENCODINGS[u.stream][u.enc]):
+            return self._drop_pending(FrameDropReason.HANDSHAKE_MISMATCH)
+        self._packets = packets
+        self._chunks = []
+        self._state = _State.RECEIVING
+
+    def on_chunk(self, seqnr: int, data) -> None:
+        """ENCAPSULATED_DATA: ``data`` is the (possibly zero-truncated) 253-byte payload."""
+        st = self._state
+        if st is _State.RECEIVING:
+            n = len(self._chunks)
+            if seqnr == n:
+                self._chunks.append(bytes(data))
+                if n + 1 == self._packets:
+                    self._finish()
+                return
+            reason = FrameDropReason.MISSING_CHUNK if seqnr > n else FrameDropReason.DUPLICATE_CHUNK
+            return self._drop_pending(reason)
+        if st is _State.STAGED:
+            reason = (FrameDropReason.DUPLICATE_CHUNK if seqnr < self._packets
+                      else FrameDropReason.EXTRA_CHUNK)
+            return self._drop_pending(reason)
+        if st is _State.CAPTURED:
+            return self._drop_pending(FrameDropReason.MISSING_HANDSHAKE)
+        self.orphan_chunks += 1
+
+    def on_other(self) -> None:
+        """Any message that is not a frame message: a pending frame must be whole by now."""
+        if self._state is not _State.IDLE:
+            self._commit_or_abort()
+
+    def end_of_datagram(self) -> None:
+        """A UDP datagram ended: frames never span datagrams."""
+        if self._state is not _State.IDLE:
+            self._commit_or_abort()
+
+    # -- internals
+    def _reset_pending(self) -> None:
+        self._state = _State.IDLE
+        self._url = None
+        self._cap = None
+        self._chunks = []
+        self._packets = 0
+        self._staged: CameraFrame | None = None
+        self._src = (0, 0)
+
+    def _drop_new(self, reason: FrameDropReason) -> None:
+        self.drops[reason] += 1
+        self._reset_pending()
+        self._state = _State.DISCARD
+
+    def _drop_pending(self, reason: FrameDropReason) -> None:
+        self.drops[reason] += 1
+        self._reset_pending()
+        self._state = _State.DISCARD
+
+    def _commit_or_abort(self) -> None:
+        st = self._state
+        if st is _State.STAGED:
+            f = self._staged
+            self._reset_pending()
+            self._publish(f)
+        elif st is _State.CAPTURED:
+            self._reset_pending()
+            self.drops[FrameDropReason.MISSING_HANDSHAKE] += 1
+        elif st is _State.RECEIVING:
+            self._reset_pending()
+            self.drops[FrameDropReason.INCOMPLETE] += 1
+        else:
+            self._reset_pending()
+
+    def _finish(self) -> None:
+        u = self._url
+        chunks = self._chunks
+        for i, c in enumerate(chunks):
+            if len(c) < CHUNK_BYTES:
+                chunks[i] = c + bytes(CHUNK_BYTES - len(c))
+        blob = b"".join(chunks)
+        if any(blob[u.size:]):  # the padding of the last chunk must be zeros
+            return self._drop_pending(FrameDropReason.EXTRA_CHUNK)
+        blob = blob[:u.size]
+        if zlib.crc32(blob) != u.crc:
+            return self._drop_pending(FrameDropReason.CRC_MISMATCH)
+        decoded = decode_image(u.stream, blob, u.w, u.h, u.scale)
+        if isinstance(decoded, FrameDropReason):
+            return self._drop_pending(decoded)
+        img, raw = decoded
+        if self._last_index.get(u.stream) == u.index:
+            return self._drop_pending(FrameDropReason.DUPLICATE_FRAME)
+        c = self._cap
+        pose = CapturePose(c.lat * 1e-7, c.lon * 1e-7, c.alt / 1000.0, c.relative_alt / 1000.0,
+                           tuple(float(x) for x in c.q))
+        self._staged = CameraFrame(u.stream, u.index, c.time_boot_ms, u.w, u.h, img, u.size,
+                                   u.crc, pose, self._src[0], self._src[1], time.monotonic(), raw)
+        self._state = _State.STAGED
+
+    def _publish(self, f: CameraFrame) -> None:
+        self._last_index[f.stream] = f.index
+        self._latest[f.stream] = f
+        self.ok[f.stream] += 1
+        self.completed_count += 1
+        self._completed.append((self.completed_count, f))
+
+
+def decode_image(stream: Stream, blob: bytes, w: int, h: int, scale: float):
+    """Decode an encoded frame → (image, raw) or a FrameDropReason.
+
+    Depth: image float32 metres = raw uint16 units × ``scale``; RGB: image uint8 RGB, raw None.
+    """
+    buf = np.frombuffer(blob, np.uint8)
+    try:
+        if stream is Stream.DEPTH:
+            raw = cv2.imdecode(buf, cv2.IMREAD_UNCHANGED)
+            if raw is None:
+                return FrameDropReason.DECODE_ERROR
+            if raw.dtype != np.uint16 or raw.shape != (h, w):
+                return FrameDropReason.SHAPE_MISMATCH
+            img = raw.astype(np.float32)
+            img *= np.float32(scale)
+            return img, raw
+        bgr = cv2.imdecode(buf, cv2.IMREAD_COLOR)
+        if bgr is None:
+            return FrameDropReason.DECODE_ERROR
+        if bgr.shape != (h, w, 3):
+            return FrameDropReason.SHAPE_MISMATCH
+        return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), None
+    except cv2.error:
+        return FrameDropReason.DECODE_ERROR

@@ -1,0 +1,215 @@
+"""Link health: MAVLink sequence-loss accounting, heartbeat age, frame drops, setpoint jitter.
+
+Sequence accounting (per (sysid, compid) stream) keeps the set of sequence numbers that were
+skipped within the last ``REORDER_WINDOW`` packets, so a late packet fills its hole instead of
+looking like a 255-packet jump, and a repeated packet is a duplicate, not a loss.
+"""
+from __future__ import annotations
+
+import time
+from collections import deque
+from dataclasses import dataclass, field
+
+REORDER_WINDOW = 64
+"""How far back (packets) a late packet may arrive and still be recognised as reordered."""
+
+
+@dataclass(frozen=True)
+class SequenceStats:
+    """Counts for one (sysid, compid) stream. ``lost`` excludes holes later filled."""
+
+    received: int = 0
+    lost: int = 0
+    duplicates: int = 0
+    reordered: int = 0
+
+    @property
+    def loss_fraction(self) -> float:
+        """lost / (received + lost); 0 when nothing was expected."""
+        n = self.received + self.lost
+        return self.lost / n if n else 0.0
+
+
+class _Stream:
+    __slots__ = ("last", "received", "lost", "dup", "reord", "holes")
+
+    def __init__(self, seq: int) -> None:
+        self.last = seq
+        self.received = 1
+        self.lost = 0
+        self.dup = 0
+        self.reord = 0
+        self.holes: set[int] = set()
+
+
+class SequenceTracker:
+    """Loss accounting from MAVLink 8-bit sequence numbers, done right.
+
+    For each new packet, ``d = (seq - last) mod 256``:
+    d == 0 → duplicate of the newest; 1 ≤ d < 256 - REORDER_WINDOW → forward jump, d - 1 holes
+    recorded as lost; otherwise the packet is behind the newest: if it fills a hole it is a
+    reordered packet (loss taken back), else a duplicate.
+    """
+
+    def __init__(self) -> None:
+        self._streams: dict[int, _Stream] = {}
+
+    def observe(self, sysid: int, compid: int, seq: int) -> None:
+        """Account one packet with sequence number ``seq`` from (sysid, compid)."""
+        key = (sysid << 8) | compid
+        s = self._streams.get(key)
+        if s is None:
+            self._streams[key] = _Stream(seq)
+            return
+        d = (seq - s.last) & 0xFF
+        if d == 1:
+            s.last = seq
+            s.received += 1
+            if s.holes:
+                s.holes.discard((seq - REORDER_WINDOW) & 0xFF)
+            return
+        if d == 0:
+            s.dup += 1
+            return
+        if d < 256 - REORDER_WINDOW:
+            holes = s.holes
+            for k in range(1, d):
+                holes.add((s.last + k) & 0xFF)
+            s.lost += d - 1
+            s.last = seq
+            s.received += 1
+            # forget holes that fell out of the window
+            if holes:
+                for h in list(holes):
+                    if ((seq - h) & 0xFF) >= REORDER_WINDOW:
+                        holes.discard(h)
+            return
+        # behind the newest by 256 - d packets
+        if seq in s.holes:
+            s.holes.discard(seq)
+            s.lost -= 1
+            s.reord += 1
+            s.received += 1
+        else:
+            s.dup += 1
+
+    def stats(self) -> dict[tuple[int, int], SequenceStats]:
+        """Per-(sysid, compid) statistics."""
+        return {(k >> 8, k & 0xFF): SequenceStats(s.received, s.lost, s.dup, s.reord)
+                for k, s in self._streams.items()}
+
+    def totals(self) -> SequenceStats:
+        """Statistics summed over all streams."""
+        r = lo = du = re = 0
+        for s in self._streams.values():
+            r += s.received
+            lo += s.lost
+            du += s.dup
+            re += s.reord
+        return SequenceStats(r, lo, du, re)
+
+
+@dataclass(frozen=True)
+class JitterStats:
+    """Inter-send intervals of setpoints (seconds) over the recent window."""
+
+    count: int = 0  #: setpoints sent in the window
+    median_interval_s: float = float("nan")
+    p95_interval_s: float = float("nan")
+    max_interval_s: float = float("nan")
+    mean_rate_hz: float = float("nan")
+
+
+class SendJitter:
+    """Records send times (time.monotonic seconds) and summarises their spacing."""
+
+    def __init__(self, window: int = 2000) -> None:
+        self._t: deque[float] = deque(maxlen=window)
+
+    def record(self, t_s: float | None = None) -> None:
+        """Note one send at ``t_s`` (default now)."""
+        self._t.append(time.monotonic() if t_s is None else t_s)
+
+    def reset(self) -> None:
+        """Forget the window (e.g. when a new stream starts)."""
+        self._t.clear()
+
+    def stats(self) -> JitterStats:
+        t = list(self._t)
+        if len(t) < 2:
+            return JitterStats(count=len(t))
+        iv = sorted(b - a for a, b in zip(t, t[1:]))
+        n = len(iv)
+        med = iv[n // 2] if n % 2 else 0.5 * (iv[n // 2 - 1] + iv[n // 2])
+        p95 = iv[min(n - 1, int(round(0.95 * (n - 1))))]
+        span = t[-1] - t[0]
+        return JitterStats(len(t), med, p95, iv[-1], n / span if span > 0 else float("inf"))
+
+
+@dataclass(frozen=True)
+class ParserStats:
+    """Counts of the wire parser: what did not become a message."""
+
+    packets_ok: int = 0
+    bad_crc: int = 0
+    unparsed_bytes: int = 0  #: garbage, truncated packets, unknown message ids (bytes)
+    bad_signature: int = 0
+    unsigned_rejected: int = 0
+    replayed: int = 0  #: signed packets whose timestamp did not increase
+    decode_errors: int = 0
+
+
+@dataclass(frozen=True)
+class LinkHealth:
+    """A snapshot of the link's health."""
+
+    connected: bool = False  #: an autopilot heartbeat was seen
+    link_lost: bool = False  #: no autopilot heartbeat for ``heartbeat_timeout_s``
+    heartbeat_age_s: float = float("inf")  #: since the last autopilot HEARTBEAT
+    heartbeat_losses: int = 0  #: how many times the link was declared lost
+    heartbeats_received: int = 0  #: autopilot heartbeats
+    sequence: dict[tuple[int, int], SequenceStats] = field(default_factory=dict)
+    sequence_total: SequenceStats = field(default_factory=SequenceStats)
+    parser: ParserStats = field(default_factory=ParserStats)
+    frames_ok: dict = field(default_factory=dict)  #: Stream → count of frames handed out
+    frame_drops: dict = field(default_factory=dict)  #: FrameDropReason → count
+    setpoint_jitter: JitterStats = field(default_factory=JitterStats)
+    setpoints_sent: int = 0
+    commands_sent: int = 0
+    command_timeouts: int = 0
+
+    @property
+    def loss_fraction(self) -> float:
+        return self.sequence_total.loss_fraction
+
+    @property
+    def frames_dropped(self) -> int:
+        return sum(self.frame_drops.values())
+
+
+class HeartbeatMonitor:
+    """Age of the autopilot's heartbeat and loss detection (time.monotonic seconds)."""
+
+    def __init__(self, timeout_s: float) -> None:
+        self.timeout_s = timeout_s
+        self.last_s: float | None = None
+        self.received = 0
+        self.losses = 0
+        self.lost = False
+
+    def beat(self, t_s: float | None = None) -> None:
+        self.last_s = time.monotonic() if t_s is None else t_s
+        self.received += 1
+        self.lost = False
+
+    def age_s(self, now_s: float | None = None) -> float:
+        if self.last_s is None:
+            return float("inf")
+        return (time.monotonic() if now_s is None else now_s) - self.last_s
+
+    def check(self, now_s: float | None = None) -> bool:
+        """Update and return ``lost`` (only after a first heartbeat was seen)."""
+        if self.last_s is not None and not self.lost and self.age_s(now_s) > self.timeout_s:
+            self.lost = True
+            self.losses += 1
+        return self.lost

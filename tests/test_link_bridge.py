@@ -1,0 +1,56 @@
+"""End-to-end: the link against the real bridge (``python -m sim_bridge``) in a subprocess.
+Skipped when the bridge is not there yet."""
+from __future__ import annotations
+
+import socket
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from agent.link import ClockMode, LinkConfig, StartState, Stream, VelocitySetpoint
+from agent.link.pymavlink_link import PymavlinkLink
+
+ROOT = Path(__file__).resolve().parents[1]
+pytestmark = pytest.mark.skipif(not (ROOT / "sim_bridge" / "bridge.py").exists(),
+                                reason="sim_bridge not written yet")
+
+
+def free_udp_port() -> int:
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()
+    return port
+
+
+@pytest.mark.timeout(120)
+def test_lockstep_reset_and_steps_against_the_bridge():
+    port = free_udp_port()
+    proc = subprocess.Popen([sys.executable, "-m", "sim_bridge", "--clock", "lockstep",
+                             "--mavlink", f"udpout:127.0.0.1:{port}"], cwd=ROOT,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    link = PymavlinkLink(LinkConfig(url=f"udpin:127.0.0.1:{port}", clock=ClockMode.LOCKSTEP,
+                                    step_timeout_s=5.0))
+    try:
+        link.connect(timeout_s=60.0)
+        assert (link.target_system, link.target_component) == (1, 1)
+        obs = link.sim_reset(seed=1, start_state=StartState.HOVER_OFFBOARD)
+        assert obs.seed == 1
+        assert obs.frame(Stream.DEPTH) is not None and obs.frame(Stream.RGB) is not None
+        t_prev = obs.sim_time_s
+        for _ in range(10):
+            r = link.step(VelocitySetpoint.body(0.5, 0.0, 0.0))
+            assert r.sim_time_s == pytest.approx(t_prev + 0.2, abs=1e-3)
+            t_prev = r.sim_time_s
+            assert {f.stream for f in r.frames} == {Stream.DEPTH, Stream.RGB}
+        h = link.health()
+        assert not h.frame_drops and h.sequence_total.lost == 0
+    finally:
+        link.close()
+        proc.terminate()
+        try:
+            proc.wait(5)
+        except subprocess.TimeoutExpired:
+            proc.kill()
