@@ -1,0 +1,54 @@
+"""Frame encoding for the MAVLink image stream (docs/mavlink.md, 'Camera frames').
+
+Depth → 16-bit greyscale PNG in millimetres (``scale`` 0.001 m per unit), clipped to the
+camera's maximum range; RGB → JPEG (OpenCV ``imencode``; input is RGB order, OpenCV's BGR is
+handled here). Decode helpers return the same layouts (for tests and receivers).
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+DEPTH_SCALE_M = 0.001
+"""Metres per unit of the encoded 16-bit depth PNG."""
+
+
+def depth_to_mm(depth_m: np.ndarray, max_depth_m: float) -> np.ndarray:
+    """Depth (H, W) metres → uint16 millimetres, clipped to [0, max_depth_m], rounded."""
+    d = np.clip(np.nan_to_num(depth_m, nan=max_depth_m, posinf=max_depth_m), 0.0, max_depth_m)
+    return np.rint(d / DEPTH_SCALE_M).astype(np.uint16)
+
+
+def encode_depth_png(depth_m: np.ndarray, max_depth_m: float) -> bytes:
+    """Depth (H, W) float metres → 16-bit PNG bytes (millimetres, clipped at max_depth_m)."""
+    ok, buf = cv2.imencode(".png", depth_to_mm(depth_m, max_depth_m),
+                           [cv2.IMWRITE_PNG_COMPRESSION, 1])
+    if not ok:
+        raise RuntimeError("cv2.imencode failed for the depth PNG")
+    return buf.tobytes()
+
+
+def decode_depth_png(data: bytes) -> np.ndarray:
+    """16-bit PNG bytes → depth (H, W) float32 metres."""
+    img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+    if img is None or img.dtype != np.uint16 or img.ndim != 2:
+        raise ValueError("not a 16-bit greyscale PNG")
+    return img.astype(np.float32) * np.float32(DEPTH_SCALE_M)
+
+
+def encode_rgb_jpeg(rgb: np.ndarray, quality: int = 90) -> bytes:
+    """RGB (H, W, 3) uint8 → JPEG bytes at ``quality`` (1–100)."""
+    bgr = np.ascontiguousarray(rgb[..., ::-1])
+    ok, buf = cv2.imencode(".jpg", bgr, [cv2.IMWRITE_JPEG_QUALITY, int(quality)])
+    if not ok:
+        raise RuntimeError("cv2.imencode failed for the RGB JPEG")
+    return buf.tobytes()
+
+
+def decode_rgb_jpeg(data: bytes) -> np.ndarray:
+    """JPEG bytes → RGB (H, W, 3) uint8."""
+    img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
+    if img is None:
+        raise ValueError("not a decodable JPEG")
+    return np.ascontiguousarray(img[..., ::-1])

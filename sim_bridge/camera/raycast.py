@@ -1,0 +1,694 @@
+"""Numba ray-casting kernels for the pinhole camera, plus a vectorised-numpy depth reference.
+
+Packed primitive layout (``prims``: float64 array, shape (N, PRIM_COLS), world NED metres):
+
+=====  =========================================================================
+col    meaning
+=====  =========================================================================
+0      type: T_BOX, T_CYLINDER, T_SPHERE, T_CAPSULE
+1      obstacle id (1…N, 1000 = person)
+2-4    colour RGB in [0, 1]
+5-7    box centre / cylinder (north, east, unused) / sphere centre / capsule end A
+8-10   box half extents (own x, y, z) / cylinder (z_top, z_bottom, unused) with
+       z_top < z_bottom (NED: top is more negative) / unused / capsule end B
+11     box cos(yaw) / cylinder, sphere, capsule radius
+12     box sin(yaw)
+=====  =========================================================================
+
+``aabbs``: float64 (N, 6) = (min x, min y, min z, max x, max y, max z) per primitive.
+
+Rays: for pixel (u, v) (column, row; pixel centres at +0.5) the world-frame ray direction is
+``fwd + xc·right + yc·down`` with ``xc = (u+0.5-cx)/f``, ``yc = (v+0.5-cy)/f``. Its forward
+component is 1, so the ray parameter ``t`` *is* the z-depth (distance along the optical axis).
+
+Index buffers: prim index ≥ 0, IDX_GROUND (-2) for the ground plane z = 0, IDX_SKY (-1).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit, prange
+
+PRIM_COLS = 13
+T_BOX = 0
+T_CYLINDER = 1
+T_SPHERE = 2
+T_CAPSULE = 3
+IDX_SKY = -1
+IDX_GROUND = -2
+PERSON_ID = 1000
+_INF = 1.0e30
+
+_JIT = dict(cache=True, fastmath=True, nogil=True)
+_JIT_INLINE = dict(cache=True, fastmath=True, nogil=True, inline="always")
+
+
+# --------------------------------------------------------------------------------------------
+# Intersections (ray o + t·d, d not normalised; return entry t > tmin or _INF)
+# --------------------------------------------------------------------------------------------
+@njit(**_JIT_INLINE)
+def _hit_box(p, ox, oy, oz, dx, dy, dz, tmin):
+    c = p[11]
+    s = p[12]
+    rx = ox - p[5]
+    ry = oy - p[6]
+    lox = c * rx + s * ry
+    loy = -s * rx + c * ry
+    loz = oz - p[7]
+    ldx = c * dx + s * dy
+    ldy = -s * dx + c * dy
+    ldz = dz
+    t0 = -_INF
+    t1 = _INF
+    # slab x
+    if abs(ldx) < 1e-12:
+        if abs(lox) > p[8]:
+            return _INF
+    else:
+        inv = 1.0 / ldx
+        a = (-p[8] - lox) * inv
+        b = (p[8] - lox) * inv
+        if a > b:
+            a, b = b, a
+        t0 = max(t0, a)
+        t1 = min(t1, b)
+    if abs(ldy) < 1e-12:
+        if abs(loy) > p[9]:
+            return _INF
+    else:
+        inv = 1.0 / ldy
+        a = (-p[9] - loy) * inv
+        b = (p[9] - loy) * inv
+        if a > b:
+            a, b = b, a
+        t0 = max(t0, a)
+        t1 = min(t1, b)
+    if abs(ldz) < 1e-12:
+        if abs(loz) > p[10]:
+            return _INF
+    else:
+        inv = 1.0 / ldz
+        a = (-p[10] - loz) * inv
+        b = (p[10] - loz) * inv
+        if a > b:
+            a, b = b, a
+        t0 = max(t0, a)
+        t1 = min(t1, b)
+    if t0 > t1 or t0 < tmin:
+        return _INF
+    return t0
+
+
+@njit(**_JIT_INLINE)
+def _hit_cylinder(p, ox, oy, oz, dx, dy, dz, tmin):
+    rx = ox - p[5]
+    ry = oy - p[6]
+    r = p[11]
+    ztop = p[8]
+    zbot = p[9]
+    a = dx * dx + dy * dy
+    t0 = -_INF
+    t1 = _INF
+    if a < 1e-14:
+        if rx * rx + ry * ry > r * r:
+            return _INF
+    else:
+        b = rx * dx + ry * dy
+        c = rx * rx + ry * ry - r * r
+        h = b * b - a * c
+        if h < 0.0:
+            return _INF
+        sh = math.sqrt(h)
+        t0 = (-b - sh) / a
+        t1 = (-b + sh) / a
+    if abs(dz) < 1e-12:
+        if oz < ztop or oz > zbot:
+            return _INF
+    else:
+        za = (ztop - oz) / dz
+        zb = (zbot - oz) / dz
+        if za > zb:
+            za, zb = zb, za
+        t0 = max(t0, za)
+        t1 = min(t1, zb)
+    if t0 > t1 or t0 < tmin:
+        return _INF
+    return t0
+
+
+@njit(**_JIT_INLINE)
+def _hit_sphere_at(cx, cy, cz, r, ox, oy, oz, dx, dy, dz, tmin):
+    rx = ox - cx
+    ry = oy - cy
+    rz = oz - cz
+    a = dx * dx + dy * dy + dz * dz
+    b = rx * dx + ry * dy + rz * dz
+    c = rx * rx + ry * ry + rz * rz - r * r
+    h = b * b - a * c
+    if h < 0.0:
+        return _INF
+    t = (-b - math.sqrt(h)) / a
+    if t < tmin:
+        return _INF
+    return t
+
+
+@njit(**_JIT_INLINE)
+def _hit_capsule(p, ox, oy, oz, dx, dy, dz, tmin):
+    ax = p[5]
+    ay = p[6]
+    az = p[7]
+    bax = p[8] - ax
+    bay = p[9] - ay
+    baz = p[10] - az
+    r = p[11]
+    oax = ox - ax
+    oay = oy - ay
+    oaz = oz - az
+    baba = bax * bax + bay * bay + baz * baz
+    bard = bax * dx + bay * dy + baz * dz
+    baoa = bax * oax + bay * oay + baz * oaz
+    rdoa = dx * oax + dy * oay + dz * oaz
+    oaoa = oax * oax + oay * oay + oaz * oaz
+    dd = dx * dx + dy * dy + dz * dz
+    best = _INF
+    # body: infinite cylinder about the axis, restricted to the segment
+    qa = baba * dd - bard * bard
+    if qa > 1e-12:
+        qb = baba * rdoa - baoa * bard
+        qc = baba * oaoa - baoa * baoa - r * r * baba
+        h = qb * qb - qa * qc
+        if h >= 0.0:
+            t = (-qb - math.sqrt(h)) / qa
+            y = baoa + t * bard
+            if t >= tmin and y > 0.0 and y < baba:
+                best = t
+    t = _hit_sphere_at(ax, ay, az, r, ox, oy, oz, dx, dy, dz, tmin)
+    if t < best:
+        best = t
+    t = _hit_sphere_at(p[8], p[9], p[10], r, ox, oy, oz, dx, dy, dz, tmin)
+    if t < best:
+        best = t
+    return best
+
+
+@njit(**_JIT_INLINE)
+def _hit(p, ox, oy, oz, dx, dy, dz, tmin):
+    k = int(p[0])
+    if k == T_BOX:
+        return _hit_box(p, ox, oy, oz, dx, dy, dz, tmin)
+    if k == T_CYLINDER:
+        return _hit_cylinder(p, ox, oy, oz, dx, dy, dz, tmin)
+    if k == T_SPHERE:
+        return _hit_sphere_at(p[5], p[6], p[7], p[11], ox, oy, oz, dx, dy, dz, tmin)
+    return _hit_capsule(p, ox, oy, oz, dx, dy, dz, tmin)
+
+
+# --------------------------------------------------------------------------------------------
+# Screen-rectangle culling
+# --------------------------------------------------------------------------------------------
+@njit(**_JIT)
+def project_rects(aabbs, cam, right, down, fwd, f, cx, cy, width, height, near, far, rects):
+    """Fill ``rects`` (N, 4) int32 with inclusive pixel rectangles (x0, y0, x1, y1) that contain
+    every pixel whose ray can hit primitive i between ``near`` and ``far``; x0 > x1 = culled.
+
+    The AABB is clipped against the near plane (12 edges) so boxes around the camera are exact.
+    """
+    n = aabbs.shape[0]
+    zc = np.empty(8)
+    xc = np.empty(8)
+    yc = np.empty(8)
+    for i in range(n):
+        zmin = _INF
+        zmax = -_INF
+        for k in range(8):
+            px = aabbs[i, 3] if (k & 1) else aabbs[i, 0]
+            py = aabbs[i, 4] if (k & 2) else aabbs[i, 1]
+            pz = aabbs[i, 5] if (k & 4) else aabbs[i, 2]
+            rx = px - cam[0]
+            ry = py - cam[1]
+            rz = pz - cam[2]
+            xc[k] = rx * right[0] + ry * right[1] + rz * right[2]
+            yc[k] = rx * down[0] + ry * down[1] + rz * down[2]
+            zc[k] = rx * fwd[0] + ry * fwd[1] + rz * fwd[2]
+            zmin = min(zmin, zc[k])
+            zmax = max(zmax, zc[k])
+        if zmax < near or zmin > far:
+            rects[i, 0] = 1
+            rects[i, 2] = 0
+            continue
+        umin = _INF
+        umax = -_INF
+        vmin = _INF
+        vmax = -_INF
+        for k in range(8):
+            if zc[k] >= near:
+                u = xc[k] / zc[k]
+                v = yc[k] / zc[k]
+                umin = min(umin, u)
+                umax = max(umax, u)
+                vmin = min(vmin, v)
+                vmax = max(vmax, v)
+            for bit in (1, 2, 4):
+                if (k & bit) == 0:
+                    j = k | bit
+                    za = zc[k]
+                    zb = zc[j]
+                    if (za < near) != (zb < near):
+                        s = (near - za) / (zb - za)
+                        x = xc[k] + s * (xc[j] - xc[k])
+                        y = yc[k] + s * (yc[j] - yc[k])
+                        u = x / near
+                        v = y / near
+                        umin = min(umin, u)
+                        umax = max(umax, u)
+                        vmin = min(vmin, v)
+                        vmax = max(vmax, v)
+        x0 = int(math.floor(cx + f * umin - 0.5)) - 1
+        x1 = int(math.floor(cx + f * umax - 0.5)) + 1
+        y0 = int(math.floor(cy + f * vmin - 0.5)) - 1
+        y1 = int(math.floor(cy + f * vmax - 0.5)) + 1
+        if x1 < 0 or y1 < 0 or x0 > width - 1 or y0 > height - 1:
+            rects[i, 0] = 1
+            rects[i, 2] = 0
+            continue
+        rects[i, 0] = max(x0, 0)
+        rects[i, 1] = max(y0, 0)
+        rects[i, 2] = min(x1, width - 1)
+        rects[i, 3] = min(y1, height - 1)
+
+
+# --------------------------------------------------------------------------------------------
+# Tracing
+# --------------------------------------------------------------------------------------------
+@njit(**_JIT)
+def _trace_row(v, prims, rects, cam, right, down, fwd, f, cx, cy, near, far,
+               t_buf, idx_buf, person_buf, want_person):
+    width = t_buf.shape[1]
+    ox = cam[0]
+    oy = cam[1]
+    oz = cam[2]
+    yc = (v + 0.5 - cy) / f
+    bx = fwd[0] + yc * down[0]
+    by = fwd[1] + yc * down[1]
+    bz = fwd[2] + yc * down[2]
+    # ground plane z = 0 (camera above it: oz < 0)
+    for u in range(width):
+        xc = (u + 0.5 - cx) / f
+        dz = bz + xc * right[2]
+        t = _INF
+        if dz > 1e-12 and oz < 0.0:
+            t = -oz / dz
+        if t < far and t >= near:
+            t_buf[v, u] = t
+            idx_buf[v, u] = IDX_GROUND
+        else:
+            t_buf[v, u] = far
+            idx_buf[v, u] = IDX_SKY
+        if want_person:
+            person_buf[v, u] = 0
+    n = prims.shape[0]
+    for i in range(n):
+        if v < rects[i, 1] or v > rects[i, 3] or rects[i, 0] > rects[i, 2]:
+            continue
+        p = prims[i]
+        is_person = want_person and p[1] == PERSON_ID
+        for u in range(rects[i, 0], rects[i, 2] + 1):
+            xc = (u + 0.5 - cx) / f
+            dx = bx + xc * right[0]
+            dy = by + xc * right[1]
+            dz = bz + xc * right[2]
+            t = _hit(p, ox, oy, oz, dx, dy, dz, near)
+            if t < far:
+                if is_person:
+                    person_buf[v, u] = 1
+                if t < t_buf[v, u]:
+                    t_buf[v, u] = t
+                    idx_buf[v, u] = i
+
+
+@njit(**_JIT)
+def trace_serial(prims, rects, cam, right, down, fwd, f, cx, cy, near, far,
+                 t_buf, idx_buf, person_buf, want_person):
+    """Ray cast every pixel (single thread). Fills t_buf (H, W) float32 z-depth (``far`` for
+    sky), idx_buf (H, W) int32 primitive index / IDX_GROUND / IDX_SKY and, when
+    ``want_person``, person_buf (H, W) uint8 = 1 where any person primitive is hit regardless
+    of occlusion."""
+    for v in range(t_buf.shape[0]):
+        _trace_row(v, prims, rects, cam, right, down, fwd, f, cx, cy, near, far,
+                   t_buf, idx_buf, person_buf, want_person)
+
+
+@njit(parallel=True, **_JIT)
+def trace_parallel(prims, rects, cam, right, down, fwd, f, cx, cy, near, far,
+                   t_buf, idx_buf, person_buf, want_person):
+    """As :func:`trace_serial`, rows distributed over numba threads (prange)."""
+    for v in prange(t_buf.shape[0]):
+        _trace_row(v, prims, rects, cam, right, down, fwd, f, cx, cy, near, far,
+                   t_buf, idx_buf, person_buf, want_person)
+
+
+@njit(**_JIT)
+def finish_depth(t_buf, max_depth, out):
+    """out (H, W) float32 = min(t_buf, max_depth)."""
+    h, w = t_buf.shape
+    for v in range(h):
+        for u in range(w):
+            t = t_buf[v, u]
+            out[v, u] = t if t < max_depth else max_depth
+
+
+# --------------------------------------------------------------------------------------------
+# Shading
+# --------------------------------------------------------------------------------------------
+@njit(**_JIT_INLINE)
+def _hash01(ix, iy, salt):
+    h = (ix * 374761393 + iy * 668265263 + salt * 2147483647) & 0xFFFFFFFF
+    h = ((h ^ (h >> 13)) * 1274126177) & 0xFFFFFFFF
+    h = h ^ (h >> 16)
+    return (h & 0xFFFF) / 65535.0
+
+
+@njit(**_JIT_INLINE)
+def _fexp_neg(x):
+    """≈ exp(-x) for x >= 0 (4th-order Taylor reciprocal; monotone, < 2 % error to x = 2),
+    much cheaper than libm exp in scalar loops."""
+    return 1.0 / (1.0 + x * (1.0 + x * (0.5 + x * (0.16666667 + x * 0.041666667))))
+
+
+@njit(**_JIT_INLINE)
+def _normal(p, hx, hy, hz):
+    """Outward unit normal of primitive p at surface point (hx, hy, hz)."""
+    k = int(p[0])
+    if k == T_BOX:
+        c = p[11]
+        s = p[12]
+        rx = hx - p[5]
+        ry = hy - p[6]
+        lx = (c * rx + s * ry) / p[8]
+        ly = (-s * rx + c * ry) / p[9]
+        lz = (hz - p[7]) / p[10]
+        ax = abs(lx)
+        ay = abs(ly)
+        az = abs(lz)
+        if ax >= ay and ax >= az:
+            sg = 1.0 if lx > 0 else -1.0
+            return sg * c, sg * s, 0.0
+        if ay >= az:
+            sg = 1.0 if ly > 0 else -1.0
+            return -sg * s, sg * c, 0.0
+        return 0.0, 0.0, (1.0 if lz > 0 else -1.0)
+    if k == T_CYLINDER:
+        rx = hx - p[5]
+        ry = hy - p[6]
+        rr = math.sqrt(rx * rx + ry * ry)
+        if hz - p[8] < 1e-4 and rr < p[11] * 0.999:
+            return 0.0, 0.0, -1.0
+        if p[9] - hz < 1e-4 and rr < p[11] * 0.999:
+            return 0.0, 0.0, 1.0
+        if rr < 1e-9:
+            return 1.0, 0.0, 0.0
+        return rx / rr, ry / rr, 0.0
+    if k == T_SPHERE:
+        nx = hx - p[5]
+        ny = hy - p[6]
+        nz = hz - p[7]
+    else:
+        bax = p[8] - p[5]
+        bay = p[9] - p[6]
+        baz = p[10] - p[7]
+        baba = bax * bax + bay * bay + baz * baz
+        s = 0.0
+        if baba > 1e-12:
+            s = ((hx - p[5]) * bax + (hy - p[6]) * bay + (hz - p[7]) * baz) / baba
+            s = min(max(s, 0.0), 1.0)
+        nx = hx - (p[5] + s * bax)
+        ny = hy - (p[6] + s * bay)
+        nz = hz - (p[7] + s * baz)
+    nn = math.sqrt(nx * nx + ny * ny + nz * nz)
+    if nn < 1e-12:
+        return 0.0, 0.0, -1.0
+    return nx / nn, ny / nn, nz / nn
+
+
+@njit(**_JIT)
+def _shade_row(v, prims, cam, right, down, fwd, f, cx, cy, t_buf, idx_buf, light, tex, out,
+               ids):
+    """light: float64 array
+    [sun_x, sun_y, sun_z (unit, NED, pointing to the sun), brightness, ambient,
+     zenith r,g,b, horizon r,g,b, ground A r,g,b, ground B r,g,b, checker_m, fog_m]."""
+    width = t_buf.shape[1]
+    sx = light[0]
+    sy = light[1]
+    sz = light[2]
+    bright = light[3]
+    amb = light[4]
+    inv_fog = 1.0 / light[18]
+    hr = light[8] * bright
+    hg = light[9] * bright
+    hb = light[10] * bright
+    sky_b = min(bright, 1.1)
+    # ground: flat, lit by the sun only through its elevation
+    lam_g = -sz if sz < 0.0 else 0.0
+    sh_g = (amb + (1.0 - amb) * lam_g) * bright
+    g_mr = 0.5 * (light[11] + light[14])
+    g_mg = 0.5 * (light[12] + light[15])
+    g_mb = 0.5 * (light[13] + light[16])
+    tmask = tex.shape[0] - 1
+    tex_scale = tex.shape[0] / (light[17] * TEX_CHECKERS)
+    yc = (v + 0.5 - cy) / f
+    bx = fwd[0] + yc * down[0]
+    by = fwd[1] + yc * down[1]
+    bz = fwd[2] + yc * down[2]
+    inv_f = 1.0 / f
+    for u in range(width):
+        xc = (u + 0.5 - cx) * inv_f
+        dx = bx + xc * right[0]
+        dy = by + xc * right[1]
+        dz = bz + xc * right[2]
+        dn = math.sqrt(dx * dx + dy * dy + dz * dz)
+        idx = idx_buf[v, u]
+        if idx == IDX_SKY:
+            inv = 1.0 / dn
+            el = -dz * inv
+            if el < 0.0:
+                el = 0.0
+            w = el * (2.0 - el)  # ease-out: bright band near the horizon
+            cs = (dx * sx + dy * sy + dz * sz) * inv
+            glow = 0.0
+            if cs > 0.8:
+                c2 = cs * cs
+                c4 = c2 * c2
+                c8 = c4 * c4
+                c16 = c8 * c8
+                glow = 0.25 * c16 * c16
+                if cs > 0.9995:
+                    glow = 1.0
+            r = (light[8] + (light[5] - light[8]) * w + glow) * sky_b
+            g = (light[9] + (light[6] - light[9]) * w + glow * 0.95) * sky_b
+            b = (light[10] + (light[7] - light[10]) * w + glow * 0.85) * sky_b
+            ids[v, u] = -1
+        else:
+            t = t_buf[v, u]
+            hx = cam[0] + t * dx
+            hy = cam[1] + t * dy
+            dist = t * dn
+            if idx == IDX_GROUND:
+                ids[v, u] = 0
+                fade = _fexp_neg(dist * 0.0285714)
+                tx = int(hx * tex_scale + 1048576.0) & tmask
+                ty = int(hy * tex_scale + 1048576.0) & tmask
+                r = (g_mr + (tex[tx, ty, 0] - g_mr) * fade) * sh_g
+                g = (g_mg + (tex[tx, ty, 1] - g_mg) * fade) * sh_g
+                b = (g_mb + (tex[tx, ty, 2] - g_mb) * fade) * sh_g
+            else:
+                hz = cam[2] + t * dz
+                p = prims[idx]
+                ids[v, u] = int(p[1])
+                nx, ny, nz = _normal(p, hx, hy, hz)
+                lam = nx * sx + ny * sy + nz * sz
+                if lam < 0.0:
+                    lam = 0.0
+                # hemispheric ambient: up-facing surfaces see more sky
+                sh = (amb * (0.75 - 0.25 * nz) + (1.0 - amb) * lam) * bright
+                r = p[2] * sh
+                g = p[3] * sh
+                b = p[4] * sh
+            # aerial perspective towards the horizon colour
+            fo = 1.0 - _fexp_neg(dist * inv_fog)
+            r = r + (hr - r) * fo
+            g = g + (hg - g) * fo
+            b = b + (hb - b) * fo
+        out[v, u, 0] = np.uint8(min(max(r * 255.0, 0.0), 255.0))
+        out[v, u, 1] = np.uint8(min(max(g * 255.0, 0.0), 255.0))
+        out[v, u, 2] = np.uint8(min(max(b * 255.0, 0.0), 255.0))
+
+
+@njit(**_JIT)
+def shade_serial(prims, cam, right, down, fwd, f, cx, cy, t_buf, idx_buf, light, tex, out, ids):
+    """Shade every pixel into out (H, W, 3) uint8 RGB and ids (H, W) int32 obstacle ids
+    (-1 sky, 0 ground, 1… obstacles, 1000 person)."""
+    for v in range(t_buf.shape[0]):
+        _shade_row(v, prims, cam, right, down, fwd, f, cx, cy, t_buf, idx_buf, light, tex, out,
+                   ids)
+
+
+@njit(parallel=True, **_JIT)
+def shade_parallel(prims, cam, right, down, fwd, f, cx, cy, t_buf, idx_buf, light, tex, out,
+                   ids):
+    """As :func:`shade_serial`, rows over numba threads."""
+    for v in prange(t_buf.shape[0]):
+        _shade_row(v, prims, cam, right, down, fwd, f, cx, cy, t_buf, idx_buf, light, tex, out,
+                   ids)
+
+
+@njit(**_JIT)
+def person_stats(ids, person_buf, min_px):
+    """Return (x0, y0, x1, y1, visible_px, total_px) of the person (id 1000) in ``ids``;
+    box is pixel-exclusive at x1, y1; x0 = -1 when fewer than ``min_px`` pixels are visible.
+    total_px counts person pixels ignoring occlusion (from ``person_buf``)."""
+    h, w = ids.shape
+    x0 = w
+    y0 = h
+    x1 = -1
+    y1 = -1
+    vis = 0
+    tot = 0
+    for v in range(h):
+        for u in range(w):
+            if person_buf[v, u]:
+                tot += 1
+            if ids[v, u] == PERSON_ID:
+                vis += 1
+                if u < x0:
+                    x0 = u
+                if u > x1:
+                    x1 = u
+                if v < y0:
+                    y0 = v
+                if v > y1:
+                    y1 = v
+    if vis < min_px or vis == 0:
+        return -1, -1, -1, -1, vis, tot
+    return x0, y0, x1 + 1, y1 + 1, vis, tot
+
+
+TEX_CHECKERS = 32
+"""The ground texture tile spans this many checker squares per side."""
+
+
+def ground_texture(color_a_rgb, color_b_rgb, size_px: int = 256) -> np.ndarray:
+    """Ground tile, float32 (size_px, size_px, 3) RGB, indexed [north texel, east texel]:
+    a checkerboard of ``TEX_CHECKERS``² squares with fine (¼ square) and coarse (2 squares)
+    brightness noise, deterministic. Tiles the plane with period TEX_CHECKERS · checker_m."""
+    n = size_px
+    per = n // TEX_CHECKERS
+    i = np.arange(n)
+    parity = ((i[:, None] // per + i[None, :] // per) & 1).astype(np.float32)
+    a = np.asarray(color_a_rgb, np.float32)
+    b = np.asarray(color_b_rgb, np.float32)
+    base = b[None, None, :] + (a - b)[None, None, :] * (1.0 - parity)[..., None]
+    rng = np.random.default_rng(12345)
+    fine = rng.uniform(-0.08, 0.08, (n // 2, n // 2)).astype(np.float32)
+    fine = np.repeat(np.repeat(fine, 2, 0), 2, 1)
+    k = max(1, n // (TEX_CHECKERS // 2))
+    coarse = rng.uniform(-0.07, 0.07, (n // k, n // k)).astype(np.float32)
+    coarse = np.repeat(np.repeat(coarse, k, 0), k, 1)
+    # soften the coarse blocks (box blur, wraps around the tile)
+    for sh in range(1, k // 2 + 1):
+        coarse = (coarse + np.roll(coarse, sh, 0) + np.roll(coarse, -sh, 0)) / 3.0
+        coarse = (coarse + np.roll(coarse, sh, 1) + np.roll(coarse, -sh, 1)) / 3.0
+    return np.ascontiguousarray(base * (1.0 + fine + coarse)[..., None], dtype=np.float32)
+
+
+# --------------------------------------------------------------------------------------------
+# Vectorised numpy reference (no culling) — for tests and the benchmark ratio
+# --------------------------------------------------------------------------------------------
+def depth_numpy_reference(prims, cam, right, down, fwd, f, cx, cy, width, height, near,
+                          max_depth):
+    """Depth (H, W) float32 z-depth clipped at ``max_depth`` computed with whole-image numpy
+    operations per primitive (same geometry as the numba kernels, no screen culling)."""
+    uu = (np.arange(width) + 0.5 - cx) / f
+    vv = (np.arange(height) + 0.5 - cy) / f
+    xc, yc = np.meshgrid(uu, vv)
+    d = (fwd[None, None, :] + xc[..., None] * right[None, None, :]
+         + yc[..., None] * down[None, None, :])
+    dx, dy, dz = d[..., 0], d[..., 1], d[..., 2]
+    ox, oy, oz = (float(c) for c in cam)
+    inf = np.inf
+    best = np.full((height, width), inf)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        if oz < 0:
+            tg = np.where(dz > 1e-12, -oz / dz, inf)
+            best = np.where(tg >= near, tg, inf)
+
+        def sphere(cxs, cys, czs, r):
+            rx, ry, rz = ox - cxs, oy - cys, oz - czs
+            a = dx * dx + dy * dy + dz * dz
+            b = rx * dx + ry * dy + rz * dz
+            c = rx * rx + ry * ry + rz * rz - r * r
+            h = b * b - a * c
+            t = (-b - np.sqrt(np.maximum(h, 0))) / a
+            return np.where((h >= 0) & (t >= near), t, inf)
+
+        for p in prims:
+            k = int(p[0])
+            if k == T_BOX:
+                c, s = p[11], p[12]
+                rx, ry = ox - p[5], oy - p[6]
+                lo = np.array([c * rx + s * ry, -s * rx + c * ry, oz - p[7]])
+                ld = [c * dx + s * dy, -s * dx + c * dy, dz]
+                t0 = np.full_like(dx, -inf)
+                t1 = np.full_like(dx, inf)
+                for ax in range(3):
+                    hext = p[8 + ax]
+                    a = (-hext - lo[ax]) / ld[ax]
+                    b = (hext - lo[ax]) / ld[ax]
+                    par = np.abs(ld[ax]) < 1e-12
+                    outside = par & (abs(lo[ax]) > hext)
+                    a = np.where(par, -inf, a)
+                    b = np.where(par, inf, b)
+                    t0 = np.maximum(t0, np.minimum(a, b))
+                    t1 = np.minimum(t1, np.maximum(a, b))
+                    t1 = np.where(outside, -inf, t1)
+                t = np.where((t0 <= t1) & (t0 >= near), t0, inf)
+            elif k == T_CYLINDER:
+                rx, ry, r = ox - p[5], oy - p[6], p[11]
+                a = dx * dx + dy * dy
+                b = rx * dx + ry * dy
+                c = rx * rx + ry * ry - r * r
+                h = b * b - a * c
+                sh = np.sqrt(np.maximum(h, 0))
+                t0 = (-b - sh) / a
+                t1 = (-b + sh) / a
+                za = (p[8] - oz) / dz
+                zb = (p[9] - oz) / dz
+                t0 = np.maximum(t0, np.minimum(za, zb))
+                t1 = np.minimum(t1, np.maximum(za, zb))
+                t = np.where((h >= 0) & (t0 <= t1) & (t0 >= near), t0, inf)
+            elif k == T_SPHERE:
+                t = sphere(p[5], p[6], p[7], p[11])
+            else:
+                a_ = p[5:8]
+                ba = p[8:11] - a_
+                r = p[11]
+                oa = np.array([ox, oy, oz]) - a_
+                baba = ba @ ba
+                bard = ba[0] * dx + ba[1] * dy + ba[2] * dz
+                baoa = ba @ oa
+                rdoa = oa[0] * dx + oa[1] * dy + oa[2] * dz
+                dd = dx * dx + dy * dy + dz * dz
+                qa = baba * dd - bard * bard
+                qb = baba * rdoa - baoa * bard
+                qc = baba * (oa @ oa) - baoa * baoa - r * r * baba
+                h = qb * qb - qa * qc
+                tb = (-qb - np.sqrt(np.maximum(h, 0))) / qa
+                y = baoa + tb * bard
+                tb = np.where((qa > 1e-12) & (h >= 0) & (tb >= near) & (y > 0) & (y < baba),
+                              tb, inf)
+                t = np.minimum(tb, np.minimum(sphere(p[5], p[6], p[7], r),
+                                              sphere(p[8], p[9], p[10], r)))
+            best = np.minimum(best, np.nan_to_num(t, nan=inf))
+    return np.minimum(best, max_depth).astype(np.float32)

@@ -1,0 +1,266 @@
+"""The walking person: motion (stays ahead of the vehicle or follows a path), gait, and the
+body drawn as primitives for the camera.
+
+Frames/units: NED metres, radians. The person stands on the ground (z = 0) and extends to
+``z = -height_m``. Heading ``heading_rad`` is the walking direction from north towards east.
+
+Body limbs are returned by :meth:`Person.limbs` as a float64 array, shape (L, LIMB_COLS):
+
+=====  ===================================================================
+col    meaning
+=====  ===================================================================
+0      shape: LIMB_SPHERE, LIMB_CAPSULE or LIMB_BOX
+1-3    sphere centre / capsule end A / box centre (NED m)
+4-6    capsule end B / box full size (along heading, across, vertical) (m)
+7      sphere or capsule radius (m) / box yaw (rad)
+8-10   colour RGB in [0, 1]
+=====  ===================================================================
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .spec import PersonBehaviour, PersonSpec
+
+LIMB_COLS = 11
+LIMB_SPHERE = 0
+LIMB_CAPSULE = 1
+LIMB_BOX = 2
+
+_SKIN = ((0.96, 0.80, 0.69), (0.87, 0.67, 0.52), (0.76, 0.57, 0.42), (0.55, 0.38, 0.26),
+         (0.40, 0.27, 0.18), (0.93, 0.75, 0.62))
+_HAIR = ((0.08, 0.06, 0.05), (0.25, 0.16, 0.09), (0.45, 0.30, 0.15), (0.75, 0.62, 0.38),
+         (0.35, 0.33, 0.32))
+_TROUSERS = ((0.12, 0.16, 0.30), (0.08, 0.08, 0.09), (0.45, 0.40, 0.30), (0.25, 0.27, 0.30),
+             (0.20, 0.30, 0.45))
+_SHOES = ((0.05, 0.05, 0.05), (0.85, 0.85, 0.85), (0.35, 0.22, 0.12))
+
+
+@dataclass(frozen=True)
+class Appearance:
+    """Per-episode look of the person."""
+
+    height_m: float
+    """Body height, metres."""
+    skin_rgb: tuple[float, float, float]
+    """Skin colour (head, hands)."""
+    hair_rgb: tuple[float, float, float]
+    """Hair colour."""
+    shirt_rgb: tuple[float, float, float]
+    """Shirt / jacket colour (torso, upper arms)."""
+    trousers_rgb: tuple[float, float, float]
+    """Trousers colour (pelvis, legs)."""
+    shoes_rgb: tuple[float, float, float]
+    """Shoe colour."""
+
+
+def random_appearance(rng: np.random.Generator, height_m: float | None) -> Appearance:
+    """Draw a plausible appearance; ``height_m`` None → uniform in [1.6, 1.9] m."""
+    h = float(rng.uniform(1.6, 1.9)) if height_m is None else float(height_m)
+    hue = rng.uniform(0.0, 1.0)
+    sat = rng.uniform(0.35, 0.85)
+    val = rng.uniform(0.35, 0.9)
+    shirt = _hsv(hue, sat, val)
+    return Appearance(
+        height_m=h,
+        skin_rgb=_SKIN[int(rng.integers(len(_SKIN)))],
+        hair_rgb=_HAIR[int(rng.integers(len(_HAIR)))],
+        shirt_rgb=shirt,
+        trousers_rgb=_TROUSERS[int(rng.integers(len(_TROUSERS)))],
+        shoes_rgb=_SHOES[int(rng.integers(len(_SHOES)))],
+    )
+
+
+def _hsv(h: float, s: float, v: float) -> tuple[float, float, float]:
+    i = int(h * 6.0) % 6
+    fr = h * 6.0 - math.floor(h * 6.0)
+    p, q, t = v * (1 - s), v * (1 - fr * s), v * (1 - (1 - fr) * s)
+    return [(v, t, p), (q, v, p), (p, v, t), (p, q, v), (t, p, v), (v, p, q)][i]
+
+
+class Person:
+    """Runtime state of the walking person.
+
+    ``position_ne_m`` (north, east) on the ground, ``heading_rad`` walking direction,
+    ``phase_rad`` gait phase (advances 2π per stride of two steps).
+    """
+
+    def __init__(self, spec: PersonSpec, appearance: Appearance):
+        self.spec = spec
+        self.look = appearance
+        self.position_ne_m = np.zeros(2)
+        self.heading_rad = 0.0
+        self.phase_rad = 0.0
+        self.replacements = 0
+        """How many times the AHEAD behaviour re-placed the person."""
+        # AHEAD: crossing line centre, unit crossing direction, signed offset along it
+        self._line_center = np.zeros(2)
+        self._line_dir = np.array([0.0, 1.0])
+        self._offset_m = 0.0
+        self._direction = 1.0
+        # PATH: polyline points, cumulative arc lengths, arc position
+        self._pts: list = []
+        self._cum = np.zeros(1)
+        self._arc_m = 0.0
+
+    @property
+    def height_m(self) -> float:
+        """Body height, metres."""
+        return self.look.height_m
+
+    @property
+    def collision_radius_m(self) -> float:
+        """Radius of the vertical collision cylinder, metres."""
+        return self.spec.collision_radius_m
+
+    # ---------------------------------------------------------------- motion
+    def place_on_line(self, center_ne_m, line_dir_ne, offset_m: float, direction: float) -> None:
+        """AHEAD: put the person on a crossing line through ``center_ne_m`` along unit
+        ``line_dir_ne`` at signed ``offset_m``, walking towards sign ``direction``."""
+        self._line_center = np.asarray(center_ne_m, dtype=float).copy()
+        self._line_dir = np.asarray(line_dir_ne, dtype=float) / np.linalg.norm(line_dir_ne)
+        self._offset_m = float(offset_m)
+        self._direction = 1.0 if direction >= 0 else -1.0
+        self.position_ne_m = self._line_center + self._offset_m * self._line_dir
+        d = self._direction * self._line_dir
+        self.heading_rad = math.atan2(d[1], d[0])
+
+    def walk_line(self, dt_s: float, blocked) -> None:
+        """AHEAD: walk along the crossing line for ``dt_s``, turning at ±cross_half_width_m or
+        when ``blocked(position_ne)`` says the next position is not free."""
+        step = self.spec.speed_mps * dt_s
+        half = self.spec.cross_half_width_m
+        new = self._offset_m + self._direction * step
+        pos = self._line_center + new * self._line_dir
+        if abs(new) > half or blocked(pos):
+            self._direction = -self._direction
+            new = self._offset_m + self._direction * step
+            pos = self._line_center + new * self._line_dir
+            if abs(new) > half or blocked(pos):
+                new = self._offset_m  # boxed in: stand still
+                pos = self.position_ne_m
+        self._offset_m = new
+        self.position_ne_m = pos
+        d = self._direction * self._line_dir
+        self.heading_rad = math.atan2(d[1], d[0])
+        self._advance_gait(step)
+
+    def start_path(self) -> None:
+        """PATH: start at the first waypoint."""
+        wp = [np.array(w, dtype=float) for w in self.spec.waypoints_ne_m]
+        if not self.spec.loop:
+            wp = wp + wp[-2:0:-1]  # back and forth = loop over the there-and-back polyline
+        self._pts = wp
+        seg = [float(np.linalg.norm(wp[(i + 1) % len(wp)] - wp[i])) for i in range(len(wp))]
+        self._cum = np.concatenate([[0.0], np.cumsum(seg)])
+        self._arc_m = 0.0
+        self._set_arc(0.0)
+
+    def walk_path(self, dt_s: float) -> None:
+        """PATH: advance along the waypoints (loop or back-and-forth) for ``dt_s``."""
+        step = self.spec.speed_mps * dt_s
+        self._advance_gait(step)
+        self._set_arc(self._arc_m + step)
+
+    def _set_arc(self, s: float) -> None:
+        total = float(self._cum[-1])
+        if total <= 0.0:
+            self.position_ne_m = self._pts[0].copy()
+            return
+        s %= total
+        self._arc_m = s
+        i = int(np.searchsorted(self._cum, s, side="right") - 1)
+        i = min(max(i, 0), len(self._pts) - 1)
+        a, b = self._pts[i], self._pts[(i + 1) % len(self._pts)]
+        seg = b - a
+        ln = float(np.linalg.norm(seg))
+        frac = (s - self._cum[i]) / ln if ln > 0 else 0.0
+        self.position_ne_m = a + seg * frac
+        if ln > 0:
+            self.heading_rad = math.atan2(seg[1], seg[0])
+
+    def _advance_gait(self, distance_m: float) -> None:
+        stride = 0.78 * self.height_m  # two steps
+        self.phase_rad = (self.phase_rad + 2.0 * math.pi * distance_m / stride) % (2 * math.pi)
+
+    # ---------------------------------------------------------------- geometry
+    def limbs(self) -> np.ndarray:
+        """Body primitives at the current pose and gait phase, shape (L, LIMB_COLS) float64."""
+        h = self.height_m
+        lk = self.look
+        ch, sh = math.cos(self.heading_rad), math.sin(self.heading_rad)
+        fwd = np.array([ch, sh, 0.0])
+        rgt = np.array([-sh, ch, 0.0])
+        base = np.array([self.position_ne_m[0], self.position_ne_m[1], 0.0])
+        moving = self.spec.speed_mps > 0 and self.spec.behaviour != PersonBehaviour.NONE
+        ph = self.phase_rad if moving else 0.0
+
+        def at(a, b, up):
+            """Point ``a`` m forward, ``b`` m right, ``up`` m above ground."""
+            return base + a * fwd + b * rgt + np.array([0.0, 0.0, -up])
+
+        def swing(origin, length, angle):
+            """End of a segment hanging from ``origin``, rotated ``angle`` forward of down."""
+            return origin + length * (math.sin(angle) * fwd + np.array([0, 0, math.cos(angle)]))
+
+        rows = []
+
+        def cap(a, b, r, col):
+            rows.append([LIMB_CAPSULE, *a, *b, r, *col])
+
+        def sph(c, r, col):
+            rows.append([LIMB_SPHERE, *c, 0.0, 0.0, 0.0, r, *col])
+
+        def box(c, size, col):
+            rows.append([LIMB_BOX, *c, *size, self.heading_rad, *col])
+
+        bob = 0.012 * h * abs(math.cos(ph)) if moving else 0.0
+        hip_h = 0.53 * h + bob
+        shoulder_h = 0.815 * h + bob
+        r_thigh, r_shin = 0.038 * h, 0.030 * h
+        thigh, shin = 0.245 * h, 0.245 * h - r_shin - 0.02 * h
+        leg_amp = 0.42 if moving else 0.0
+        for side, sgn in ((0.055 * h, 1.0), (-0.055 * h, -1.0)):
+            th = sgn * leg_amp * math.sin(ph)
+            # knee bends while the leg swings forward
+            knee_bend = (0.55 * max(0.0, math.sin(ph * sgn + math.pi * 0.5 * sgn)) if moving
+                         else 0.0)
+            hip = at(0.0, side, hip_h)
+            knee = swing(hip, thigh, th)
+            ankle = swing(knee, shin, th - knee_bend)
+            cap(hip, knee, r_thigh, lk.trousers_rgb)
+            cap(knee, ankle, r_shin, lk.trousers_rgb)
+            toe = ankle + 0.07 * h * fwd + np.array([0.0, 0.0, 0.005 * h])
+            cap(ankle + np.array([0, 0, 0.01 * h]), toe, 0.028 * h, lk.shoes_rgb)
+        # pelvis and torso (boxes yawed with the heading)
+        box(at(0.0, 0.0, hip_h + 0.02 * h), (0.12 * h, 0.20 * h, 0.08 * h), lk.trousers_rgb)
+        torso_lo, torso_hi = hip_h + 0.05 * h, shoulder_h + 0.02 * h
+        box(at(0.0, 0.0, 0.5 * (torso_lo + torso_hi)), (0.12 * h, 0.215 * h, torso_hi - torso_lo),
+            lk.shirt_rgb)
+        # shoulders rounded
+        for sgn in (1.0, -1.0):
+            cap(at(0.0, sgn * 0.075 * h, shoulder_h - 0.005 * h),
+                at(0.0, sgn * 0.115 * h, shoulder_h - 0.02 * h), 0.04 * h, lk.shirt_rgb)
+        # neck + head + hair
+        cap(at(0.0, 0.0, shoulder_h), at(0.0, 0.0, 0.89 * h), 0.028 * h, lk.skin_rgb)
+        head_r = 0.062 * h
+        head_c = at(0.005 * h, 0.0, h - head_r + bob)
+        sph(head_c, head_r, lk.skin_rgb)
+        sph(head_c + (-0.012 * h) * fwd + np.array([0, 0, -0.014 * h]), head_r * 0.93,
+            lk.hair_rgb)
+        # arms swing opposite to the legs
+        arm_amp = 0.35 if moving else 0.05
+        for sgn in (1.0, -1.0):
+            a = -sgn * arm_amp * math.sin(ph)
+            sh_pt = at(0.0, sgn * 0.13 * h, shoulder_h - 0.03 * h)
+            elbow = swing(sh_pt, 0.17 * h, a) + sgn * 0.01 * h * rgt
+            wrist = swing(elbow, 0.15 * h, a + 0.25 + 0.3 * max(0.0, a))
+            cap(sh_pt, elbow, 0.032 * h, lk.shirt_rgb)
+            cap(elbow, wrist, 0.026 * h, lk.skin_rgb)
+            sph(wrist + 0.02 * h * (math.sin(a) * fwd + np.array([0, 0, math.cos(a)])),
+                0.03 * h, lk.skin_rgb)
+        return np.array(rows, dtype=np.float64)

@@ -1,0 +1,326 @@
+"""Runtime world: episode variation (start pose, person, lighting), the moving person and
+sphere-vs-world collision.
+
+Frames/units: NED metres (ground z = 0, up is negative z), radians, seconds.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from .person import Person, random_appearance
+from .spec import (
+    PERSON_ID,
+    BoxSpec,
+    CylinderSpec,
+    LightingSpec,
+    ObstacleKind,
+    PersonBehaviour,
+    SphereSpec,
+    StartPose,
+    WorldSpec,
+)
+
+_REPLACE_BEARING_RAD = math.radians(70.0)
+"""AHEAD: the person is re-placed once its bearing from the vehicle's heading exceeds this."""
+_REPLACE_FAR_MARGIN_M = 5.0
+"""AHEAD: … or once it is farther than ``ahead_max_m`` plus this."""
+
+
+@dataclass(frozen=True)
+class Collision:
+    """A contact between the vehicle sphere and an obstacle."""
+
+    id: int
+    """Obstacle id (1…N obstacles, 1000 the person; see docs/mavlink.md)."""
+    kind: ObstacleKind
+    """What was hit."""
+    name: str
+    """Obstacle name (for the STATUSTEXT 'Collision: <name>')."""
+    point_ned_m: tuple[float, float, float]
+    """Closest point of the obstacle to the sphere centre, NED metres."""
+    penetration_m: float
+    """radius − distance from the sphere centre to the obstacle, metres (> 0)."""
+
+    @property
+    def point(self) -> tuple[float, float, float]:
+        """Alias of :attr:`point_ned_m`."""
+        return self.point_ned_m
+
+
+class World:
+    """A :class:`WorldSpec` brought to life for episodes.
+
+    Attributes valid after :meth:`reset`: ``start`` (this episode's :class:`StartPose`),
+    ``lighting`` (this episode's :class:`LightingSpec`), ``person`` (:class:`Person` or None),
+    ``time_s`` (seconds since reset), ``episode_seed``.
+    """
+
+    def __init__(self, spec: WorldSpec, seed: int = 0):
+        self.spec = spec
+        boxes = [o for o in spec.obstacles if isinstance(o, BoxSpec)]
+        cyls = [o for o in spec.obstacles if isinstance(o, CylinderSpec)]
+        sphs = [o for o in spec.obstacles if isinstance(o, SphereSpec)]
+        self._boxes = boxes
+        self._cyls = cyls
+        self._sphs = sphs
+        self._box_c = np.array([b.center_ned_m for b in boxes], float).reshape(-1, 3)
+        self._box_h = np.array([b.size_m for b in boxes], float).reshape(-1, 3) / 2.0
+        yaw = np.array([b.yaw_rad for b in boxes], float)
+        self._box_cos = np.cos(yaw)
+        self._box_sin = np.sin(yaw)
+        self._cyl_c = np.array([c.center_ne_m for c in cyls], float).reshape(-1, 2)
+        self._cyl_r = np.array([c.radius_m for c in cyls], float)
+        self._cyl_ztop = np.array([-(c.bottom_m + c.height_m) for c in cyls], float)
+        self._cyl_zbot = np.array([-c.bottom_m for c in cyls], float)
+        self._sph_c = np.array([s.center_ned_m for s in sphs], float).reshape(-1, 3)
+        self._sph_r = np.array([s.radius_m for s in sphs], float)
+        self.start: StartPose = spec.start
+        self.lighting: LightingSpec = spec.lighting
+        self.person: Person | None = None
+        self.time_s = 0.0
+        self.episode_seed = seed
+        self.reset(seed)
+
+    # ------------------------------------------------------------------ episode
+    def reset(self, seed: int) -> StartPose:
+        """Start an episode: draw start pose (if ``spec.start.randomize``), lighting (if
+        ``spec.lighting.vary``), the person's appearance and placement, all from ``seed``
+        (same seed → same episode). Returns this episode's start pose."""
+        self.episode_seed = int(seed)
+        self.time_s = 0.0
+        ss = np.random.SeedSequence([int(seed) & 0xFFFFFFFF, int(self.spec.seed) & 0xFFFFFFFF])
+        r_start, r_light, r_person = (np.random.default_rng(s) for s in ss.spawn(3))
+        self._rng_person = r_person
+        self.start = self._draw_start(r_start)
+        self.lighting = self._draw_lighting(r_light)
+        ps = self.spec.person
+        if ps.behaviour == PersonBehaviour.NONE:
+            self.person = None
+        else:
+            self.person = Person(ps, random_appearance(r_person, ps.height_m))
+            if ps.behaviour == PersonBehaviour.PATH:
+                self.person.start_path()
+            else:
+                self._place_person_ahead(np.asarray(self.start.position_ned_m, float),
+                                         self.start.yaw_rad, first=True)
+        return self.start
+
+    def step(self, dt_s: float, vehicle_position_ned_m, vehicle_yaw_rad: float) -> None:
+        """Advance the person by ``dt_s`` seconds given the vehicle's position (NED m) and yaw
+        (rad); AHEAD re-places the person ahead when the vehicle got past it or far away."""
+        self.time_s += dt_s
+        p = self.person
+        if p is None:
+            return
+        if self.spec.person.behaviour == PersonBehaviour.PATH:
+            p.walk_path(dt_s)
+            return
+        p.walk_line(dt_s, self._person_blocked)
+        v = np.asarray(vehicle_position_ned_m, float)
+        rel = p.position_ne_m - v[:2]
+        dist = float(np.hypot(rel[0], rel[1]))
+        ch, sh = math.cos(vehicle_yaw_rad), math.sin(vehicle_yaw_rad)
+        along = rel[0] * ch + rel[1] * sh
+        lat = -rel[0] * sh + rel[1] * ch
+        bearing = abs(math.atan2(lat, along))
+        if dist > self.spec.person.ahead_max_m + _REPLACE_FAR_MARGIN_M or (
+                bearing > _REPLACE_BEARING_RAD and dist > 1.0):
+            self._place_person_ahead(v, vehicle_yaw_rad, first=False)
+
+    # ------------------------------------------------------------------ queries
+    def ground_clearance_m(self, position_ned_m) -> float:
+        """Height of ``position_ned_m`` above the ground plane, metres (= −z)."""
+        return -float(position_ned_m[2])
+
+    def collide(self, position_ned_m, radius_m: float) -> Collision | None:
+        """The deepest contact of a sphere (centre NED m, radius m) with any obstacle or the
+        person, or None. The ground is not reported (see :meth:`ground_clearance_m`)."""
+        best = self._collide_static(np.asarray(position_ned_m, float), radius_m)
+        pc = self._collide_person(np.asarray(position_ned_m, float), radius_m)
+        if pc is not None and (best is None or pc.penetration_m > best.penetration_m):
+            best = pc
+        return best
+
+    def collide_static(self, position_ned_m, radius_m: float) -> Collision | None:
+        """As :meth:`collide` but ignoring the person."""
+        return self._collide_static(np.asarray(position_ned_m, float), radius_m)
+
+    def is_free(self, position_ned_m, radius_m: float, include_person: bool = True) -> bool:
+        """True if the sphere touches nothing (and lies inside the bounds, if any)."""
+        p = np.asarray(position_ned_m, float)
+        if not self._inside_bounds(p[:2], radius_m):
+            return False
+        if include_person:
+            return self.collide(p, radius_m) is None
+        return self._collide_static(p, radius_m) is None
+
+    def clear_distance_m(self, position_ned_m, yaw_rad: float, max_m: float,
+                         radius_m: float = 0.5, step_m: float = 0.25) -> float:
+        """Free distance straight ahead along ``yaw_rad`` (horizontal) for a sphere of
+        ``radius_m``, up to ``max_m``; static obstacles and bounds only."""
+        p = np.asarray(position_ned_m, float)
+        d = np.array([math.cos(yaw_rad), math.sin(yaw_rad), 0.0])
+        s = 0.0
+        while s < max_m:
+            if not self.is_free(p + (s + step_m) * d, radius_m, include_person=False):
+                return s
+            s += step_m
+        return max_m
+
+    # ------------------------------------------------------------------ internals
+    def _inside_bounds(self, ne, margin_m: float) -> bool:
+        b = self.spec.bounds_half_extent_m
+        return b is None or (abs(ne[0]) <= b - margin_m and abs(ne[1]) <= b - margin_m)
+
+    def _collide_static(self, p: np.ndarray, radius_m: float) -> Collision | None:
+        cands = []
+        if len(self._boxes):
+            rx = p[0] - self._box_c[:, 0]
+            ry = p[1] - self._box_c[:, 1]
+            rz = p[2] - self._box_c[:, 2]
+            c, s = self._box_cos, self._box_sin
+            lx = c * rx + s * ry
+            ly = -s * rx + c * ry
+            h = self._box_h
+            qx = np.clip(lx, -h[:, 0], h[:, 0])
+            qy = np.clip(ly, -h[:, 1], h[:, 1])
+            qz = np.clip(rz, -h[:, 2], h[:, 2])
+            dist = np.sqrt((lx - qx) ** 2 + (ly - qy) ** 2 + (rz - qz) ** 2)
+            i = int(np.argmin(dist))
+            if dist[i] < radius_m:
+                wx = self._box_c[i, 0] + c[i] * qx[i] - s[i] * qy[i]
+                wy = self._box_c[i, 1] + s[i] * qx[i] + c[i] * qy[i]
+                wz = self._box_c[i, 2] + qz[i]
+                b = self._boxes[i]
+                cands.append(Collision(b.id, ObstacleKind.BOX, b.name, (wx, wy, wz),
+                                       radius_m - float(dist[i])))
+        if len(self._cyls):
+            rx = p[0] - self._cyl_c[:, 0]
+            ry = p[1] - self._cyl_c[:, 1]
+            rr = np.hypot(rx, ry)
+            scale = np.minimum(1.0, self._cyl_r / np.maximum(rr, 1e-12))
+            qz = np.clip(p[2], self._cyl_ztop, self._cyl_zbot)
+            dist = np.sqrt((rr - rr * scale) ** 2 + (p[2] - qz) ** 2)
+            i = int(np.argmin(dist))
+            if dist[i] < radius_m:
+                cy = self._cyls[i]
+                pt = (self._cyl_c[i, 0] + rx[i] * scale[i], self._cyl_c[i, 1] + ry[i] * scale[i],
+                      float(qz[i]))
+                cands.append(Collision(cy.id, ObstacleKind.CYLINDER, cy.name, pt,
+                                       radius_m - float(dist[i])))
+        if len(self._sphs):
+            rel = p[None, :] - self._sph_c
+            n = np.linalg.norm(rel, axis=1)
+            dist = np.maximum(n - self._sph_r, 0.0)
+            i = int(np.argmin(dist))
+            if dist[i] < radius_m:
+                sp = self._sphs[i]
+                u = rel[i] / max(n[i], 1e-12)
+                pt = self._sph_c[i] + u * min(self._sph_r[i], n[i])
+                cands.append(Collision(sp.id, ObstacleKind.SPHERE, sp.name, tuple(pt),
+                                       radius_m - float(dist[i])))
+        if not cands:
+            return None
+        return max(cands, key=lambda c: c.penetration_m)
+
+    def _collide_person(self, p: np.ndarray, radius_m: float) -> Collision | None:
+        per = self.person
+        if per is None:
+            return None
+        rx = p[0] - per.position_ne_m[0]
+        ry = p[1] - per.position_ne_m[1]
+        rr = math.hypot(rx, ry)
+        r = per.collision_radius_m
+        scale = min(1.0, r / max(rr, 1e-12))
+        qz = min(max(p[2], -per.height_m), 0.0)
+        dist = math.hypot(rr - rr * scale, p[2] - qz)
+        if dist >= radius_m:
+            return None
+        pt = (per.position_ne_m[0] + rx * scale, per.position_ne_m[1] + ry * scale, qz)
+        return Collision(PERSON_ID, ObstacleKind.PERSON, "person", pt, radius_m - dist)
+
+    def _person_blocked(self, ne) -> bool:
+        per = self.person
+        r = per.collision_radius_m + 0.1
+        if not self._inside_bounds(ne, r + 0.5):
+            return True
+        return self._person_hits(ne, r)
+
+    def _person_hits(self, ne, r: float) -> bool:
+        """True if a person cylinder of radius r at ne overlaps a static obstacle."""
+        h = self.person.height_m if self.person is not None else 1.8
+        for z in (-0.25, -0.9, -h + 0.25):
+            if self._collide_static(np.array([ne[0], ne[1], z]), r) is not None:
+                return True
+        return False
+
+    def _line_of_sight(self, a: np.ndarray, b: np.ndarray) -> bool:
+        d = b - a
+        n = max(2, int(np.linalg.norm(d) / 0.5))
+        for k in range(1, n):
+            if self._collide_static(a + d * (k / n), 0.15) is not None:
+                return False
+        return True
+
+    def _place_person_ahead(self, v: np.ndarray, yaw: float, first: bool) -> None:
+        per = self.person
+        ps = self.spec.person
+        rng = self._rng_person
+        for attempt in range(80):
+            spread = 0.0 if attempt < 30 else math.radians(45.0) * (attempt - 30) / 50.0
+            hd = yaw + rng.uniform(-spread, spread)
+            d = rng.uniform(ps.ahead_min_m, ps.ahead_max_m)
+            fwd = np.array([math.cos(hd), math.sin(hd)])
+            perp = np.array([-fwd[1], fwd[0]])
+            center = v[:2] + d * fwd
+            off = rng.uniform(-ps.cross_half_width_m, ps.cross_half_width_m)
+            pos = center + off * perp
+            if not self._inside_bounds(pos, ps.collision_radius_m + 0.6):
+                continue
+            if self._person_hits(pos, ps.collision_radius_m + 0.1):
+                continue
+            if attempt < 50 and not self._line_of_sight(
+                    np.array([v[0], v[1], -1.0]), np.array([pos[0], pos[1], -1.0])):
+                continue
+            per.place_on_line(center, perp, off, 1.0 if rng.uniform() < 0.5 else -1.0)
+            if not first:
+                per.replacements += 1
+            return
+        if first:  # nothing fits: stand right where the window starts, the spec is odd
+            fwd = np.array([math.cos(yaw), math.sin(yaw)])
+            per.place_on_line(v[:2] + ps.ahead_min_m * fwd, np.array([-fwd[1], fwd[0]]), 0.0,
+                              1.0)
+
+    def _draw_start(self, rng: np.random.Generator) -> StartPose:
+        st = self.spec.start
+        if not st.randomize:
+            return st
+        b = self.spec.bounds_half_extent_m
+        lim = (b - 3.0) if b is not None else 20.0
+        alt = st.position_ned_m[2]
+        for _ in range(1000):
+            x, y = rng.uniform(-lim, lim, size=2)
+            yaw = float(rng.uniform(-math.pi, math.pi))
+            p = np.array([x, y, alt])
+            if not self.is_free(p, 1.0, include_person=False):
+                continue
+            if self.clear_distance_m(p, yaw, st.clear_ahead_m, 0.6) < st.clear_ahead_m:
+                continue
+            return replace(st, position_ned_m=(float(x), float(y), float(alt)), yaw_rad=yaw)
+        return st
+
+    def _draw_lighting(self, rng: np.random.Generator) -> LightingSpec:
+        li = self.spec.lighting
+        if not li.vary:
+            return li
+        return replace(
+            li,
+            sun_azimuth_deg=float(rng.uniform(0.0, 360.0)),
+            sun_elevation_deg=float(np.clip(li.sun_elevation_deg + rng.uniform(-15, 15), 20, 75)),
+            brightness=float(li.brightness * rng.uniform(0.7, 1.2)),
+            ambient=float(np.clip(li.ambient + rng.uniform(-0.1, 0.1), 0.15, 0.6)),
+        )
