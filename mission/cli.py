@@ -1,7 +1,6 @@
 """The ``kestrel`` command: one entry point with subcommands.
 
 - ``kestrel bridge`` — run the simulated PX4 vehicle behind MAVLink (see ``docs/mavlink.md``).
-- ``kestrel demo`` — start a lockstep bridge and fly a scripted mission against it over MAVLink.
 """
 
 from __future__ import annotations
@@ -19,12 +18,6 @@ def main(argv: list[str] | None = None) -> int:
     p_bridge = sub.add_parser("bridge", help="run the simulated vehicle (PX4 SITL-like) behind MAVLink")
     bridge_cli.add_arguments(p_bridge)
     p_bridge.set_defaults(func=bridge_cli.run)
-
-    from mission import demo
-
-    p_demo = sub.add_parser("demo", help="start a bridge and fly a scripted mission against it")
-    demo.add_arguments(p_demo)
-    p_demo.set_defaults(func=demo.run)
 
     args = parser.parse_args(argv)
     if not getattr(args, "func", None):

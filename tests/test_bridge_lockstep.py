@@ -122,9 +122,12 @@ name = "wall"
 [start]
 position_ned_m = [0.0, 0.0, -1.5]
 yaw_deg = 0.0
-[[boxes]]
+[person]
+behaviour = "none"
+[[obstacles]]
+kind = "box"
 name = "wall ahead"
-center_ned_m = [6.0, 0.0, -2.0]
+position_ne_m = [6.0, 0.0]
 size_m = [0.5, 8.0, 4.0]
 """
     )
