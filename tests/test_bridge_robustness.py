@@ -97,3 +97,21 @@ def test_bad_world_file_and_flags_give_clear_errors(tmp_path):
         assert p.proc.returncode != 0
         assert needle in out, out
         assert "Traceback" not in out, out
+
+
+def test_ctrl_c_stops_cleanly():
+    import signal
+    import time
+
+    bridge = BridgeProcess("--world", "simple", "--clock", "realtime")
+    gcs = Gcs(bridge.port)
+    try:
+        gcs.hello()
+    finally:
+        gcs.close()
+    bridge.proc.send_signal(signal.SIGINT)
+    t0 = time.monotonic()
+    rc = bridge.proc.wait(timeout=10)
+    out = bridge.stop()
+    assert rc == 0 and time.monotonic() - t0 < 5
+    assert "kestrel bridge: stopped" in out and "Traceback" not in out
