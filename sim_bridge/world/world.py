@@ -11,6 +11,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from .distance import nearest_box, nearest_cylinder, nearest_sphere
 from .person import Person, random_appearance
 from .spec import (
     PERSON_ID,
@@ -176,56 +177,25 @@ class World:
         b = self.spec.bounds_half_extent_m
         return b is None or (abs(ne[0]) <= b - margin_m and abs(ne[1]) <= b - margin_m)
 
-    def _collide_static(self, p: np.ndarray, radius_m: float) -> Collision | None:
-        cands = []
-        if len(self._boxes):
-            rx = p[0] - self._box_c[:, 0]
-            ry = p[1] - self._box_c[:, 1]
-            rz = p[2] - self._box_c[:, 2]
-            c, s = self._box_cos, self._box_sin
-            lx = c * rx + s * ry
-            ly = -s * rx + c * ry
-            h = self._box_h
-            qx = np.clip(lx, -h[:, 0], h[:, 0])
-            qy = np.clip(ly, -h[:, 1], h[:, 1])
-            qz = np.clip(rz, -h[:, 2], h[:, 2])
-            dist = np.sqrt((lx - qx) ** 2 + (ly - qy) ** 2 + (rz - qz) ** 2)
-            i = int(np.argmin(dist))
-            if dist[i] < radius_m:
-                wx = self._box_c[i, 0] + c[i] * qx[i] - s[i] * qy[i]
-                wy = self._box_c[i, 1] + s[i] * qx[i] + c[i] * qy[i]
-                wz = self._box_c[i, 2] + qz[i]
+    def _collide_static(self, p, radius_m: float) -> Collision | None:
+        px, py, pz = float(p[0]), float(p[1]), float(p[2])
+        best: Collision | None = None
+        if self._boxes:
+            i, d, x, y, z = nearest_box(px, py, pz, self._box_c, self._box_h, self._box_cos, self._box_sin)
+            if d < radius_m:
                 b = self._boxes[i]
-                cands.append(Collision(b.id, ObstacleKind.BOX, b.name, (wx, wy, wz),
-                                       radius_m - float(dist[i])))
-        if len(self._cyls):
-            rx = p[0] - self._cyl_c[:, 0]
-            ry = p[1] - self._cyl_c[:, 1]
-            rr = np.hypot(rx, ry)
-            scale = np.minimum(1.0, self._cyl_r / np.maximum(rr, 1e-12))
-            qz = np.clip(p[2], self._cyl_ztop, self._cyl_zbot)
-            dist = np.sqrt((rr - rr * scale) ** 2 + (p[2] - qz) ** 2)
-            i = int(np.argmin(dist))
-            if dist[i] < radius_m:
+                best = Collision(b.id, ObstacleKind.BOX, b.name, (x, y, z), radius_m - d)
+        if self._cyls:
+            i, d, x, y, z = nearest_cylinder(px, py, pz, self._cyl_c, self._cyl_r, self._cyl_ztop, self._cyl_zbot)
+            if d < radius_m and (best is None or radius_m - d > best.penetration_m):
                 cy = self._cyls[i]
-                pt = (self._cyl_c[i, 0] + rx[i] * scale[i], self._cyl_c[i, 1] + ry[i] * scale[i],
-                      float(qz[i]))
-                cands.append(Collision(cy.id, ObstacleKind.CYLINDER, cy.name, pt,
-                                       radius_m - float(dist[i])))
-        if len(self._sphs):
-            rel = p[None, :] - self._sph_c
-            n = np.linalg.norm(rel, axis=1)
-            dist = np.maximum(n - self._sph_r, 0.0)
-            i = int(np.argmin(dist))
-            if dist[i] < radius_m:
+                best = Collision(cy.id, ObstacleKind.CYLINDER, cy.name, (x, y, z), radius_m - d)
+        if self._sphs:
+            i, d, x, y, z = nearest_sphere(px, py, pz, self._sph_c, self._sph_r)
+            if d < radius_m and (best is None or radius_m - d > best.penetration_m):
                 sp = self._sphs[i]
-                u = rel[i] / max(n[i], 1e-12)
-                pt = self._sph_c[i] + u * min(self._sph_r[i], n[i])
-                cands.append(Collision(sp.id, ObstacleKind.SPHERE, sp.name, tuple(pt),
-                                       radius_m - float(dist[i])))
-        if not cands:
-            return None
-        return max(cands, key=lambda c: c.penetration_m)
+                best = Collision(sp.id, ObstacleKind.SPHERE, sp.name, (x, y, z), radius_m - d)
+        return best
 
     def _collide_person(self, p: np.ndarray, radius_m: float) -> Collision | None:
         per = self.person
@@ -254,7 +224,7 @@ class World:
         """True if a person cylinder of radius r at ne overlaps a static obstacle."""
         h = self.person.height_m if self.person is not None else 1.8
         for z in (-0.25, -0.9, -h + 0.25):
-            if self._collide_static(np.array([ne[0], ne[1], z]), r) is not None:
+            if self._collide_static((ne[0], ne[1], z), r) is not None:
                 return True
         return False
 

@@ -1,0 +1,84 @@
+"""Nearest-primitive distance queries, compiled with numba (the hot path of collision checks
+and of the person's walk, several calls per control update).
+
+All inputs are NED metres; each function returns the index of the nearest primitive (−1 when
+there is none), its distance from the query point (0 inside) and the closest point on it.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+
+@njit(cache=True, fastmath=False)
+def nearest_box(px, py, pz, centers, halfs, cos_yaw, sin_yaw):
+    """Boxes with centres (N,3), half sizes (N,3) and yaw (cos, sin) (N,)."""
+    best = -1
+    best_d = np.inf
+    bx = by = bz = 0.0
+    for i in range(centers.shape[0]):
+        rx = px - centers[i, 0]
+        ry = py - centers[i, 1]
+        rz = pz - centers[i, 2]
+        c = cos_yaw[i]
+        s = sin_yaw[i]
+        lx = c * rx + s * ry
+        ly = -s * rx + c * ry
+        qx = min(max(lx, -halfs[i, 0]), halfs[i, 0])
+        qy = min(max(ly, -halfs[i, 1]), halfs[i, 1])
+        qz = min(max(rz, -halfs[i, 2]), halfs[i, 2])
+        d = math.sqrt((lx - qx) ** 2 + (ly - qy) ** 2 + (rz - qz) ** 2)
+        if d < best_d:
+            best_d = d
+            best = i
+            bx = centers[i, 0] + c * qx - s * qy
+            by = centers[i, 1] + s * qx + c * qy
+            bz = centers[i, 2] + qz
+    return best, best_d, bx, by, bz
+
+
+@njit(cache=True, fastmath=False)
+def nearest_cylinder(px, py, pz, centers_ne, radii, z_top, z_bottom):
+    """Vertical cylinders: axis at (N,2) north/east, radius (N,), z from z_top to z_bottom."""
+    best = -1
+    best_d = np.inf
+    bx = by = bz = 0.0
+    for i in range(centers_ne.shape[0]):
+        rx = px - centers_ne[i, 0]
+        ry = py - centers_ne[i, 1]
+        rr = math.hypot(rx, ry)
+        scale = min(1.0, radii[i] / max(rr, 1e-12))
+        qz = min(max(pz, z_top[i]), z_bottom[i])
+        d = math.hypot(rr - rr * scale, pz - qz)
+        if d < best_d:
+            best_d = d
+            best = i
+            bx = centers_ne[i, 0] + rx * scale
+            by = centers_ne[i, 1] + ry * scale
+            bz = qz
+    return best, best_d, bx, by, bz
+
+
+@njit(cache=True, fastmath=False)
+def nearest_sphere(px, py, pz, centers, radii):
+    """Spheres with centres (N,3) and radii (N,)."""
+    best = -1
+    best_d = np.inf
+    bx = by = bz = 0.0
+    for i in range(centers.shape[0]):
+        rx = px - centers[i, 0]
+        ry = py - centers[i, 1]
+        rz = pz - centers[i, 2]
+        n = math.sqrt(rx * rx + ry * ry + rz * rz)
+        d = max(n - radii[i], 0.0)
+        if d < best_d:
+            best_d = d
+            best = i
+            k = min(radii[i], n) / max(n, 1e-12)
+            bx = centers[i, 0] + rx * k
+            by = centers[i, 1] + ry * k
+            bz = centers[i, 2] + rz * k
+    return best, best_d, bx, by, bz
