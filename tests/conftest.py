@@ -2,39 +2,38 @@
 
 from __future__ import annotations
 
+import contextlib
+
 import pytest
 
 from tests.gcs import BridgeProcess, Gcs
 
 
-def _hello(bridge: BridgeProcess, gcs: Gcs) -> None:
+@contextlib.contextmanager
+def bridge_with_gcs(*args: str):
+    """A bridge process with ``args`` and a connected ground station; yields (process, gcs)."""
+    bridge = BridgeProcess(*args)
+    gcs = Gcs(bridge.port)
     try:
-        gcs.hello()
-    except TimeoutError:
-        raise TimeoutError(f"no heartbeat from the bridge; its output:\n{bridge.stop()}") from None
+        try:
+            gcs.hello()
+        except TimeoutError:
+            raise TimeoutError(f"no heartbeat from the bridge; its output:\n{bridge.stop()}") from None
+        yield bridge, gcs
+    finally:
+        gcs.close()
+        bridge.stop()
 
 
 @pytest.fixture
 def lockstep_bridge():
-    """A lockstep bridge on the empty world, started on the ground; yields (process, gcs)."""
-    bridge = BridgeProcess("--world", "empty", "--clock", "lockstep", "--seed", "3")
-    gcs = Gcs(bridge.port)
-    try:
-        _hello(bridge, gcs)
-        yield bridge, gcs
-    finally:
-        gcs.close()
-        bridge.stop()
+    """A lockstep bridge on the empty world, started on the ground."""
+    with bridge_with_gcs("--world", "empty", "--clock", "lockstep", "--seed", "3") as pair:
+        yield pair
 
 
 @pytest.fixture
 def realtime_bridge():
-    """A real-time bridge (×4 speed) on the empty world; yields (process, gcs)."""
-    bridge = BridgeProcess("--world", "empty", "--clock", "realtime", "--speed", "4")
-    gcs = Gcs(bridge.port)
-    try:
-        _hello(bridge, gcs)
-        yield bridge, gcs
-    finally:
-        gcs.close()
-        bridge.stop()
+    """A real-time bridge (×4 speed) on the empty world."""
+    with bridge_with_gcs("--world", "empty", "--clock", "realtime", "--speed", "4") as pair:
+        yield pair
