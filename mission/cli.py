@@ -1,6 +1,7 @@
 """The ``kestrel`` command: one entry point with subcommands.
 
 - ``kestrel bridge`` — run the simulated PX4 vehicle behind MAVLink (see ``docs/mavlink.md``).
+- ``kestrel fly`` — fly a policy against a bridge it starts itself (or ``--connect URL``).
 """
 
 from __future__ import annotations
@@ -18,6 +19,12 @@ def main(argv: list[str] | None = None) -> int:
     p_bridge = sub.add_parser("bridge", help="run the simulated vehicle (PX4 SITL-like) behind MAVLink")
     bridge_cli.add_arguments(p_bridge)
     p_bridge.set_defaults(func=bridge_cli.run)
+
+    from mission import fly
+
+    p_fly = sub.add_parser("fly", help="fly a policy (random, reactive or a checkpoint) and write episodes.csv")
+    fly.add_arguments(p_fly)
+    p_fly.set_defaults(func=fly.run)
 
     args = parser.parse_args(argv)
     if not getattr(args, "func", None):

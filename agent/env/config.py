@@ -1,0 +1,116 @@
+"""Configuration of ``KestrelAvoidEnv`` (one dataclass, validated on creation)."""
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass
+
+from .actions import ActionTable
+
+
+class ShapingRule(enum.Enum):
+    """How a detected person's box makes the person look closer in the depth state."""
+
+    FILL_NEAR = "fill_near"
+    """Inside the box: depth = min(depth, factor × near), near = the box's 20th-percentile
+    depth (≈ the person's distance): the box becomes a solid obstacle (default)."""
+    SCALE = "scale"
+    """Inside the box: depth = factor × depth (everything in the box looks closer)."""
+
+
+class GeofenceShape(enum.Enum):
+    """Shape of the out-of-bounds area around home."""
+
+    CIRCLE = "circle"  #: PX4's GF_MAX_HOR_DIST meaning: horizontal distance from home
+    SQUARE = "square"  #: |north| and |east| each ≤ the radius (Kestrel worlds' square bounds)
+
+
+@dataclass
+class EnvConfig:
+    """Everything the env needs besides the link and the detector."""
+
+    step_s: float = 0.2
+    """δt of the reward (s). Must equal the bridge's KS_STEP_S (sim time per lockstep step)."""
+
+    lambda_bb: float = 0.1
+    """λ: reward weight (per step) of BB_distance (0..1, how far the person's box is from the
+    image centre)."""
+
+    rho_bb: float = 0.5
+    """ρ: reward weight (per step) of BB_penalty (0..1, grows as the person gets closer)."""
+
+    collision_reward: float = -10.0
+    """Reward of a collision step (replaces the shaped reward; terminal)."""
+
+    out_of_bounds_reward: float = -10.0
+    """Reward of the step that leaves the geofence (terminal)."""
+
+    max_steps: int = 500
+    """Steps per episode before truncation (TIME_LIMIT)."""
+
+    frame_stack: int = 4
+    """Number of consecutive depth states in one observation (newest last)."""
+
+    state_height_px: int = 84
+    """Height of one depth state (pixels)."""
+
+    state_width_px: int = 84
+    """Width of one depth state (pixels)."""
+
+    max_depth_m: float = 20.0
+    """Depth (m) that maps to 1.0; farther (and invalid) pixels are clipped to it."""
+
+    person_depth_factor: float = 0.5
+    """Shaping factor (0 < f ≤ 1): the person appears at f × its distance."""
+
+    shaping_rule: ShapingRule = ShapingRule.FILL_NEAR
+    """Rule applying ``person_depth_factor`` inside the box (see ``ShapingRule``)."""
+
+    min_detection_score: float = 0.0
+    """Detections scoring below this (0..1) are ignored (0: keep what the detector returns;
+    PersonDetector applies its own threshold, stored with its weights)."""
+
+    detector_threads: int | None = 1
+    """torch threads for the default detector (process-wide ``torch.set_num_threads``; None:
+    torch's default). 1 is ~100x faster than the default on a busy 2-core machine where the
+    bridge runs beside the agent (measured 3.7 ms vs 380 ms per 256x256 frame)."""
+
+    action_table: ActionTable = ActionTable.SLOW_TURNS
+    """Which reading of the paper's actions (see docs/env.md)."""
+
+    geofence_radius_m: float | None = None
+    """Out-of-bounds radius from home (m). None: read GF_MAX_HOR_DIST from the autopilot
+    (0 or unreadable → no geofence); 0: no geofence."""
+
+    geofence_shape: GeofenceShape = GeofenceShape.CIRCLE
+    """Shape of the geofence (see ``GeofenceShape``)."""
+
+    max_altitude_m: float = 30.0
+    """Altitude above home (m) beyond which the episode is OUT_OF_BOUNDS (0: no ceiling)."""
+
+    end_on_mode_loss: bool = True
+    """End the episode (MODE_LOST, truncated) when the autopilot leaves OFFBOARD."""
+
+    step_timeout_s: float = 5.0
+    """Seconds one lockstep step may wait for the bridge before LINK_LOST."""
+
+    seed: int | None = None
+    """Seed of the world-seed sequence when ``reset()`` gets none (None: nondeterministic)."""
+
+    def __post_init__(self) -> None:
+        if isinstance(self.shaping_rule, str):
+            self.shaping_rule = ShapingRule(self.shaping_rule)
+        if isinstance(self.action_table, str):
+            self.action_table = ActionTable(self.action_table)
+        if isinstance(self.geofence_shape, str):
+            self.geofence_shape = GeofenceShape(self.geofence_shape)
+        for name in ("step_s", "max_depth_m", "step_timeout_s"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name} must be > 0")
+        if not 0 < self.person_depth_factor <= 1:
+            raise ValueError("person_depth_factor must be in (0, 1]")
+        if self.max_steps < 1 or self.frame_stack < 1:
+            raise ValueError("max_steps and frame_stack must be >= 1")
+        if self.state_height_px < 8 or self.state_width_px < 8:
+            raise ValueError("state size must be >= 8x8 pixels")
+        if self.geofence_radius_m is not None and self.geofence_radius_m < 0:
+            raise ValueError("geofence_radius_m must be >= 0 or None")

@@ -1,0 +1,375 @@
+"""``KestrelAvoidEnv``: the paper's obstacle-avoidance task as a gymnasium env over a link.
+
+One ``step(a)`` = one lockstep step of the vehicle: action ``a``'s body-frame setpoint goes out
+through ``link.step`` (the bridge advances ``KS_STEP_S`` = δt of sim time and answers with
+telemetry, COLLISION if any, a depth and an RGB frame). The agent-side pipeline then runs:
+person detection on RGB → box scaled to depth pixels → depth shaping → normalised 84×84
+state → stack of ``frame_stack`` states (newest last) → reward (equation 2) and status.
+
+Observation: float32 (frame_stack, H, W) in [0, 1] (depth / max_depth_m after shaping).
+Action: Discrete(10), see ``agent.env.actions``. Never imports ``sim_bridge``.
+"""
+from __future__ import annotations
+
+import logging
+import math
+import time
+from collections import deque
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any, Protocol, runtime_checkable
+
+import cv2
+import gymnasium as gym
+import numpy as np
+
+from agent.link import (ClockMode, FlightMode, LinkConfig, LinkError, ParamError,
+                        SimResetUnsupported, StartState, Stream, open_link)
+
+from .actions import action_table
+from .config import EnvConfig, GeofenceShape
+from .reward import RewardTerms, step_reward, terminal_reward
+from .shaping import NO_BOX, box_features, normalise_depth, scale_box, shape_depth
+from .status import EpisodeStatus
+
+log = logging.getLogger(__name__)
+
+# ---------------------------------------------------------------- detector
+WEIGHTS_PATH = Path(__file__).resolve().parents[1] / "perception" / "weights" / "person_detector.pt"
+"""Where the trained person detector's weights live."""
+
+
+@runtime_checkable
+class Detector(Protocol):
+    """detect_best(rgb uint8 (h, w, 3) RGB) → a Detection (``box_px`` x0,y0,x1,y1 in RGB
+    pixels, ``score`` 0..1) or None."""
+
+    def detect_best(self, rgb: np.ndarray) -> Any: ...
+
+
+class NoDetector:
+    """A detector that never detects (no shaping, BB features 0)."""
+
+    def detect_best(self, rgb: np.ndarray) -> None:
+        return None
+
+
+def default_detector(num_threads: int | None = 1) -> Detector:
+    """The real PersonDetector (with ``num_threads`` torch threads) when it and its weights
+    exist, else NoDetector (logged)."""
+    if WEIGHTS_PATH.exists():
+        try:
+            from agent.perception.detector import DetectorConfig, PersonDetector
+            return PersonDetector(DetectorConfig(num_threads=num_threads))
+        except Exception as exc:  # noqa: BLE001 - a broken detector must not stop flying
+            log.warning("person detector unavailable (%s): flying without detection", exc)
+    else:
+        log.warning("no person detector weights at %s: flying without detection", WEIGHTS_PATH)
+    return NoDetector()
+
+
+def resolve_detector(detector, num_threads: int | None = 1) -> Detector:
+    """``"auto"``/None → ``default_detector()``; False → NoDetector; else ``detector``."""
+    if detector is None or (isinstance(detector, str) and detector == "auto"):
+        return default_detector(num_threads)
+    if detector is False:
+        return NoDetector()
+    if not hasattr(detector, "detect_best"):
+        raise TypeError("detector must have detect_best(rgb) -> Detection | None")
+    return detector
+
+
+
+class VehicleResetUnsupported(LinkError):
+    """reset() on an autopilot that cannot reset a simulation (a real vehicle)."""
+
+
+class Diagnostics(Mapping):
+    """Wall-clock diagnostics in ``info`` (link health counters, stage timings), a read-only
+    mapping. Not part of the MDP: they differ between two runs of the same seed, so two
+    Diagnostics always compare equal (gymnasium's determinism checks ignore them)."""
+
+    __hash__ = None
+
+    def __init__(self, values: dict | None = None) -> None:
+        self._v = dict(values or {})
+
+    def __getitem__(self, key):
+        return self._v[key]
+
+    def __iter__(self):
+        return iter(self._v)
+
+    def __len__(self) -> int:
+        return len(self._v)
+
+    def __repr__(self) -> str:
+        return f"Diagnostics({self._v!r})"
+
+    def __eq__(self, other) -> bool:
+        return isinstance(other, Diagnostics)
+
+    def __ne__(self, other) -> bool:
+        return not self.__eq__(other)
+
+
+def link_health_counters(link) -> dict:
+    """A flat dict of the link's health counters (cheap enough per step)."""
+    try:
+        h = link.health()
+    except Exception:  # noqa: BLE001 - a closed link has no health
+        return {}
+    return {"link_lost": bool(h.link_lost), "heartbeat_age_s": float(h.heartbeat_age_s),
+            "heartbeat_losses": int(h.heartbeat_losses),
+            "frames_ok": int(sum(h.frames_ok.values())),
+            "frame_drops": int(sum(h.frame_drops.values())),
+            "packets_lost": int(h.sequence_total.lost),
+            "setpoints_sent": int(h.setpoints_sent)}
+
+
+class KestrelAvoidEnv(gym.Env):
+    """Vision-based obstacle avoidance over a MAVLink link (lockstep Kestrel bridge).
+
+    Construct with ``link=`` (an open, connected lockstep link; not closed by the env) or
+    ``url=`` / ``link_config=`` (the env opens, connects and closes its own link).
+    ``detector``: an object with ``detect_best(rgb)``; ``"auto"`` (default) loads
+    ``agent.perception.detector.PersonDetector`` when its weights exist, else none;
+    ``False``: no detector.
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 5}
+
+    def __init__(self, link=None, *, url: str | None = None,
+                 link_config: LinkConfig | None = None, config: EnvConfig | None = None,
+                 detector="auto", render_mode: str | None = None,
+                 connect_timeout_s: float = 30.0) -> None:
+        super().__init__()
+        self.config = cfg = config or EnvConfig()
+        if render_mode not in (None, "rgb_array"):
+            raise ValueError(f"render_mode {render_mode!r}: only 'rgb_array' is supported")
+        self.render_mode = render_mode
+        self.actions = action_table(cfg.action_table)
+        self.action_space = gym.spaces.Discrete(len(self.actions))
+        self.observation_space = gym.spaces.Box(
+            0.0, 1.0, (cfg.frame_stack, cfg.state_height_px, cfg.state_width_px), np.float32)
+        self.detector = resolve_detector(detector, cfg.detector_threads)
+        self._owns_link = link is None
+        if link is None:
+            if link_config is None:
+                if url is None:
+                    raise ValueError("give link=, url= or link_config=")
+                link_config = LinkConfig(url=url, clock=ClockMode.LOCKSTEP,
+                                         step_timeout_s=cfg.step_timeout_s)
+            link = open_link(link_config)
+            link.connect(timeout_s=connect_timeout_s)
+        self.link = link
+        self.geofence_radius_m = self._geofence()
+        self._stack: deque[np.ndarray] = deque(maxlen=cfg.frame_stack)
+        self._steps = 0
+        self._episode_return = 0.0
+        self._ended = True
+        self._seeded = False
+        self.world_seed: int | None = None
+        self._t0_sim_s = 0.0
+        self.last_rgb: np.ndarray | None = None
+        self.last_state: np.ndarray | None = None
+        self.last_box_rgb = None
+        self.timings_s: dict[str, float] = {}
+
+    # ------------------------------------------------------------------ setup
+    def _geofence(self) -> float:
+        cfg = self.config
+        if cfg.geofence_radius_m is not None:
+            return float(cfg.geofence_radius_m)
+        try:
+            return float(self.link.get_param("GF_MAX_HOR_DIST"))
+        except (ParamError, LinkError, AttributeError, TypeError, ValueError) as exc:
+            log.info("GF_MAX_HOR_DIST unreadable (%s): no geofence", exc)
+            return 0.0
+
+    # ------------------------------------------------------------------ gym API
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        """Kestrel sim reset (world ``seed``; None → drawn from the env's RNG) to start
+        state 2 (hovering armed in OFFBOARD). Raises VehicleResetUnsupported on a real
+        vehicle, LinkLost when the bridge does not answer."""
+        if seed is None and not self._seeded and self.config.seed is not None:
+            seed_rng = self.config.seed
+            super().reset(seed=seed_rng)
+        else:
+            super().reset(seed=seed)
+        self._seeded = self._seeded or seed is not None or self.config.seed is not None
+        world_seed = int(seed) if seed is not None else int(self.np_random.integers(0, 2**31 - 1))
+        episode = (options or {}).get("episode")
+        try:
+            r = self.link.sim_reset(seed=world_seed, start_state=StartState.HOVER_OFFBOARD,
+                                    episode=episode)
+        except SimResetUnsupported as exc:
+            raise VehicleResetUnsupported(
+                "KestrelAvoidEnv.reset() needs a Kestrel simulator: this autopilot refused the "
+                "sim reset (MAV_CMD_USER_1), so it is a real vehicle. Reposition the vehicle "
+                "yourself (fly it back, hover it in OFFBOARD) before an episode; the env will "
+                "not move it.") from exc
+        self.world_seed = r.seed if r.seed is not None else world_seed
+        self._steps = 0
+        self._episode_return = 0.0
+        self._ended = False
+        self._stack.clear()
+        self._t0_sim_s = r.sim_time_s
+        state, det, feats = self._perceive(r)
+        for _ in range(self.config.frame_stack):
+            self._stack.append(state)
+        info = self._info(r, EpisodeStatus.RUNNING, det, feats, None)
+        return self._obs(), info
+
+    def step(self, action):
+        if not self.action_space.contains(action):
+            raise ValueError(f"invalid action {action!r}: expected 0..{self.action_space.n - 1}")
+        cfg = self.config
+        t0 = time.perf_counter()
+        try:
+            r = self.link.step(self.actions[int(action)].setpoint(), timeout_s=cfg.step_timeout_s)
+        except LinkError as exc:  # LinkLost and friends: end cleanly, never hang
+            log.warning("link lost during step: %s", exc)
+            self._steps += 1
+            self._ended = True
+            self.timings_s = {"link_s": time.perf_counter() - t0, "detect_s": 0.0,
+                              "shape_s": 0.0, "other_s": 0.0}
+            info = self._info(None, EpisodeStatus.LINK_LOST, None, NO_BOX, None)
+            info["error"] = Diagnostics({"message": str(exc)})
+            return self._obs(), 0.0, False, True, info
+        t_link = time.perf_counter() - t0
+        self._steps += 1
+        state, det, feats = self._perceive(r)
+        self._stack.append(state)
+        t1 = time.perf_counter()
+        status = self._status(r)
+        if status.terminal:
+            value = (cfg.collision_reward if status is EpisodeStatus.COLLISION
+                     else cfg.out_of_bounds_reward)
+            terms = terminal_reward(value)
+        else:
+            lp, att = r.telemetry.local, r.telemetry.attitude
+            terms = step_reward(lp.vx_m_s, lp.vy_m_s, att.yaw_rad, feats, cfg.step_s,
+                                cfg.lambda_bb, cfg.rho_bb)
+        self._episode_return += terms.total
+        self._ended = status.ended
+        obs = self._obs()
+        info = self._info(r, status, det, feats, terms)
+        t_end = time.perf_counter()
+        self.timings_s["link_s"] = t_link
+        self.timings_s["other_s"] = (t_end - t1)
+        info["timing_s"] = Diagnostics(self.timings_s | {"step_wall_s": r.wall_s})
+        terminated = status.terminal
+        truncated = status.ended and not terminated
+        return obs, float(terms.total), terminated, truncated, info
+
+    def render(self):
+        """rgb_array: RGB with the detection box (left) beside the shaped depth state (right),
+        uint8 (h, 2w, 3); None without render_mode."""
+        if self.render_mode != "rgb_array":
+            return None
+        return compose_frame(self.last_rgb, self.last_state, self.last_box_rgb)
+
+    def close(self) -> None:
+        if self._owns_link and self.link is not None:
+            try:
+                self.link.close()
+            finally:
+                self.link = None
+        super().close()
+
+    # ------------------------------------------------------------------ internals
+    def _obs(self) -> np.ndarray:
+        if not self._stack:
+            return np.ones(self.observation_space.shape, np.float32)
+        return np.stack(self._stack, axis=0)
+
+    def _perceive(self, r):
+        """StepResult → (state (H, W) float32 [0,1], detection or None, BoxFeatures)."""
+        cfg = self.config
+        t0 = time.perf_counter()
+        rgb_f, depth_f = r.frame(Stream.RGB), r.frame(Stream.DEPTH)
+        det = None
+        feats = NO_BOX
+        if rgb_f is not None:
+            self.last_rgb = rgb_f.image
+            d = self.detector.detect_best(rgb_f.image)
+            if d is not None and float(d.score) >= cfg.min_detection_score:
+                det = d
+        t1 = time.perf_counter()
+        self.last_box_rgb = tuple(float(v) for v in det.box_px) if det is not None else None
+        if depth_f is None:  # dropped frame: repeat the newest state (counted by the link)
+            state = self._stack[-1] if self._stack else np.ones(
+                (cfg.state_height_px, cfg.state_width_px), np.float32)
+        else:
+            depth = depth_f.image
+            box_d = None
+            if det is not None and rgb_f is not None:
+                box_d = scale_box(self.last_box_rgb, rgb_f.image.shape[:2], depth.shape)
+                feats = box_features(self.last_box_rgb, rgb_f.image.shape[:2])
+            shaped = shape_depth(depth, box_d, cfg.person_depth_factor, cfg.shaping_rule)
+            state = normalise_depth(shaped, cfg.max_depth_m,
+                                    (cfg.state_height_px, cfg.state_width_px))
+        self.last_state = state
+        self.timings_s = {"detect_s": t1 - t0, "shape_s": time.perf_counter() - t1}
+        return state, det, feats
+
+    def _status(self, r) -> EpisodeStatus:
+        cfg = self.config
+        tm = r.telemetry
+        if r.collided:
+            return EpisodeStatus.COLLISION
+        lp = tm.local
+        R = self.geofence_radius_m
+        if R > 0 and math.isfinite(lp.x_m) and math.isfinite(lp.y_m):
+            if cfg.geofence_shape is GeofenceShape.CIRCLE:
+                out = math.hypot(lp.x_m, lp.y_m) > R
+            else:
+                out = max(abs(lp.x_m), abs(lp.y_m)) > R
+            if out:
+                return EpisodeStatus.OUT_OF_BOUNDS
+        if cfg.max_altitude_m > 0 and math.isfinite(lp.z_m) and -lp.z_m > cfg.max_altitude_m:
+            return EpisodeStatus.OUT_OF_BOUNDS
+        if cfg.end_on_mode_loss and tm.flight_mode is not FlightMode.OFFBOARD:
+            return EpisodeStatus.MODE_LOST
+        if self._steps >= cfg.max_steps:
+            return EpisodeStatus.TIME_LIMIT
+        return EpisodeStatus.RUNNING
+
+    def _info(self, r, status: EpisodeStatus, det, feats, terms: RewardTerms | None) -> dict:
+        info = {"status": status, "step": self._steps, "world_seed": self.world_seed,
+                "bb_distance": feats.bb_distance, "bb_penalty": feats.bb_penalty,
+                "detection_box_px": self.last_box_rgb if det is not None else None,
+                "detection_score": float(det.score) if det is not None else None,
+                "episode_return": self._episode_return,
+                "link": Diagnostics(link_health_counters(self.link) if self.link else {})}
+        if r is not None:
+            lp = r.telemetry.local
+            info.update(position_ned_m=(lp.x_m, lp.y_m, lp.z_m),
+                        velocity_ned_m_s=(lp.vx_m_s, lp.vy_m_s, lp.vz_m_s),
+                        yaw_rad=r.telemetry.attitude.yaw_rad,
+                        sim_time_s=round(r.sim_time_s - self._t0_sim_s, 6),
+                        sim_clock=Diagnostics({"sim_time_boot_s": r.sim_time_s}),
+                        collision_id=(r.collisions[-1].obstacle_id if r.collisions else None))
+        if terms is not None:
+            info.update(reward_progress=terms.progress, reward_bb_bonus=terms.bb_bonus,
+                        reward_bb_penalty=terms.bb_penalty)
+        return info
+
+
+def compose_frame(rgb: np.ndarray | None, state: np.ndarray | None, box_px=None) -> np.ndarray:
+    """RGB (with ``box_px`` drawn) beside the depth state (grey, near = dark), uint8."""
+    if rgb is None:
+        rgb = np.zeros((256, 256, 3), np.uint8)
+    h, w = rgb.shape[:2]
+    left = np.ascontiguousarray(rgb).copy()
+    if box_px is not None:
+        x0, y0, x1, y1 = (int(round(v)) for v in box_px)
+        cv2.rectangle(left, (x0, y0), (x1 - 1, y1 - 1), (255, 40, 40), 2)
+    if state is None:
+        right = np.zeros_like(left)
+    else:
+        g = (np.clip(state, 0, 1) * 255).astype(np.uint8)
+        g = cv2.resize(g, (w, h), interpolation=cv2.INTER_NEAREST)
+        right = np.repeat(g[:, :, None], 3, axis=2)
+    return np.concatenate([left, right], axis=1)

@@ -1,0 +1,250 @@
+"""KestrelAvoidEnv through the real bridge (``python -m sim_bridge`` via BridgeRunner) and
+the real link, plus unit tests of the shaping / reward / action functions."""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+from agent.env import (ActionTable, EnvConfig, EpisodeStatus, KestrelAvoidEnv, ShapingRule,
+                       WEIGHTS_PATH, action_index, action_table, box_features, forward_speed,
+                       normalise_depth, scale_box, shape_depth, step_reward)
+from agent.env.shaping import NO_BOX
+from agent.policies import RandomPolicy, ReactivePolicy
+from mission.runner import BridgeRunner
+
+WALL_WORLD = """
+name = "wall_ahead"
+[start]
+position_ned_m = [0.0, 0.0, -1.5]
+yaw_deg = 0.0
+randomize = false
+[[obstacles]]
+kind = "wall"
+name = "wall"
+from_ne_m = [4.0, -6.0]
+to_ne_m = [4.0, 6.0]
+height_m = 4.0
+thickness_m = 0.3
+"""
+
+
+@dataclass
+class _Det:
+    box_px: tuple
+    score: float = 0.9
+
+
+class FixedDetector:
+    """Always 'detects' the same box (RGB pixels)."""
+
+    def __init__(self, box) -> None:
+        self.box = box
+
+    def detect_best(self, rgb):
+        return _Det(self.box)
+
+
+@pytest.fixture(scope="module")
+def simple_bridge(tmp_path_factory):
+    with BridgeRunner("simple", log_path=tmp_path_factory.mktemp("b") / "bridge.log") as br:
+        yield br
+
+
+@pytest.fixture(scope="module")
+def wall_bridge(tmp_path_factory):
+    d = tmp_path_factory.mktemp("wall")
+    (d / "wall.toml").write_text(WALL_WORLD)
+    with BridgeRunner(str(d / "wall.toml"), log_path=d / "bridge.log") as br:
+        yield br
+
+
+# ------------------------------------------------------------------ unit: functions
+def test_action_table_has_ten_forward_facing_actions():
+    for kind in ActionTable:
+        acts = action_table(kind)
+        assert len(acts) == 10 and len({a.name for a in acts}) == 10
+        assert all(a.forward_m_s > 0 for a in acts)
+        assert {round(abs(a.yaw_rate_rad_s), 6) for a in acts} == {0.0, round(math.pi / 6, 6)}
+    a = action_table()
+    assert (a[0].forward_m_s, a[1].forward_m_s) == (1.2, 0.6)
+    assert a[action_index("up")].down_m_s < 0 < a[action_index("down_right")].down_m_s
+    assert a[action_index("yaw_left")].yaw_rate_rad_s < 0 < a[action_index("yaw_right")].yaw_rate_rad_s
+
+
+def test_box_features():
+    hw = (256, 256)
+    assert box_features(None, hw) == NO_BOX
+    small = box_features((118, 108, 138, 148), hw)  # centred, small
+    large = box_features((78, 28, 178, 228), hw)  # centred, large
+    assert small.bb_distance == pytest.approx(0.0, abs=0.01)
+    assert large.bb_distance == pytest.approx(0.0, abs=0.01)
+    assert large.bb_penalty > small.bb_penalty > 0
+    corner = box_features((0, 0, 10, 10), hw)
+    assert corner.bb_distance > 0.9
+    assert box_features((0, 0, 256, 256), hw).bb_penalty == pytest.approx(1.0)
+
+
+def test_shaping_makes_the_box_closer_and_normalises():
+    depth = np.full((84, 84), 10.0, np.float32)
+    depth[30:60, 35:50] = 8.0  # the person
+    box_d = scale_box((100, 80, 160, 200), (256, 256), (84, 84))
+    for rule in ShapingRule:
+        shaped = shape_depth(depth, box_d, 0.5, rule)
+        x0, y0, x1, y1 = (int(v) for v in box_d)
+        assert shaped[y0 + 1:y1 - 1, x0 + 1:x1 - 1].max() <= 5.0 + 1e-5
+        assert shaped[0, 0] == 10.0 and shaped[83, 83] == 10.0
+    assert np.array_equal(shape_depth(depth, None, 0.5), depth)
+    s = normalise_depth(np.array([[0.0, 10.0], [20.0, 50.0]], np.float32), 20.0, (2, 2))
+    assert s.dtype == np.float32 and s.tolist() == [[0.0, 0.5], [1.0, 1.0]]
+    assert normalise_depth(np.full((100, 120), np.nan, np.float32), 20.0).shape == (84, 84)
+
+
+def test_reward_terms():
+    assert forward_speed(1.0, 0.0, 0.0) == pytest.approx(1.0)
+    assert forward_speed(0.0, 1.0, 0.0) == pytest.approx(0.0, abs=1e-9)  # sideways: ψ = 90°
+    assert forward_speed(-1.0, 0.0, 0.0) == pytest.approx(-1.0)
+    assert forward_speed(float("nan"), 0, 0) == 0.0
+    near = box_features((28, 0, 228, 256), (256, 256))
+    far = box_features((120, 110, 136, 146), (256, 256))
+    r_near = step_reward(1.2, 0, 0, near, 0.2, 0.1, 0.5)
+    r_far = step_reward(1.2, 0, 0, far, 0.2, 0.1, 0.5)
+    assert r_far.progress == pytest.approx(0.24)
+    assert r_near.total < r_far.total < 0.24 + 1e-9
+
+
+def test_reactive_policy_turns_toward_the_open_side():
+    p = ReactivePolicy()
+    clear = np.ones((4, 84, 84), np.float32)
+    assert p.act(clear, {}) == action_index("forward_fast")
+    blocked = clear.copy()
+    blocked[-1, :, 28:84] = 0.05  # centre and right blocked at 1 m, left open
+    assert p.act(blocked, {}) == action_index("yaw_left")
+    assert 0 <= RandomPolicy(seed=1).act(clear, {}) < 10
+
+
+# ------------------------------------------------------------------ through the bridge
+def test_check_env_passes(simple_bridge):
+    env = KestrelAvoidEnv(url=simple_bridge.url, config=EnvConfig(max_steps=50), detector=False)
+    try:
+        check_env(env, skip_render_check=True)
+        obs, info = env.reset(seed=2)
+        assert obs.shape == (4, 84, 84) and obs.dtype == np.float32
+        assert 0.0 <= obs.min() and obs.max() <= 1.0
+        assert info["status"] is EpisodeStatus.RUNNING
+    finally:
+        env.close()
+
+
+def test_same_seed_same_observations_and_time_limit(simple_bridge):
+    env = KestrelAvoidEnv(url=simple_bridge.url, config=EnvConfig(max_steps=6), detector=False)
+    try:
+        runs = []
+        for _ in range(2):
+            obs, _ = env.reset(seed=7)
+            seq = [obs]
+            pol = RandomPolicy(seed=3)
+            for k in range(6):
+                obs, r, term, trunc, info = env.step(pol.act(obs, info if k else {}))
+                seq.append(obs)
+                assert not term
+                assert trunc == (k == 5)
+            assert info["status"] is EpisodeStatus.TIME_LIMIT
+            assert info["sim_time_s"] == pytest.approx(1.2)
+            for key in ("bb_distance", "bb_penalty", "detection_box_px", "position_ned_m",
+                        "link", "timing_s"):
+                assert key in info
+            runs.append(seq)
+        for a, b in zip(*runs):
+            assert np.array_equal(a, b)
+        other, _ = env.reset(seed=8)
+        assert not np.array_equal(other, runs[0][0])
+    finally:
+        env.close()
+
+
+def test_injected_detector_shapes_depth_and_feeds_the_reward(simple_bridge):
+    box = (78, 28, 178, 228)  # centred, large (RGB 256x256)
+    cfg = EnvConfig(max_steps=5)
+    env = KestrelAvoidEnv(url=simple_bridge.url, config=cfg, detector=FixedDetector(box))
+    plain = KestrelAvoidEnv(url=simple_bridge.url, config=cfg, detector=False)
+    try:
+        obs_p, _ = plain.reset(seed=4)
+        _, r_p, *_ = plain.step(1)
+        obs, info = env.reset(seed=4)
+        obs2, r, term, trunc, info = env.step(1)
+        assert info["bb_distance"] == pytest.approx(0.0, abs=0.01)
+        assert info["bb_penalty"] > 0.5 and info["detection_box_px"] == box
+        assert r == pytest.approx(r_p - cfg.rho_bb * info["bb_penalty"]
+                                  + cfg.lambda_bb * info["bb_distance"], abs=1e-6)
+        assert obs[-1, 20:60, 35:50].mean() < obs_p[-1, 20:60, 35:50].mean()
+    finally:
+        env.close()
+        plain.close()
+
+
+def test_flying_into_a_wall_is_a_collision(wall_bridge):
+    env = KestrelAvoidEnv(url=wall_bridge.url, config=EnvConfig(max_steps=60), detector=False)
+    try:
+        env.reset(seed=0)
+        for _ in range(60):
+            obs, r, term, trunc, info = env.step(action_index("forward_fast"))
+            if term or trunc:
+                break
+        assert info["status"] is EpisodeStatus.COLLISION
+        assert term and not trunc and r == -10.0
+        assert info["collision_id"] == 1
+    finally:
+        env.close()
+
+
+def test_geofence_out_of_bounds(wall_bridge):
+    cfg = EnvConfig(max_steps=60, geofence_radius_m=1.5)
+    env = KestrelAvoidEnv(url=wall_bridge.url, config=cfg, detector=False)
+    try:
+        env.reset(seed=0)
+        for _ in range(60):
+            obs, r, term, trunc, info = env.step(action_index("forward_fast"))
+            if term or trunc:
+                break
+        assert info["status"] is EpisodeStatus.OUT_OF_BOUNDS and term
+        assert math.hypot(*info["position_ned_m"][:2]) > 1.5
+    finally:
+        env.close()
+
+
+def test_link_lost_ends_the_episode_without_hanging(tmp_path):
+    cfg = EnvConfig(max_steps=100, step_timeout_s=1.5)
+    with BridgeRunner("empty", log_path=tmp_path / "bridge.log") as br:
+        env = KestrelAvoidEnv(url=br.url, config=cfg, detector=False)
+        try:
+            env.reset(seed=0)
+            for _ in range(3):
+                env.step(0)
+            br.kill()
+            t0 = time.monotonic()
+            obs, r, term, trunc, info = env.step(0)
+            assert time.monotonic() - t0 < 5.0
+            assert info["status"] is EpisodeStatus.LINK_LOST
+            assert trunc and not term and r == 0.0 and obs.shape == (4, 84, 84)
+            assert br.ensure_running() and br.restarts == 1
+        finally:
+            env.close()
+
+
+@pytest.mark.skipif(not WEIGHTS_PATH.exists(), reason="person detector weights not trained yet")
+def test_real_detector_in_the_loop(simple_bridge):
+    env = KestrelAvoidEnv(url=simple_bridge.url, config=EnvConfig(max_steps=10))
+    try:
+        obs, info = env.reset(seed=1)
+        for _ in range(10):
+            obs, r, term, trunc, info = env.step(1)
+            assert 0.0 <= info["bb_distance"] <= 1.0 and 0.0 <= info["bb_penalty"] <= 1.0
+            if term or trunc:
+                break
+    finally:
+        env.close()
