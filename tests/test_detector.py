@@ -1,0 +1,104 @@
+"""The shipped person detector on fresh rendered, JPEG round-tripped frames (simple and
+complex worlds, persons straight ahead at known distances, person-free frames), and its
+error on a corrupt weights file."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from agent.perception import DetectorConfig, DetectorWeightsError, PersonDetector
+from agent.perception.eval_detector import iou
+from sim_bridge.camera import Camera, CameraConfig, euler_to_quaternion
+from sim_bridge.dataset import LabelRule, jpeg_round_trip, place_person
+from sim_bridge.world import World, load_world
+
+DISTANCES_M = (3.0, 6.0, 9.0, 12.0, 14.0)
+
+
+@pytest.fixture(scope="module")
+def detector():
+    return PersonDetector()
+
+
+@pytest.fixture(scope="module")
+def camera():
+    return Camera(CameraConfig())
+
+
+def _frame_ahead(world, camera, rng, dist):
+    """A frame with the person unoccluded ``dist`` m straight ahead (None if none found)."""
+    rule = LabelRule()
+    for _ in range(80):
+        b = world.spec.bounds_half_extent_m - 2.0
+        p = np.array([*rng.uniform(-b, b, 2), -1.5])
+        if not world.is_free(p, 0.6, include_person=False):
+            continue
+        yaw = rng.uniform(-math.pi, math.pi)
+        if not place_person(world, rng, p, yaw, dist):
+            continue
+        fr = camera.render(world, p, euler_to_quaternion(0.0, 0.0, yaw + rng.uniform(-.3, .3)))
+        box = fr.person_box_rgb_px
+        if (rule.status(box, fr.person_distance_m, fr.person_visible_fraction) == "person"
+                and fr.person_visible_fraction > 0.9):
+            return jpeg_round_trip(fr.rgb, camera.config.jpeg_quality)[1], box
+    return None
+
+
+@pytest.mark.parametrize("world_name", ["simple", "complex"])
+def test_detects_person_ahead(detector, camera, world_name):
+    world = World(load_world(world_name, 4242), seed=0)
+    rng = np.random.default_rng(7)
+    hits, total = 0, 0
+    for k, dist in enumerate(DISTANCES_M):
+        world.reset(9000 + k)
+        got = _frame_ahead(world, camera, rng, dist)
+        if got is None:
+            continue
+        rgb, box = got
+        best = detector.detect_best(rgb)
+        total += 1
+        hits += int(best is not None and iou(best.box_px, box) >= 0.5)
+    assert total >= 4
+    assert hits >= total - 1, f"{hits}/{total} persons found at IoU >= 0.5 in {world_name}"
+
+
+# The complex world has thin, person-sized clutter: on the held-out set ~7 % of its
+# person-free frames get a (small) false detection, ~0 % in the simple world (docs/perception.md).
+@pytest.mark.parametrize("world_name,max_false", [("simple", 0), ("complex", 1)])
+def test_no_detection_without_person(detector, camera, world_name, max_false):
+    world = World(load_world(world_name, 4343), seed=0)
+    rng = np.random.default_rng(11)
+    checked = false = 0
+    for k in range(6):
+        world.reset(9100 + k)
+        b = world.spec.bounds_half_extent_m - 2.0
+        p = np.array([*rng.uniform(-b, b, 2), -1.5])
+        if not world.is_free(p, 0.6, include_person=False):
+            continue
+        yaw = rng.uniform(-math.pi, math.pi)
+        place_person(world, rng, p, yaw + math.pi, 5.0)  # behind the camera
+        fr = camera.render(world, p, euler_to_quaternion(0.0, 0.0, yaw))
+        if fr.person_box_rgb_px is not None:
+            continue
+        rgb = jpeg_round_trip(fr.rgb, camera.config.jpeg_quality)[1]
+        false += int(detector.detect(rgb) != [])
+        checked += 1
+    assert checked >= 4
+    assert false <= max_false, f"{false}/{checked} person-free {world_name} frames had detections"
+
+
+def test_corrupt_or_missing_weights(tmp_path):
+    bad = tmp_path / "bad.pt"
+    bad.write_bytes(b"not a torch file at all")
+    with pytest.raises(DetectorWeightsError):
+        PersonDetector(DetectorConfig(weights_path=bad))
+    with pytest.raises(DetectorWeightsError):
+        PersonDetector(DetectorConfig(weights_path=tmp_path / "missing.pt"))
+
+
+def test_detect_rejects_bad_input(detector):
+    with pytest.raises(ValueError):
+        detector.detect(np.zeros((64, 64), np.uint8))
