@@ -52,14 +52,16 @@ class _Client:
         self.sock.sendto(msg.pack(self.mav), self.addr)
         self.mav.seq = (self.mav.seq + 1) & 0xFF
 
-    def until(self, mtype: str) -> int:
-        n = 0
+    def until(self, mtype: str) -> tuple[int, int]:
+        """Receive until a ``mtype`` message; returns (messages, bytes) received."""
+        n = nbytes = 0
         while True:
             data, _ = self.sock.recvfrom(65535)
+            nbytes += len(data)
             for m in self.mav.parse_buffer(data) or []:
                 n += 1
                 if m.get_type() == mtype:
-                    return n
+                    return n, nbytes
 
     def hello(self) -> None:
         deadline = time.monotonic() + 60
@@ -77,20 +79,21 @@ class _Client:
         self.send(mavlink.MAVLink_command_long_message(1, 1, 31010, 0, 0, 2, float("nan"), 0, 0, 0, 0))
         self.until("SYSTEM_TIME")
 
-    def step(self, k: int) -> int:
+    def step(self, k: int) -> tuple[int, int]:
         self.send(mavlink.MAVLink_set_position_target_local_ned_message(
             0, 1, 1, mavlink.MAV_FRAME_BODY_OFFSET_NED, 0x05C7, 0, 0, 0, 1.2, 0, 0, 0, 0, 0, 0,
             0.5 if (k // 10) % 2 else -0.5))
         return self.until("SYSTEM_TIME")
 
 
-def bench_lockstep(steps: int, repeats: int, camera: bool) -> tuple[float, int]:
+def bench_lockstep(steps: int, repeats: int, camera: bool, rgb: str = "256x256") -> tuple[float, float, float]:
+    """Median steps/s, and mean messages and bytes per step reply."""
     port = _free_port()
     args = [sys.executable, "-m", "sim_bridge", "--world", "simple", "--clock", "lockstep",
-            "--mavlink", f"udpin:127.0.0.1:{port}"] + ([] if camera else ["--no-camera"])
+            "--mavlink", f"udpin:127.0.0.1:{port}", "--rgb", rgb] + ([] if camera else ["--no-camera"])
     proc = subprocess.Popen(args, cwd=ROOT, env=dict(os.environ, PYTHONPATH=str(ROOT)),
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    rates, msgs = [], 0
+    rates, msgs, nbytes = [], [], []
     try:
         c = _Client(port)
         c.hello()
@@ -101,12 +104,14 @@ def bench_lockstep(steps: int, repeats: int, camera: bool) -> tuple[float, int]:
             c.reset()
             t0 = time.perf_counter()
             for k in range(steps):
-                msgs = c.step(k)
+                n, b = c.step(k)
+                msgs.append(n)
+                nbytes.append(b)
             rates.append(steps / (time.perf_counter() - t0))
     finally:
         proc.terminate()
         proc.wait(timeout=10)
-    return statistics.median(rates), msgs
+    return statistics.median(rates), statistics.mean(msgs), statistics.mean(nbytes)
 
 
 def bench_render(repeats: int) -> tuple[float, float]:
@@ -170,8 +175,9 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=5)
     args = ap.parse_args()
 
-    with_cam, msgs = bench_lockstep(args.steps, args.repeats, camera=True)
-    no_cam, _ = bench_lockstep(args.steps, args.repeats, camera=False)
+    with_cam, msgs, nbytes = bench_lockstep(args.steps, args.repeats, camera=True)
+    small, _, small_bytes = bench_lockstep(args.steps, args.repeats, camera=True, rgb="128x128")
+    no_cam, _, _ = bench_lockstep(args.steps, args.repeats, camera=False)
     render_ms, _ = bench_render(args.repeats)
     physics = bench_physics(args.repeats)
     pyflyt = bench_pyflyt(5.0, 3)
@@ -181,7 +187,10 @@ def main() -> None:
     print(f"{'measure':58s} {'value':>12s}  {'ratio':>16s}")
     print(f"{'lockstep steps/s, depth 84x84 + RGB 256x256 frames':58s} {with_cam:12.1f}")
     print(f"{'  real-time factor (x 0.2 s per step)':58s} {rtf_cam:12.1f}x {rtf_cam / 100:12.2f} of goal 100x")
-    print(f"{'  MAVLink messages per step reply':58s} {msgs:12d}")
+    print(f"{'  MAVLink messages / bytes per step reply (mean)':58s} {msgs:12.1f} {nbytes:12.0f} B")
+    print(f"{'lockstep steps/s, depth 84x84 + RGB 128x128 frames':58s} {small:12.1f}")
+    print(f"{'  real-time factor':58s} {small * STEP_S:12.1f}x {small * STEP_S / 100:12.2f} of goal 100x")
+    print(f"{'  bytes per step reply (mean)':58s} {small_bytes:12.0f} B")
     print(f"{'lockstep steps/s, camera off':58s} {no_cam:12.1f}")
     print(f"{'  real-time factor':58s} {no_cam * STEP_S:12.1f}x")
     print(f"{'render ms/frame (depth + RGB, simple world)':58s} {render_ms:12.3f}")
