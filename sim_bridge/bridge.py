@@ -131,6 +131,7 @@ class Bridge:
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._steps_requested = 0
+        self._after_ack = None  # sent right after the COMMAND_ACK (requested messages, step reply)
         self.params.set("KS_CAM_MAX_M", config.camera.max_depth_m, force=True)
         self._apply_params()
         start = StartState.HOVER_HOLD if config.start_airborne else StartState.GROUND
@@ -283,9 +284,8 @@ class Bridge:
             out.append(self.codec.pack(tm.statustext(int(sev), outcome.text)))
         self._send(b"".join(out))
         self._flush_events()
-        after = getattr(self, "_after_ack", None)
+        after, self._after_ack = self._after_ack, None
         if after is not None:
-            self._after_ack = None
             after()
 
     def _execute(self, command: int, p: list[float]) -> CommandOutcome:
@@ -603,14 +603,13 @@ class Bridge:
             self._run_realtime()
 
     def _run_lockstep(self) -> None:
-        step_s = lambda: self.params["KS_STEP_S"]  # noqa: E731 - param may change at run time
         self._wall_heartbeat()
         while not self._stop.is_set():
             self.poll(0.1)
             self._flush_events()
             while self._steps_requested > 0:
                 self._steps_requested -= 1
-                self.advance(step_s())
+                self.advance(self.params["KS_STEP_S"])  # a parameter: may change at run time
                 self.stats.steps += 1
                 self._send_step_reply()
             self._wall_heartbeat()
