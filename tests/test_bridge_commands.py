@@ -136,3 +136,61 @@ def test_non_finite_and_absurd_setpoints_are_rejected(realtime_bridge):
     assert gcs.command(mavlink.MAV_CMD_DO_SET_MODE, 1, 6, 0).result == DENIED
     lp = gcs.recv("LOCAL_POSITION_NED", timeout_s=2)
     assert abs(lp.vx) < 0.2  # the vehicle never took them
+
+
+def _local(gcs):
+    """The newest LOCAL_POSITION_NED (older buffered telemetry is dropped first)."""
+    gcs.drain()
+    return gcs.recv("LOCAL_POSITION_NED", timeout_s=2)
+
+
+def test_takeoff_to_an_amsl_altitude_then_return_to_launch(realtime_bridge):
+    _, gcs = realtime_bridge
+    gcs.mav.param_set_send(1, 1, b"RTL_RETURN_ALT", 6.0, mavlink.MAV_PARAM_TYPE_REAL32)
+    assert gcs.recv("PARAM_VALUE", 3, condition="PARAM_VALUE.param_id=='RTL_RETURN_ALT'") is not None
+    assert gcs.command(ARM, 1).result == ACCEPTED
+    # PX4 reads param 7 of NAV_TAKEOFF as AMSL: home is 488 m, so 492 m = 4 m above home
+    assert gcs.command(mavlink.MAV_CMD_NAV_TAKEOFF, NAN, NAN, NAN, NAN, NAN, NAN, 492.0).result == ACCEPTED
+    _wait_heartbeat(gcs, lambda hb: _mode(hb) == (4, 3) and hb.system_status == mavlink.MAV_STATE_ACTIVE, 20)
+    assert abs(_local(gcs).z + 4.0) < 0.2
+    # fly away in offboard, then RTL: climbs to RTL_RETURN_ALT, flies home, lands, disarms
+    for _ in range(5):
+        gcs.send_velocity(0.0, 0.0, 0.0)
+    assert gcs.command(mavlink.MAV_CMD_DO_SET_MODE, 1, 6, 0).result == ACCEPTED
+    deadline = time.monotonic() + 3
+    while time.monotonic() < deadline:
+        gcs.send_velocity(2.0, 1.0, 0.0)
+        time.sleep(0.05)
+    lp = _local(gcs)
+    assert math.hypot(lp.x, lp.y) > 5.0
+    assert gcs.command(mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH).result == ACCEPTED
+    min_z = 0.0
+    deadline = time.monotonic() + 30
+    while time.monotonic() < deadline:
+        lp = gcs.recv("LOCAL_POSITION_NED", timeout_s=1)
+        hb = gcs.recv("HEARTBEAT", timeout_s=0.01, condition="HEARTBEAT.get_srcComponent()==1")
+        if lp is not None:
+            min_z = min(min_z, lp.z)
+        if hb is not None and not hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED:
+            break
+    else:
+        raise AssertionError("RTL did not end in a landed, disarmed vehicle")
+    assert min_z < -5.7  # climbed to the return altitude first
+    lp = _local(gcs)
+    assert math.hypot(lp.x, lp.y) < 0.5 and abs(lp.z) < 0.15
+
+
+def test_offboard_loss_action_land(realtime_bridge):
+    _, gcs = realtime_bridge
+    gcs.mav.param_set_send(1, 1, b"COM_OBL_RC_ACT", struct.unpack("<f", struct.pack("<i", 4))[0],
+                           mavlink.MAV_PARAM_TYPE_INT32)
+    echo = gcs.recv("PARAM_VALUE", 3, condition="PARAM_VALUE.param_id=='COM_OBL_RC_ACT'")
+    assert struct.unpack("<i", struct.pack("<f", echo.param_value))[0] == 4
+    assert gcs.command(ARM, 1).result == ACCEPTED
+    assert gcs.command(mavlink.MAV_CMD_NAV_TAKEOFF).result == ACCEPTED
+    _wait_heartbeat(gcs, lambda hb: _mode(hb) == (4, 3) and hb.system_status == mavlink.MAV_STATE_ACTIVE, 20)
+    for _ in range(5):
+        gcs.send_velocity(0.0, 0.0, 0.0)
+    assert gcs.command(mavlink.MAV_CMD_DO_SET_MODE, 1, 6, 0).result == ACCEPTED
+    # stream stops → straight to AUTO.LAND
+    _wait_heartbeat(gcs, lambda hb: _mode(hb) == (4, 6), 5)
