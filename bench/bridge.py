@@ -47,6 +47,7 @@ class _Client:
         self.addr = ("127.0.0.1", port)
         self.mav = mavlink.MAVLink(None, 255, 190)
         self.mav.robust_parsing = True
+        self.collided = False
 
     def send(self, msg) -> None:
         self.sock.sendto(msg.pack(self.mav), self.addr)
@@ -60,6 +61,8 @@ class _Client:
             nbytes += len(data)
             for m in self.mav.parse_buffer(data) or []:
                 n += 1
+                if m.get_type() == "COLLISION":
+                    self.collided = True
                 if m.get_type() == mtype:
                     return n, nbytes
 
@@ -76,6 +79,7 @@ class _Client:
         self.sock.settimeout(10.0)
 
     def reset(self) -> None:
+        self.collided = False
         self.send(mavlink.MAVLink_command_long_message(1, 1, 31010, 0, 0, 2, float("nan"), 0, 0, 0, 0))
         self.until("SYSTEM_TIME")
 
@@ -107,6 +111,8 @@ def bench_lockstep(steps: int, repeats: int, camera: bool, rgb: str = "256x256")
                 n, b = c.step(k)
                 msgs.append(n)
                 nbytes.append(b)
+                if c.collided:  # as an RL loop would: a new episode (reset time included)
+                    c.reset()
             rates.append(steps / (time.perf_counter() - t0))
     finally:
         proc.terminate()
