@@ -65,8 +65,8 @@ def test_detects_person_ahead(detector, camera, world_name):
     assert hits >= total - 1, f"{hits}/{total} persons found at IoU >= 0.5 in {world_name}"
 
 
-# The complex world has thin, person-sized clutter: on the held-out set ~7 % of its
-# person-free frames get a (small) false detection, ~0 % in the simple world (docs/perception.md).
+# The complex world has thin, person-sized clutter: on the held-out set ~2 % of its
+# person-free frames get a (small) false detection, 0 % in the simple world (docs/perception.md).
 @pytest.mark.parametrize("world_name,max_false", [("simple", 0), ("complex", 1)])
 def test_no_detection_without_person(detector, camera, world_name, max_false):
     world = World(load_world(world_name, 4343), seed=0)

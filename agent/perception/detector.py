@@ -4,7 +4,9 @@ Pipeline: RGB uint8 (H, W, 3) → resize to ``input_size``² (area interpolation
 → :class:`PersonNet` → centre heatmap peaks (3×3 max-pool NMS) above ``score_threshold`` →
 boxes from the sub-cell offset and log-size heads, scaled back to the input image's pixels.
 
-:class:`PersonNet` outputs at stride 4 (a 32×32 grid for a 128×128 input):
+:class:`PersonNet` is fully convolutional; the input size comes from the weights' metadata
+(``input_size``: 160 for the shipped weights, 128 for older files) and it outputs at stride 4
+(a 40×40 grid for a 160×160 input, 32×32 for 128×128):
 ``heat`` (N, 1, G, G) centre logits, ``offset`` (N, 2, G, G) sub-cell centre (x, y) in [0, 1)
 cells, ``size`` (N, 2, G, G) log box (width, height) in cells.
 
