@@ -59,6 +59,10 @@ def wait_for_heartbeat(port: int, timeout_s: float, proc: subprocess.Popen | Non
 class BridgeRunner:
     """Start, watch, restart and stop ``python -m sim_bridge`` (lockstep by default).
 
+    The bridge renders on one thread (``--render-threads 1``): the agent's link and detector
+    run on the same cores between steps, and a 2-thread render then waits for a busy core
+    (measured: env 94 vs 73 steps/s, BENCHMARKS.md).
+
     Use as a context manager. ``restarts`` counts crash restarts; ``log_path`` collects the
     bridge's stdout/stderr (appended over restarts).
     """
@@ -85,7 +89,7 @@ class BridgeRunner:
     def command(self) -> list[str]:
         return [sys.executable, "-m", "sim_bridge", "--world", self.world, "--seed",
                 str(self.seed), "--clock", self.clock, "--mavlink",
-                f"udpin:127.0.0.1:{self.port}", *self.extra_args]
+                f"udpin:127.0.0.1:{self.port}", "--render-threads", "1", *self.extra_args]
 
     def start(self) -> "BridgeRunner":
         """Start the process and wait until it answers a heartbeat (BridgeStartError if not)."""

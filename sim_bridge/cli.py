@@ -54,6 +54,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="depth camera resolution (default 84x84); RGB keeps its own size")
     p.add_argument("--rgb", type=_camera_size, default=None, metavar="WxH", help="RGB camera resolution (default 256x256)")
     p.add_argument("--no-camera", action="store_true", help="do not render or send frames")
+    p.add_argument("--render-threads", type=int, default=0, metavar="N",
+                   help="numba threads for rendering (0: all cores, default; 1: serial — faster when "
+                        "the agent runs on the same cores, as `kestrel fly` does)")
     p.add_argument("--signing-key", metavar="FILE", help="MAVLink 2 signing key (32 bytes or 64 hex chars)")
     p.add_argument("--airborne", action="store_true", help="start hovering, armed, in Hold")
     p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE", help="PX4 parameter override")
@@ -65,6 +68,14 @@ def config_from_args(args: argparse.Namespace) -> BridgeConfig:
         cam = dataclasses.replace(cam, depth_width_px=args.camera[0], depth_height_px=args.camera[1])
     if args.rgb:
         cam = dataclasses.replace(cam, rgb_width_px=args.rgb[0], rgb_height_px=args.rgb[1])
+    if args.render_threads < 0:
+        raise SystemExit(f"kestrel bridge: --render-threads {args.render_threads}: must be >= 0")
+    if args.render_threads == 1:
+        cam = dataclasses.replace(cam, parallel=False)
+    elif args.render_threads > 1:
+        import numba
+
+        numba.set_num_threads(min(args.render_threads, numba.config.NUMBA_NUM_THREADS))
     params = {}
     for item in args.param:
         name, sep, value = item.partition("=")
