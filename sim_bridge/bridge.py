@@ -93,6 +93,19 @@ class BridgeStats:
         return dict(self.__dict__)
 
 
+def _discard_partial(parser) -> bool:
+    """Drop bytes a datagram left in ``parser`` (the start of a packet that never ended), so
+    that they cannot swallow the next datagram's packets. True if anything was dropped."""
+    leftover = len(parser.buf) - parser.buf_index
+    if leftover <= 0:
+        return False
+    parser.buf = bytearray()
+    parser.buf_index = 0
+    parser.expected_length = mavlink.HEADER_LEN_V1 + 2
+    parser.have_prefix_error = False
+    return True
+
+
 def episode_seed(base_seed: int, episode: int) -> int:
     """World seed of episode ``episode`` in the sequence that starts at ``base_seed``."""
     return (base_seed * 1_000_003 + episode * 7_919 + 1) & 0x7FFFFFFF
@@ -217,13 +230,18 @@ class Bridge:
         for i, ep in enumerate(self.endpoints):
             if ep.sock not in ready:
                 continue
-            for datagram in ep.receive():
+            for datagram, sender in ep.receive():
+                parser = self.parsers[i]
                 try:
-                    msgs = self.parsers[i].parse_buffer(datagram) or []
+                    msgs = parser.parse_buffer(datagram) or []
                 except Exception:  # noqa: BLE001 - a parser error must never stop the bridge
+                    msgs = []
                     self.stats.bad_data += 1
-                    self.parsers[i] = self.codec.parser()
-                    continue
+                    self.parsers[i] = parser = self.codec.parser()
+                if _discard_partial(parser):
+                    self.stats.bad_data += 1  # a packet never spans UDP datagrams
+                if any(m.get_type() != "BAD_DATA" for m in msgs):
+                    ep.learn_peer(sender)
                 for msg in msgs:
                     self._handle(msg)
 

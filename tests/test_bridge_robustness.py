@@ -39,8 +39,15 @@ def test_garbage_is_counted_and_ignored(lockstep_bridge):
         else:
             data = b"\xfd" + os.urandom(50)  # a start byte followed by junk
         sock.sendto(data, ("127.0.0.1", bridge.port))
+    # garbage does not take the link over: the bridge keeps talking to the ground station
+    sock.settimeout(1.5)
+    try:
+        hijacked = sock.recvfrom(65535)
+    except socket.timeout:
+        hijacked = None
     sock.close()
-    # still alive and answering, every command acked
+    assert hijacked is None
+    # still alive and answering, every command acked (no partial packet left to swallow it)
     assert gcs.command(31337).result == UNSUPPORTED
     _, reply = gcs.reset(seed=1, start=2)
     assert "SYSTEM_TIME" in reply

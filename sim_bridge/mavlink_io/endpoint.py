@@ -105,8 +105,10 @@ class UdpEndpoint:
                                  errno.EHOSTUNREACH, errno.ENETUNREACH):
                 raise
 
-    def receive(self) -> list[bytes]:
-        """All datagrams waiting now (non-blocking); learns the peer from the last sender."""
+    def receive(self) -> list[tuple[bytes, tuple[str, int]]]:
+        """All datagrams waiting now (non-blocking), with their senders. The caller decides
+        whether a sender becomes the peer (:meth:`learn_peer`), so that garbage cannot take the
+        link over."""
         out = []
         while True:
             try:
@@ -116,9 +118,12 @@ class UdpEndpoint:
             except ConnectionRefusedError:
                 continue
             self.bytes_received += len(data)
-            self.peer = addr
-            out.append(data)
+            out.append((data, addr))
         return out
+
+    def learn_peer(self, addr: tuple[str, int]) -> None:
+        """Send to ``addr`` from now on (it sent us valid MAVLink)."""
+        self.peer = addr
 
     def close(self) -> None:
         self.sock.close()
