@@ -240,7 +240,10 @@ class Bridge:
                     self.parsers[i] = parser = self.codec.parser()
                 if _discard_partial(parser):
                     self.stats.bad_data += 1  # a packet never spans UDP datagrams
-                if any(m.get_type() != "BAD_DATA" for m in msgs):
+                # pymavlink cannot check the CRC of unknown message ids (no CRC_EXTRA), so only
+                # known, CRC-checked messages teach the peer address
+                if any(m.get_type() != "BAD_DATA" and not m.get_type().startswith("UNKNOWN")
+                       for m in msgs):
                     ep.learn_peer(sender)
                 for msg in msgs:
                     self._handle(msg)
