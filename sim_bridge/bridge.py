@@ -162,7 +162,9 @@ class Bridge:
             yaw_rate_max_rad_s=math.radians(p["MPC_YAWRAUTO_MAX"]),
         ))
         half = getattr(self.spec, "bounds_half_extent_m", 0.0) or 0.0
-        self.params.set("GF_MAX_HOR_DIST", float(min(max(half, 0.0), 10000.0)), force=True)
+        # PX4's geofence is a circle around home: the circle around the world's square bounds,
+        # so that nothing inside the square (or its fence) counts as a breach.
+        self.params.set("GF_MAX_HOR_DIST", float(min(max(half, 0.0) * math.sqrt(2.0), 10000.0)), force=True)
 
     def _reset_vehicle(self, start: StartState) -> None:
         start_pose = self.world.start

@@ -58,7 +58,7 @@ PARAM_SPECS: tuple[ParamSpec, ...] = (
     ParamSpec("KS_CAM_RATE", ParamType.REAL32, 10.0, 0.0, 60.0, "Hz", "camera frame rate in real time (0: off)"),
     ParamSpec("KS_CAM_MAX_M", ParamType.REAL32, 20.0, 1.0, 100.0, "m", "depth camera maximum range (read only)"),
     ParamSpec("KS_COLL_RADIUS", ParamType.REAL32, 0.25, 0.05, 2.0, "m", "collision sphere radius of the vehicle"),
-    ParamSpec("GF_MAX_HOR_DIST", ParamType.REAL32, 0.0, 0.0, 10000.0, "m", "geofence radius from home set by the world (0: none; read only)"),
+    ParamSpec("GF_MAX_HOR_DIST", ParamType.REAL32, 0.0, 0.0, 10000.0, "m", "geofence radius from home: the circle around the world's square bounds (0: none; read only)"),
     ParamSpec("SYS_HITL", ParamType.INT32, 0, 0, 1, "", "always 0: software in the loop"),
 )
 
