@@ -4,12 +4,10 @@ return codes."""
 
 from __future__ import annotations
 
-import math
 import time
 
 import pytest
 
-mavsdk = pytest.importorskip("mavsdk")
 from mavsdk import ComponentType, Configuration, Mavsdk  # noqa: E402
 from mavsdk.plugins.action import Action  # noqa: E402
 from mavsdk.plugins.offboard import Offboard, VelocityBodyYawspeed, VelocityNedYaw  # noqa: E402

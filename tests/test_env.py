@@ -11,7 +11,7 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 from agent.env import (ActionTable, EnvConfig, EpisodeStatus, KestrelAvoidEnv, ShapingRule,
-                       WEIGHTS_PATH, action_index, action_table, box_features, forward_speed,
+                       action_index, action_table, box_features, forward_speed,
                        normalise_depth, scale_box, shape_depth, step_reward)
 from agent.env.shaping import NO_BOX
 from agent.policies import RandomPolicy, ReactivePolicy
@@ -145,11 +145,11 @@ def test_same_seed_same_observations_and_time_limit(simple_bridge):
     try:
         runs = []
         for _ in range(2):
-            obs, _ = env.reset(seed=7)
+            obs, info = env.reset(seed=7)
             seq = [obs]
             pol = RandomPolicy(seed=3)
             for k in range(6):
-                obs, r, term, trunc, info = env.step(pol.act(obs, info if k else {}))
+                obs, r, term, trunc, info = env.step(pol.act(obs, info))
                 seq.append(obs)
                 assert not term
                 assert trunc == (k == 5)
@@ -236,7 +236,6 @@ def test_link_lost_ends_the_episode_without_hanging(tmp_path):
             env.close()
 
 
-@pytest.mark.skipif(not WEIGHTS_PATH.exists(), reason="person detector weights not trained yet")
 def test_real_detector_in_the_loop(simple_bridge):
     env = KestrelAvoidEnv(url=simple_bridge.url, config=EnvConfig(max_steps=10))
     try:

@@ -1,5 +1,4 @@
-"""End-to-end: the link against the real bridge (``python -m sim_bridge``) in a subprocess.
-Skipped when the bridge is not there yet."""
+"""End-to-end: the link against the real bridge (``python -m sim_bridge``) in a subprocess."""
 from __future__ import annotations
 
 import socket
@@ -13,8 +12,6 @@ from agent.link import ClockMode, LinkConfig, StartState, Stream, VelocitySetpoi
 from agent.link.pymavlink_link import PymavlinkLink
 
 ROOT = Path(__file__).resolve().parents[1]
-pytestmark = pytest.mark.skipif(not (ROOT / "sim_bridge" / "bridge.py").exists(),
-                                reason="sim_bridge not written yet")
 
 
 def free_udp_port() -> int:
