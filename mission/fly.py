@@ -226,18 +226,20 @@ def _run(args, console: Console) -> int:
             for ep in range(args.episodes):
                 row = fly_episode(env, policy, args.seed + ep, ep, video, pbar)
                 pbar.update(args.max_steps - row["steps"])
-                if row["status"] == EpisodeStatus.LINK_LOST.value and runner is not None \
-                        and not runner.alive():
-                    row["status"] = EpisodeStatus.BRIDGE_RESTARTED.value
+                if row["status"] == EpisodeStatus.LINK_LOST.value:
+                    # a dead bridge is restarted (episode marked); a live one is reconnected
+                    if runner is not None and not runner.alive():
+                        row["status"] = EpisodeStatus.BRIDGE_RESTARTED.value
                     env.close()
                     env = None
                     try:
-                        runner.ensure_running()
+                        if runner is not None:
+                            runner.ensure_running()
                         env = _make_env(url, args, detector)
                     except (BridgeStartError, LinkError) as exc:
                         rows.append(row)
                         w.writerow(row)
-                        raise FlyError(f"bridge restart failed: {exc}") from None
+                        raise FlyError(f"lost the link and could not get it back: {exc}") from None
                 rows.append(row)
                 w.writerow(row)
                 f.flush()

@@ -149,6 +149,11 @@ class Bridge:
         self._apply_params()
         start = StartState.HOVER_HOLD if config.start_airborne else StartState.GROUND
         self._reset_vehicle(start)
+        if config.camera_enabled:
+            # Compile the render kernels now (seconds on a cold numba cache), before the first
+            # heartbeat: a compile inside the loop would stall heartbeats and look like link loss.
+            s = self.vehicle.state
+            self.camera.render(self.world, s.position_ned_m, s.quaternion_wxyz)
 
     # ------------------------------------------------------------------ setup
     def _apply_params(self) -> None:
