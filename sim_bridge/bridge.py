@@ -127,11 +127,8 @@ class Bridge:
         self.battery = tm.Battery()
         self.camera = Camera(config.camera)
         self.vehicle = Vehicle()
-        self.world_name = config.world
-        self.spec = load_world(config.world, config.seed)
-        self.world = World(self.spec, config.seed)
+        self.world = World(load_world(config.world, config.seed), config.seed)
         self.episode = 0
-        self.world_seed = config.seed
         self.time_s = 0.0
         self.intervals_s = dict(DEFAULT_INTERVALS_S)
         self._last_sent_s: dict[int, float] = {}
@@ -140,12 +137,15 @@ class Bridge:
         self._last_heartbeat_wall = -math.inf
         self._last_statustext_wall = -math.inf
         self._collision_id: int | None = None
-        self._prev_velocity = (0.0, 0.0, 0.0)
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._steps_requested = 0
         self._after_ack = None  # sent right after the COMMAND_ACK (requested messages, step reply)
         self.params.set("KS_CAM_MAX_M", config.camera.max_depth_m, force=True)
+        # PX4's geofence is a circle around home: the circle around the world's square bounds,
+        # so that nothing inside the square (or its fence) counts as a breach.
+        half = self.world.spec.bounds_half_extent_m or 0.0
+        self.params.set("GF_MAX_HOR_DIST", min(half * math.sqrt(2.0), 10000.0), force=True)
         self._apply_params()
         start = StartState.HOVER_HOLD if config.start_airborne else StartState.GROUND
         self._reset_vehicle(start)
@@ -166,10 +166,6 @@ class Bridge:
             tilt_max_rad=math.radians(p["MPC_TILTMAX_AIR"]),
             yaw_rate_max_rad_s=math.radians(p["MPC_YAWRAUTO_MAX"]),
         ))
-        half = getattr(self.spec, "bounds_half_extent_m", 0.0) or 0.0
-        # PX4's geofence is a circle around home: the circle around the world's square bounds,
-        # so that nothing inside the square (or its fence) counts as a breach.
-        self.params.set("GF_MAX_HOR_DIST", float(min(max(half, 0.0) * math.sqrt(2.0), 10000.0)), force=True)
 
     def _reset_vehicle(self, start: StartState) -> None:
         start_pose = self.world.start
@@ -180,7 +176,6 @@ class Bridge:
             pos = (pos[0], pos[1], 0.0)
         self.vehicle.reset(pos, yaw, airborne=airborne)
         self._collision_id = None
-        self._prev_velocity = (0.0, 0.0, 0.0)
         self.commander.reset(start, self._view())
 
     # ------------------------------------------------------------------- view
@@ -390,7 +385,6 @@ class Bridge:
 
     def reset_episode(self, seed: int, start: StartState = StartState.HOVER_HOLD) -> None:
         """Rebuild the world for ``seed`` and put the vehicle in ``start``."""
-        self.world_seed = seed
         self.world.reset(seed)
         self._reset_vehicle(start)
         self.stats.resets += 1
@@ -492,7 +486,8 @@ class Bridge:
 
     def _control_update(self, dt: float) -> None:
         cmd = self.commander
-        target = cmd.update(self._view())
+        before = self._view()
+        target = cmd.update(before)
         self.vehicle.armed = cmd.armed and not cmd.crashed
         self.vehicle.step(target, dt)
         self.time_s += dt
@@ -501,10 +496,10 @@ class Bridge:
         pos = s.position_ned_m
         self.world.step(dt, pos, float(s.euler_rad[2]))
         if not cmd.crashed:
-            self._check_collision(s)
-        self._prev_velocity = tuple(float(v) for v in s.velocity_ned_m_s)
+            self._check_collision(s, before.velocity_ned_m_s)
 
-    def _check_collision(self, s) -> None:
+    def _check_collision(self, s, velocity_before_m_s: tuple[float, float, float]) -> None:
+        """Obstacles and the person at the CG; the ground by the speed just before contact."""
         radius = self.params["KS_COLL_RADIUS"]
         hit = self.world.collide(s.position_ned_m - np.array([0.0, 0.0, CG_HEIGHT_ON_GEAR_M]), radius)
         what = None
@@ -512,7 +507,7 @@ class Bridge:
             self._collision_id = int(hit.id)
             what = hit.name
         elif s.on_ground:
-            vx, vy, vz = self._prev_velocity
+            vx, vy, vz = velocity_before_m_s
             if vz > GROUND_CRASH_DESCENT_M_S or math.hypot(vx, vy) > GROUND_CRASH_HORIZONTAL_M_S:
                 self._collision_id = 0
                 what = f"ground at {vz:.1f} m/s down, {math.hypot(vx, vy):.1f} m/s across"
