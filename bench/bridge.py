@@ -30,13 +30,9 @@ sys.path.insert(0, str(ROOT))
 
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
+from mission.runner import free_udp_port  # noqa: E402
+
 STEP_S = 0.2
-
-
-def _free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 class _Client:
@@ -92,7 +88,7 @@ class _Client:
 
 def bench_lockstep(steps: int, repeats: int, camera: bool, rgb: str = "256x256") -> tuple[float, float, float]:
     """Median steps/s, and mean messages and bytes per step reply."""
-    port = _free_port()
+    port = free_udp_port()
     args = [sys.executable, "-m", "sim_bridge", "--world", "simple", "--clock", "lockstep",
             "--mavlink", f"udpin:127.0.0.1:{port}", "--rgb", rgb] + ([] if camera else ["--no-camera"])
     proc = subprocess.Popen(args, cwd=ROOT, env=dict(os.environ, PYTHONPATH=str(ROOT)),

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import math
 import os
-import socket
 import subprocess
 import sys
 import time
@@ -17,15 +16,11 @@ from pathlib import Path
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
 
+from mission.runner import free_udp_port
+
 ROOT = Path(__file__).resolve().parents[1]
 NAN = float("nan")
 VELOCITY_MASK = 0x05C7  # ignore position, accel, yaw; use velocity and yaw rate
-
-
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 class BridgeProcess:

@@ -1,7 +1,6 @@
 """End-to-end: the link against the real bridge (``python -m sim_bridge``) in a subprocess."""
 from __future__ import annotations
 
-import socket
 import subprocess
 import sys
 from pathlib import Path
@@ -10,16 +9,9 @@ import pytest
 
 from agent.link import ClockMode, LinkConfig, StartState, Stream, VelocitySetpoint
 from agent.link.pymavlink_link import PymavlinkLink
+from mission.runner import free_udp_port
 
 ROOT = Path(__file__).resolve().parents[1]
-
-
-def free_udp_port() -> int:
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.bind(("127.0.0.1", 0))
-    port = s.getsockname()[1]
-    s.close()
-    return port
 
 
 @pytest.mark.timeout(120)
