@@ -15,7 +15,6 @@ from dataclasses import dataclass, field
 from sim_bridge.autopilot.modes import FlightMode, LandedState, PX4MainMode, PX4AutoSubMode
 from sim_bridge.autopilot.params import ParamStore
 from sim_bridge.autopilot.setpoints import OffboardSetpoint, SetpointLimits
-from sim_bridge.autopilot import targets
 from sim_bridge.controller import ControlTarget
 
 NAN = float("nan")
@@ -295,19 +294,19 @@ class Commander:
         if mode is FlightMode.HOLD:
             if view.landed and self.landed_state is LandedState.ON_GROUND:
                 x, y, _ = view.position_ned_m  # armed on the ground: idle until told to climb
-                return targets.hold((x, y, 0.0), self._hold_yaw_rad)
-            return targets.hold(self._hold_position, self._hold_yaw_rad)
+                return ControlTarget.hold((x, y, 0.0), self._hold_yaw_rad)
+            return ControlTarget.hold(self._hold_position, self._hold_yaw_rad)
         if mode is FlightMode.TAKEOFF:
             x, y, _ = self._hold_position
             if view.position_ned_m[2] <= self._takeoff_z_m + 0.1:
                 self._set_mode(FlightMode.HOLD, view)
                 self._hold_position = (x, y, self._takeoff_z_m)
                 self._say(Severity.INFO, "Takeoff complete")
-                return targets.hold(self._hold_position, self._hold_yaw_rad)
-            return targets.climb(x, y, self._takeoff_z_m, self.params["MPC_TKO_SPEED"], self._hold_yaw_rad)
+                return ControlTarget.hold(self._hold_position, self._hold_yaw_rad)
+            return ControlTarget.takeoff(x, y, -self._takeoff_z_m, self.params["MPC_TKO_SPEED"], self._hold_yaw_rad)
         if mode is FlightMode.LAND:
             x, y, _ = self._hold_position
-            return targets.descend(x, y, self.params["MPC_LAND_SPEED"], self._hold_yaw_rad)
+            return ControlTarget.land(x, y, self.params["MPC_LAND_SPEED"], self._hold_yaw_rad)
         if mode is FlightMode.RTL:
             return self._rtl_target(view)
         # OFFBOARD
@@ -317,23 +316,23 @@ class Commander:
         yaw_rate = sp.yaw_rate_rad_s
         if sp.yaw_rad != sp.yaw_rad and yaw_rate != yaw_rate:
             yaw_rate = 0.0
-        return targets.offboard(sp.position_ned_m, vel, sp.yaw_rad, yaw_rate)
+        return ControlTarget(sp.position_ned_m, vel, sp.yaw_rad, yaw_rate)
 
     def _rtl_target(self, view: VehicleView) -> ControlTarget:
         x, y, z = view.position_ned_m
         rtl_z = -self.params["RTL_RETURN_ALT"]
         if self._rtl_phase == 0:  # climb
-            if z <= rtl_z + 0.2 or z <= rtl_z:
+            if z <= rtl_z + 0.2:
                 self._rtl_phase = 1
             else:
-                return targets.climb(self._hold_position[0], self._hold_position[1], rtl_z,
-                                     self.params["MPC_Z_VEL_MAX_UP"], self._hold_yaw_rad)
+                return ControlTarget.takeoff(self._hold_position[0], self._hold_position[1], -rtl_z,
+                                             self.params["MPC_Z_VEL_MAX_UP"], self._hold_yaw_rad)
         if self._rtl_phase == 1:  # fly home at altitude
             if math.hypot(x, y) < 0.3:
                 self._rtl_phase = 2
             else:
-                return targets.hold((0.0, 0.0, min(z, rtl_z)), self._hold_yaw_rad)
-        return targets.descend(0.0, 0.0, self.params["MPC_LAND_SPEED"], self._hold_yaw_rad)
+                return ControlTarget.hold((0.0, 0.0, min(z, rtl_z)), self._hold_yaw_rad)
+        return ControlTarget.land(0.0, 0.0, self.params["MPC_LAND_SPEED"], self._hold_yaw_rad)
 
     def _update_landed(self, view: VehicleView) -> None:
         now = view.time_s
