@@ -116,6 +116,45 @@ def bench_lockstep(steps: int, repeats: int, camera: bool, rgb: str = "256x256")
     return statistics.median(rates), statistics.mean(msgs), statistics.mean(nbytes)
 
 
+def bench_lockstep_link(steps: int, repeats: int, rgb: str) -> tuple[float, float]:
+    """The same loop flown by the agent's own client, ``agent.link`` (CRC-32-verified,
+    decoded frames: depth float32 metres, RGB uint8). Median steps/s and the client's CPU
+    ms per step."""
+    from agent.link import ClockMode, LinkConfig, StartState, VelocitySetpoint
+    from agent.link.pymavlink_link import PymavlinkLink
+
+    port = free_udp_port()
+    args = [sys.executable, "-m", "sim_bridge", "--world", "simple", "--clock", "lockstep",
+            "--mavlink", f"udpout:127.0.0.1:{port}", "--rgb", rgb]
+    proc = subprocess.Popen(args, cwd=ROOT, env=dict(os.environ, PYTHONPATH=str(ROOT)),
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    rates, cpu = [], []
+    try:
+        link = PymavlinkLink(LinkConfig(url=f"udpin:127.0.0.1:{port}", clock=ClockMode.LOCKSTEP))
+        try:
+            link.connect(60)
+            link.sim_reset(1, StartState.HOVER_OFFBOARD)
+            for _ in range(20):
+                link.step(VelocitySetpoint.body(1.2, 0.0, 0.0, 0.5))
+            for r in range(repeats):
+                link.sim_reset(2 + r, StartState.HOVER_OFFBOARD)
+                t0, c0 = time.perf_counter(), time.process_time()
+                for k in range(steps):
+                    res = link.step(VelocitySetpoint.body(1.2, 0.0, 0.0, 0.5 if (k // 10) % 2 else -0.5))
+                    if len(res.frames) != 2:
+                        raise RuntimeError(f"step {k}: {len(res.frames)} frames, expected 2")
+                    if res.collisions:
+                        link.sim_reset(None, StartState.HOVER_OFFBOARD)
+                rates.append(steps / (time.perf_counter() - t0))
+                cpu.append((time.process_time() - c0) / steps * 1e3)
+        finally:
+            link.close()
+    finally:
+        proc.terminate()
+        proc.wait(timeout=10)
+    return statistics.median(rates), statistics.median(cpu)
+
+
 def bench_render(repeats: int) -> tuple[float, float]:
     from sim_bridge.camera import Camera, CameraConfig, euler_to_quaternion
     from sim_bridge.world import World, load_world

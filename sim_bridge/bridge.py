@@ -16,7 +16,6 @@ import threading
 import time
 from dataclasses import dataclass, field
 
-import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
 from sim_bridge.autopilot.commander import (
@@ -180,12 +179,12 @@ class Bridge:
 
     # ------------------------------------------------------------------- view
     def _view(self) -> VehicleView:
-        s = self.vehicle.state
+        k = self.vehicle.kinematics()
         return VehicleView(
             time_s=self.time_s,
-            position_ned_m=tuple(float(v) for v in s.position_ned_m),
-            velocity_ned_m_s=tuple(float(v) for v in s.velocity_ned_m_s),
-            yaw_rad=float(s.euler_rad[2]),
+            position_ned_m=(k[0], k[1], k[2]),
+            velocity_ned_m_s=(k[3], k[4], k[5]),
+            yaw_rad=k[8],
             landed=bool(self.vehicle.landed),
         )
 
@@ -488,25 +487,26 @@ class Bridge:
         cmd = self.commander
         before = self._view()
         target = cmd.update(before)
-        self.vehicle.armed = cmd.armed and not cmd.crashed
-        self.vehicle.step(target, dt)
+        vehicle = self.vehicle
+        vehicle.armed = cmd.armed and not cmd.crashed
+        vehicle.advance(target, dt)
         self.time_s += dt
         self.battery.update(dt, cmd.armed)
-        s = self.vehicle.state
-        pos = s.position_ned_m
-        self.world.step(dt, pos, float(s.euler_rad[2]))
+        k = vehicle.kinematics()
+        self.world.step(dt, (k[0], k[1], k[2]), k[8])
         if not cmd.crashed:
-            self._check_collision(s, before.velocity_ned_m_s)
+            self._check_collision((k[0], k[1], k[2] - CG_HEIGHT_ON_GEAR_M), before.velocity_ned_m_s)
 
-    def _check_collision(self, s, velocity_before_m_s: tuple[float, float, float]) -> None:
-        """Obstacles and the person at the CG; the ground by the speed just before contact."""
-        radius = self.params["KS_COLL_RADIUS"]
-        hit = self.world.collide(s.position_ned_m - np.array([0.0, 0.0, CG_HEIGHT_ON_GEAR_M]), radius)
+    def _check_collision(self, cg_ned_m: tuple[float, float, float],
+                         velocity_before_m_s: tuple[float, float, float]) -> None:
+        """Obstacles and the person at the CG (NED m); the ground by the speed just before
+        contact."""
+        hit = self.world.collide(cg_ned_m, self.params["KS_COLL_RADIUS"])
         what = None
         if hit is not None:
             self._collision_id = int(hit.id)
             what = hit.name
-        elif s.on_ground:
+        elif self.vehicle.on_ground:
             vx, vy, vz = velocity_before_m_s
             if vz > GROUND_CRASH_DESCENT_M_S or math.hypot(vx, vy) > GROUND_CRASH_HORIZONTAL_M_S:
                 self._collision_id = 0
@@ -560,23 +560,29 @@ class Bridge:
         )
 
     def frames(self) -> list[bytes]:
-        """Render both cameras at the current pose; one datagram per frame."""
+        """Render and pack the depth and the RGB frame at the current pose, one datagram per
+        frame."""
         s = self.vehicle.state
-        frame = self.camera.render(self.world, s.position_ned_m, s.quaternion_wxyz)
+        pos, q = s.position_ned_m, s.quaternion_wxyz
         pose = self._capture_pose()
         cfg = self.config.camera
-        depth_png = encode_depth_png(frame.depth_m, cfg.max_depth_m)
-        rgb_jpg = encode_rgb_jpeg(frame.rgb, cfg.jpeg_quality)
-        out = []
-        for stream, enc, data, w, h, scale, q in (
-            (FrameStream.DEPTH, FrameEncoding.PNG16, depth_png, cfg.depth_width_px, cfg.depth_height_px, 0.001, 0),
-            (FrameStream.RGB, FrameEncoding.JPEG, rgb_jpg, cfg.rgb_width_px, cfg.rgb_height_px, None, cfg.jpeg_quality),
-        ):
-            idx = self._frame_index[stream]
-            self._frame_index[stream] = idx + 1
-            out.append(pack_frame(self.codec, stream, idx, enc, w, h, data, pose, scale, q))
-        self.stats.frames_sent += len(out)
-        return out
+        depth = self.camera.render_depth(self.world, pos, q)
+        rgb = self.camera.render_rgb(self.world, pos, q)
+        return [
+            self._pack_frame(FrameStream.DEPTH, FrameEncoding.PNG16,
+                             encode_depth_png(depth, cfg.max_depth_m), cfg.depth_width_px,
+                             cfg.depth_height_px, pose, 0.001, 0),
+            self._pack_frame(FrameStream.RGB, FrameEncoding.JPEG,
+                             encode_rgb_jpeg(rgb, cfg.jpeg_quality), cfg.rgb_width_px,
+                             cfg.rgb_height_px, pose, None, cfg.jpeg_quality),
+        ]
+
+    def _pack_frame(self, stream: FrameStream, encoding: FrameEncoding, data: bytes, w: int,
+                    h: int, pose: CapturePose, scale_m: float | None, quality: int) -> bytes:
+        idx = self._frame_index[stream]
+        self._frame_index[stream] = idx + 1
+        self.stats.frames_sent += 1
+        return pack_frame(self.codec, stream, idx, encoding, w, h, data, pose, scale_m, quality)
 
     def _send_step_reply(self) -> None:
         """The lockstep reply: events, telemetry, frames, then SYSTEM_TIME (end of step)."""
@@ -584,11 +590,15 @@ class Bridge:
         msgs = [self._build(mid) for mid in STEP_REPLY_IDS]
         if self.commander.crashed and self._collision_id is not None:
             msgs.insert(0, tm.collision(self._collision_id))
-        self._send_msgs(msgs)
+        out = [b"".join(self.codec.pack(m) for m in msgs)]
         if self.config.camera_enabled:
-            for datagram in self.frames():
-                self._send(datagram)
-        self._send_msgs([tm.system_time(self.time_s, SIM_EPOCH_US)])
+            out.extend(self.frames())
+        out.append(self.codec.pack(tm.system_time(self.time_s, SIM_EPOCH_US)))
+        # Sent back to back once the whole reply is built: a datagram sent earlier wakes the
+        # client, which then competes for the cores with the rest of this step (measured:
+        # 72.6× incremental vs 74.8× real time batched, bench/bridge.py-style loop).
+        for datagram in out:
+            self._send(datagram)
 
     def _stream_telemetry(self) -> None:
         due = []

@@ -52,7 +52,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="udpout:HOST:PORT or udpin:HOST:PORT; repeatable (default: PX4 SITL ports 14540, 14550)")
     p.add_argument("--camera", type=_camera_size, default=None, metavar="WxH",
                    help="depth camera resolution (default 84x84); RGB keeps its own size")
-    p.add_argument("--rgb", type=_camera_size, default=None, metavar="WxH", help="RGB camera resolution (default 256x256)")
+    p.add_argument("--rgb", type=_camera_size, default=None, metavar="WxH", help="RGB camera resolution (default 160x160, the person detector's input size)")
     p.add_argument("--no-camera", action="store_true", help="do not render or send frames")
     p.add_argument("--render-threads", type=int, default=0, metavar="N",
                    help="numba threads for rendering (0: all cores, default; 1: serial — faster when "

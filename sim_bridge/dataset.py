@@ -15,8 +15,8 @@ the arena layout vary with the seeds (``World.reset(seed)`` and the world spec s
 
 Ground-truth rule (``status`` field of each label):
 
-* ``"person"`` — a person box that counts: visible box height ≥ ``min_box_height_px`` (10 px at
-  256 px), visible fraction ≥ ``min_visible_fraction`` (0.4) and distance in
+* ``"person"`` — a person box that counts: visible box height ≥ ``min_box_height_frac`` of the
+  frame height (10 px of 256, 6.25 px of 160), visible fraction ≥ ``min_visible_fraction`` (0.4) and distance in
   [``min_distance_m``, ``max_distance_m``] = [2, 15] m.
 * ``"ignore"`` — a person is visible but fails that rule (tiny, mostly occluded, or outside the
   2–15 m range). Evaluation neither rewards nor penalises detections of it.
@@ -32,7 +32,7 @@ import argparse
 import json
 import math
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -45,8 +45,9 @@ from .world import World, load_world
 class LabelRule:
     """When a visible person counts as a ground-truth box (else it is 'ignore')."""
 
-    min_box_height_px: int = 10
-    """Smallest visible box height, pixels of the 256-px-tall frame (a person at 15 m is ~15 px)."""
+    min_box_height_frac: float = 10.0 / 256.0
+    """Smallest visible box height as a fraction of the frame height (10 px of a 256-px frame,
+    where a person at 15 m is ~15 px), so that the rule means the same at every resolution."""
     min_visible_fraction: float = 0.4
     """Smallest visible / unoccluded person pixel ratio."""
     min_distance_m: float = 2.0
@@ -54,12 +55,14 @@ class LabelRule:
     max_distance_m: float = 15.0
     """Farthest counted camera → person distance, metres."""
 
-    def status(self, box, distance_m: float | None, visible_fraction: float) -> str:
-        """'person', 'ignore' or 'none' for a frame's ground truth (see module docstring)."""
+    def status(self, box, distance_m: float | None, visible_fraction: float,
+               frame_height_px: int = 256) -> str:
+        """'person', 'ignore' or 'none' for a frame's ground truth (see module docstring);
+        ``box`` in pixels of a frame ``frame_height_px`` tall."""
         if box is None:
             return "none"
         h = box[3] - box[1]
-        ok = (h >= self.min_box_height_px and visible_fraction >= self.min_visible_fraction
+        ok = (h >= self.min_box_height_frac * frame_height_px - 1e-9 and visible_fraction >= self.min_visible_fraction
               and distance_m is not None
               and self.min_distance_m <= distance_m <= self.max_distance_m)
         return "person" if ok else "ignore"
@@ -168,7 +171,7 @@ def export_person_dataset(out_dir: str | os.PathLike, n_frames: int,
 
     Each ``labels.jsonl`` line: ``file`` (relative path), ``world``, ``world_seed``, ``seed``
     (episode seed), ``mode``, ``box`` ([x0, y0, x1, y1] visible person pixels, x1/y1 exclusive,
-    in the 256×256 frame, or null), ``status`` ('person' | 'ignore' | 'none'),
+    in the frame's pixels, or null), ``status`` ('person' | 'ignore' | 'none'),
     ``distance_m`` (or null), ``visible_fraction``, ``visible_px``, ``width``, ``height``.
     """
     out = os.fspath(out_dir)
@@ -195,7 +198,8 @@ def export_person_dataset(out_dir: str | os.PathLike, n_frames: int,
                     "away" if u < sampling.toward_fraction + sampling.away_fraction else "random")
             data, fr = render_labelled(world, cam, rng, mode, sampling)
             box = None if fr.person_box_rgb_px is None else [int(v) for v in fr.person_box_rgb_px]
-            status = rule.status(box, fr.person_distance_m, fr.person_visible_fraction)
+            status = rule.status(box, fr.person_distance_m, fr.person_visible_fraction,
+                                 fr.rgb.shape[0])
             counts[status] += 1
             fname = f"images/{i:06d}.jpg"
             with open(os.path.join(out, fname), "wb") as im:
@@ -226,9 +230,20 @@ def main(argv=None) -> None:
     ap.add_argument("--frames", type=int, default=1000, help="number of frames")
     ap.add_argument("--seed", type=int, default=0, help="dataset seed (train/test: differ)")
     ap.add_argument("--worlds", default="simple,complex", help="comma-separated world names")
+    ap.add_argument("--rgb", default=None, metavar="WxH",
+                    help="RGB frame size (default: the bridge's camera default)")
     args = ap.parse_args(argv)
+    cam = CameraConfig()
+    if args.rgb:
+        try:
+            w, h = (int(v) for v in args.rgb.lower().split("x"))
+            if w < 16 or h < 16:
+                raise ValueError
+        except ValueError:
+            ap.error(f"--rgb {args.rgb!r}: expected WxH, e.g. 160x160 (each ≥ 16)")
+        cam = replace(cam, rgb_width_px=w, rgb_height_px=h)
     counts = export_person_dataset(args.out, args.frames, tuple(args.worlds.split(",")),
-                                   args.seed, progress=True)
+                                   args.seed, camera_config=cam, progress=True)
     print(json.dumps({"out": args.out, "frames": args.frames, **counts}))
 
 

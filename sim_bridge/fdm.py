@@ -330,6 +330,11 @@ class FlightDynamics:
         """True after :meth:`kill` until the next :meth:`reset`."""
         return self._killed
 
+    @property
+    def frozen(self) -> bool:
+        """True once a killed vehicle lies at rest on its gear (physics no longer run)."""
+        return self._frozen
+
     # ------------------------------------------------------------------ hot path
     def set_motors(self, fr: float, al: float, fl: float, ar: float) -> None:
         """Per-motor throttle commands 0..1 (clipped by the model), :class:`Motor` order."""

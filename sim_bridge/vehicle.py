@@ -89,7 +89,7 @@ class Vehicle:
         self.fdm.kill()
         self._armed = False
         self.controller.reset_integrators()
-        self._state = self.fdm.state
+        self._state = None
 
     @property
     def killed(self) -> bool:
@@ -138,6 +138,12 @@ class Vehicle:
              ) -> VehicleState:
         """Track ``target`` (None → keep the current one) for ``ceil(duration_s / dt)``
         physics steps (at least one) and return the new :attr:`state`."""
+        self.advance(target, duration_s)
+        return self.state
+
+    def advance(self, target: ControlTarget | None = None, duration_s: float = DT_S) -> None:
+        """As :meth:`step` without building a :class:`VehicleState` (the hot path of the
+        bridge: read :meth:`kinematics` between steps, :attr:`state` when it is needed)."""
         ctrl = self.controller
         if target is not None:
             ctrl.set_target(target)
@@ -183,14 +189,33 @@ class Vehicle:
         self._landed = landed
         if not self._armed:
             ctrl.reset_integrators()
-        self._state = fdm.state
-        return self._state
+        self._state = None
 
     # ------------------------------------------------------------------ read-outs
     @property
     def state(self) -> VehicleState:
-        """State after the last :meth:`reset` / :meth:`step` (not re-read from JSBSim)."""
+        """State after the last :meth:`reset` / :meth:`step` / :meth:`kill` (read from JSBSim
+        once per change, then cached; allocates numpy arrays)."""
+        if self._state is None:
+            self._state = self.fdm.state
         return self._state
+
+    def kinematics(self) -> tuple:
+        """Allocation-free read of the current state: ``(n, e, d, vn, ve, vd, roll, pitch,
+        yaw, p, q, r)`` in m NED, m/s NED, rad (yaw wrapped to [-π, π) as in
+        :attr:`state`), rad/s FRD; velocities and rates are zero once a crashed vehicle
+        has come to rest (as in :attr:`state`)."""
+        n, e, d, vn, ve, vd, phi, theta, psi, p, q, r = self.fdm.read_kinematics()
+        if self.fdm.frozen:
+            vn = ve = vd = p = q = r = 0.0
+        if psi > math.pi:
+            psi -= 2.0 * math.pi
+        return n, e, d, vn, ve, vd, phi, theta, psi, p, q, r
+
+    @property
+    def on_ground(self) -> bool:
+        """Gear weight-on-wheels now."""
+        return self.fdm.on_ground
 
     @property
     def landed(self) -> bool:

@@ -29,6 +29,7 @@ from sim_bridge.world import (
 )
 
 LEVEL = (1.0, 0.0, 0.0, 0.0)
+HIRES = CameraConfig(rgb_width_px=256, rgb_height_px=256)  # fine enough for pixel-count checks
 ODD = CameraConfig(depth_width_px=85, depth_height_px=85, rgb_width_px=255, rgb_height_px=255)
 
 
@@ -106,7 +107,8 @@ def test_yaw_turns_the_view():
 def test_rgb_has_content_and_person_pixels():
     w = _world(BoxSpec(1, "b", (15.0, 6.0, -2.0), (3.0, 3.0, 4.0), color_rgb=(0.7, 0.2, 0.2)),
                person=_standing_person(8.0))
-    fr = Camera().render(w, (0.0, 0.0, -1.5), LEVEL)
+    assert Camera().render(w, (0.0, 0.0, -1.5), LEVEL).rgb.shape == (160, 160, 3)  # the default
+    fr = Camera(HIRES).render(w, (0.0, 0.0, -1.5), LEVEL)
     assert fr.rgb.shape == (256, 256, 3) and fr.rgb.dtype == np.uint8
     assert fr.rgb.std() > 10.0
     ids = fr.instance_ids_rgb
@@ -147,7 +149,7 @@ def test_occluded_person_has_no_box():
     assert fr.person_distance_m == pytest.approx(10.0, abs=0.01)
     # a low wall hides the legs only: box shrinks to the upper body, fraction in (0, 1)
     low = BoxSpec(1, "low wall", (5.0, 0.0, -0.5), (0.3, 6.0, 1.0))
-    fr = Camera().render(_world(low, person=person), (0.0, 0.0, -1.5), LEVEL)
+    fr = Camera(HIRES).render(_world(low, person=person), (0.0, 0.0, -1.5), LEVEL)
     assert fr.person_box_rgb_px is not None and 0.2 < fr.person_visible_fraction < 0.9
 
 

@@ -47,7 +47,7 @@ def test_identities_reset_and_step_reply():
         assert tel.armed and tel.flight_mode is FlightMode.OFFBOARD
         assert tel.local.z_m < -1.0  # hovering at the start altitude
         d0, c0 = first.frame(Stream.DEPTH), first.frame(Stream.RGB)
-        assert d0.image.shape == (84, 84) and c0.image.shape == (256, 256, 3)
+        assert d0.image.shape == (84, 84) and c0.image.shape == (160, 160, 3)
         t = first.sim_time_s
         for k in range(25):
             r = link.step(VelocitySetpoint.body(1.2, 0.0, 0.0, math.pi / 6 if k % 10 < 5 else -math.pi / 6))

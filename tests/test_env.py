@@ -168,7 +168,7 @@ def test_same_seed_same_observations_and_time_limit(simple_bridge):
 
 
 def test_injected_detector_shapes_depth_and_feeds_the_reward(simple_bridge):
-    box = (78, 28, 178, 228)  # centred, large (RGB 256x256)
+    box = (49, 18, 111, 142)  # centred, large (RGB 160x160)
     cfg = EnvConfig(max_steps=5)
     env = KestrelAvoidEnv(url=simple_bridge.url, config=cfg, detector=FixedDetector(box))
     plain = KestrelAvoidEnv(url=simple_bridge.url, config=cfg, detector=False)

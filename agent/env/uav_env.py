@@ -360,7 +360,7 @@ class KestrelAvoidEnv(gym.Env):
 def compose_frame(rgb: np.ndarray | None, state: np.ndarray | None, box_px=None) -> np.ndarray:
     """RGB (with ``box_px`` drawn) beside the depth state (grey, near = dark), uint8."""
     if rgb is None:
-        rgb = np.zeros((256, 256, 3), np.uint8)
+        rgb = np.zeros((160, 160, 3), np.uint8)
     h, w = rgb.shape[:2]
     left = np.ascontiguousarray(rgb).copy()
     if box_px is not None:

@@ -40,7 +40,7 @@ def load_images(data_dir: str | os.PathLike, records: list[dict]) -> list[np.nda
         bgr = cv2.imread(os.path.join(os.fspath(data_dir), r["file"]), cv2.IMREAD_COLOR)
         if bgr is None:
             raise FileNotFoundError(r["file"])
-        out.append(np.ascontiguousarray(bgr[..., ::-1]))
+        out.append(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB))
     return out
 
 

@@ -30,9 +30,9 @@ class CameraConfig:
     """Depth image width, pixels."""
     depth_height_px: int = 84
     """Depth image height, pixels."""
-    rgb_width_px: int = 256
+    rgb_width_px: int = 160
     """RGB image width, pixels (same FOV as depth: boxes scale between the two)."""
-    rgb_height_px: int = 256
+    rgb_height_px: int = 160
     """RGB image height, pixels."""
     hfov_deg: float = 90.0
     """Horizontal field of view, degrees (square pixels; vertical FOV from the aspect)."""
@@ -239,6 +239,11 @@ class Camera:
         """Only the depth image, float32 (H, W) metres."""
         prims, aabbs = self._scene(world)
         return self._depth(prims, aabbs, *self.pose(position_ned_m, quaternion_wxyz))
+
+    def render_rgb(self, world: World, position_ned_m, quaternion_wxyz) -> np.ndarray:
+        """Only the colour image, uint8 (H, W, 3) RGB (no ground truth kept)."""
+        prims, aabbs = self._scene(world)
+        return self._rgb(world, prims, aabbs, *self.pose(position_ned_m, quaternion_wxyz))[0]
 
     def pose(self, position_ned_m, quaternion_wxyz):
         """Camera centre and its right/down/forward unit axes in NED, each float64 (3,)."""
