@@ -49,14 +49,14 @@ _JIT_INLINE = dict(cache=True, fastmath=True, nogil=True, inline="always")
 # Intersections (ray o + t·d, d not normalised; return entry t > tmin or _INF)
 # --------------------------------------------------------------------------------------------
 @njit(**_JIT_INLINE)
-def _hit_box(p, ox, oy, oz, dx, dy, dz, tmin):
-    c = p[11]
-    s = p[12]
-    rx = ox - p[5]
-    ry = oy - p[6]
+def _hit_box(prims, i, ox, oy, oz, dx, dy, dz, tmin):
+    c = prims[i, 11]
+    s = prims[i, 12]
+    rx = ox - prims[i, 5]
+    ry = oy - prims[i, 6]
     lox = c * rx + s * ry
     loy = -s * rx + c * ry
-    loz = oz - p[7]
+    loz = oz - prims[i, 7]
     ldx = c * dx + s * dy
     ldy = -s * dx + c * dy
     ldz = dz
@@ -64,34 +64,34 @@ def _hit_box(p, ox, oy, oz, dx, dy, dz, tmin):
     t1 = _INF
     # slab x
     if abs(ldx) < 1e-12:
-        if abs(lox) > p[8]:
+        if abs(lox) > prims[i, 8]:
             return _INF
     else:
         inv = 1.0 / ldx
-        a = (-p[8] - lox) * inv
-        b = (p[8] - lox) * inv
+        a = (-prims[i, 8] - lox) * inv
+        b = (prims[i, 8] - lox) * inv
         if a > b:
             a, b = b, a
         t0 = max(t0, a)
         t1 = min(t1, b)
     if abs(ldy) < 1e-12:
-        if abs(loy) > p[9]:
+        if abs(loy) > prims[i, 9]:
             return _INF
     else:
         inv = 1.0 / ldy
-        a = (-p[9] - loy) * inv
-        b = (p[9] - loy) * inv
+        a = (-prims[i, 9] - loy) * inv
+        b = (prims[i, 9] - loy) * inv
         if a > b:
             a, b = b, a
         t0 = max(t0, a)
         t1 = min(t1, b)
     if abs(ldz) < 1e-12:
-        if abs(loz) > p[10]:
+        if abs(loz) > prims[i, 10]:
             return _INF
     else:
         inv = 1.0 / ldz
-        a = (-p[10] - loz) * inv
-        b = (p[10] - loz) * inv
+        a = (-prims[i, 10] - loz) * inv
+        b = (prims[i, 10] - loz) * inv
         if a > b:
             a, b = b, a
         t0 = max(t0, a)
@@ -102,12 +102,12 @@ def _hit_box(p, ox, oy, oz, dx, dy, dz, tmin):
 
 
 @njit(**_JIT_INLINE)
-def _hit_cylinder(p, ox, oy, oz, dx, dy, dz, tmin):
-    rx = ox - p[5]
-    ry = oy - p[6]
-    r = p[11]
-    ztop = p[8]
-    zbot = p[9]
+def _hit_cylinder(prims, i, ox, oy, oz, dx, dy, dz, tmin):
+    rx = ox - prims[i, 5]
+    ry = oy - prims[i, 6]
+    r = prims[i, 11]
+    ztop = prims[i, 8]
+    zbot = prims[i, 9]
     a = dx * dx + dy * dy
     t0 = -_INF
     t1 = _INF
@@ -156,14 +156,14 @@ def _hit_sphere_at(cx, cy, cz, r, ox, oy, oz, dx, dy, dz, tmin):
 
 
 @njit(**_JIT_INLINE)
-def _hit_capsule(p, ox, oy, oz, dx, dy, dz, tmin):
-    ax = p[5]
-    ay = p[6]
-    az = p[7]
-    bax = p[8] - ax
-    bay = p[9] - ay
-    baz = p[10] - az
-    r = p[11]
+def _hit_capsule(prims, i, ox, oy, oz, dx, dy, dz, tmin):
+    ax = prims[i, 5]
+    ay = prims[i, 6]
+    az = prims[i, 7]
+    bax = prims[i, 8] - ax
+    bay = prims[i, 9] - ay
+    baz = prims[i, 10] - az
+    r = prims[i, 11]
     oax = ox - ax
     oay = oy - ay
     oaz = oz - az
@@ -188,22 +188,22 @@ def _hit_capsule(p, ox, oy, oz, dx, dy, dz, tmin):
     t = _hit_sphere_at(ax, ay, az, r, ox, oy, oz, dx, dy, dz, tmin)
     if t < best:
         best = t
-    t = _hit_sphere_at(p[8], p[9], p[10], r, ox, oy, oz, dx, dy, dz, tmin)
+    t = _hit_sphere_at(prims[i, 8], prims[i, 9], prims[i, 10], r, ox, oy, oz, dx, dy, dz, tmin)
     if t < best:
         best = t
     return best
 
 
 @njit(**_JIT_INLINE)
-def _hit(p, ox, oy, oz, dx, dy, dz, tmin):
-    k = int(p[0])
+def _hit(prims, i, ox, oy, oz, dx, dy, dz, tmin):
+    k = int(prims[i, 0])
     if k == T_BOX:
-        return _hit_box(p, ox, oy, oz, dx, dy, dz, tmin)
+        return _hit_box(prims, i, ox, oy, oz, dx, dy, dz, tmin)
     if k == T_CYLINDER:
-        return _hit_cylinder(p, ox, oy, oz, dx, dy, dz, tmin)
+        return _hit_cylinder(prims, i, ox, oy, oz, dx, dy, dz, tmin)
     if k == T_SPHERE:
-        return _hit_sphere_at(p[5], p[6], p[7], p[11], ox, oy, oz, dx, dy, dz, tmin)
-    return _hit_capsule(p, ox, oy, oz, dx, dy, dz, tmin)
+        return _hit_sphere_at(prims[i, 5], prims[i, 6], prims[i, 7], prims[i, 11], ox, oy, oz, dx, dy, dz, tmin)
+    return _hit_capsule(prims, i, ox, oy, oz, dx, dy, dz, tmin)
 
 
 # --------------------------------------------------------------------------------------------
@@ -313,14 +313,13 @@ def _trace_row(v, prims, rects, cam, right, down, fwd, f, cx, cy, near, far,
     for i in range(n):
         if v < rects[i, 1] or v > rects[i, 3] or rects[i, 0] > rects[i, 2]:
             continue
-        p = prims[i]
-        is_person = want_person and p[1] == PERSON_ID
+        is_person = want_person and prims[i, 1] == PERSON_ID
         for u in range(rects[i, 0], rects[i, 2] + 1):
             xc = (u + 0.5 - cx) / f
             dx = bx + xc * right[0]
             dy = by + xc * right[1]
             dz = bz + xc * right[2]
-            t = _hit(p, ox, oy, oz, dx, dy, dz, near)
+            t = _hit(prims, i, ox, oy, oz, dx, dy, dz, near)
             if t < far:
                 if is_person:
                     person_buf[v, u] = 1
@@ -379,17 +378,18 @@ def _fexp_neg(x):
 
 
 @njit(**_JIT_INLINE)
-def _normal(p, hx, hy, hz):
-    """Outward unit normal of primitive p at surface point (hx, hy, hz)."""
-    k = int(p[0])
+def _normal(prims, i, hx, hy, hz):
+    """Outward unit normal of primitive ``prims[i]`` at surface point (hx, hy, hz). Indexes
+    ``prims[i, k]`` directly: a row view per pixel costs numba a reference-count round trip."""
+    k = int(prims[i, 0])
     if k == T_BOX:
-        c = p[11]
-        s = p[12]
-        rx = hx - p[5]
-        ry = hy - p[6]
-        lx = (c * rx + s * ry) / p[8]
-        ly = (-s * rx + c * ry) / p[9]
-        lz = (hz - p[7]) / p[10]
+        c = prims[i, 11]
+        s = prims[i, 12]
+        rx = hx - prims[i, 5]
+        ry = hy - prims[i, 6]
+        lx = (c * rx + s * ry) / prims[i, 8]
+        ly = (-s * rx + c * ry) / prims[i, 9]
+        lz = (hz - prims[i, 7]) / prims[i, 10]
         ax = abs(lx)
         ay = abs(ly)
         az = abs(lz)
@@ -401,32 +401,32 @@ def _normal(p, hx, hy, hz):
             return -sg * s, sg * c, 0.0
         return 0.0, 0.0, (1.0 if lz > 0 else -1.0)
     if k == T_CYLINDER:
-        rx = hx - p[5]
-        ry = hy - p[6]
+        rx = hx - prims[i, 5]
+        ry = hy - prims[i, 6]
         rr = math.sqrt(rx * rx + ry * ry)
-        if hz - p[8] < 1e-4 and rr < p[11] * 0.999:
+        if hz - prims[i, 8] < 1e-4 and rr < prims[i, 11] * 0.999:
             return 0.0, 0.0, -1.0
-        if p[9] - hz < 1e-4 and rr < p[11] * 0.999:
+        if prims[i, 9] - hz < 1e-4 and rr < prims[i, 11] * 0.999:
             return 0.0, 0.0, 1.0
         if rr < 1e-9:
             return 1.0, 0.0, 0.0
         return rx / rr, ry / rr, 0.0
     if k == T_SPHERE:
-        nx = hx - p[5]
-        ny = hy - p[6]
-        nz = hz - p[7]
+        nx = hx - prims[i, 5]
+        ny = hy - prims[i, 6]
+        nz = hz - prims[i, 7]
     else:
-        bax = p[8] - p[5]
-        bay = p[9] - p[6]
-        baz = p[10] - p[7]
+        bax = prims[i, 8] - prims[i, 5]
+        bay = prims[i, 9] - prims[i, 6]
+        baz = prims[i, 10] - prims[i, 7]
         baba = bax * bax + bay * bay + baz * baz
         s = 0.0
         if baba > 1e-12:
-            s = ((hx - p[5]) * bax + (hy - p[6]) * bay + (hz - p[7]) * baz) / baba
+            s = ((hx - prims[i, 5]) * bax + (hy - prims[i, 6]) * bay + (hz - prims[i, 7]) * baz) / baba
             s = min(max(s, 0.0), 1.0)
-        nx = hx - (p[5] + s * bax)
-        ny = hy - (p[6] + s * bay)
-        nz = hz - (p[7] + s * baz)
+        nx = hx - (prims[i, 5] + s * bax)
+        ny = hy - (prims[i, 6] + s * bay)
+        nz = hz - (prims[i, 7] + s * baz)
     nn = math.sqrt(nx * nx + ny * ny + nz * nz)
     if nn < 1e-12:
         return 0.0, 0.0, -1.0
@@ -505,17 +505,16 @@ def _shade_row(v, prims, cam, right, down, fwd, f, cx, cy, t_buf, idx_buf, light
                 b = (g_mb + (tex[tx, ty, 2] - g_mb) * fade) * sh_g
             else:
                 hz = cam[2] + t * dz
-                p = prims[idx]
-                ids[v, u] = int(p[1])
-                nx, ny, nz = _normal(p, hx, hy, hz)
+                ids[v, u] = int(prims[idx, 1])
+                nx, ny, nz = _normal(prims, idx, hx, hy, hz)
                 lam = nx * sx + ny * sy + nz * sz
                 if lam < 0.0:
                     lam = 0.0
                 # hemispheric ambient: up-facing surfaces see more sky
                 sh = (amb * (0.75 - 0.25 * nz) + (1.0 - amb) * lam) * bright
-                r = p[2] * sh
-                g = p[3] * sh
-                b = p[4] * sh
+                r = prims[idx, 2] * sh
+                g = prims[idx, 3] * sh
+                b = prims[idx, 4] * sh
             # aerial perspective towards the horizon colour
             fo = 1.0 - _fexp_neg(dist * inv_fog)
             r = r + (hr - r) * fo
