@@ -15,6 +15,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from ..world.person import LIMB_BOX, LIMB_CAPSULE, LIMB_SPHERE
 from ..world.spec import PERSON_ID, BoxSpec, CylinderSpec, SphereSpec
@@ -158,37 +159,53 @@ def pack_static(world_spec) -> tuple[np.ndarray, np.ndarray]:
     return prims, aabbs
 
 
+@njit(cache=True)
 def pack_limbs(limbs: np.ndarray, prims: np.ndarray, aabbs: np.ndarray) -> None:
     """Person limbs (L, LIMB_COLS) → prims/aabbs rows (L, …) with id 1000 (in place)."""
-    shape = limbs[:, 0]
-    a = limbs[:, 1:4]
-    b = limbs[:, 4:7]
-    r = limbs[:, 7]
-    prims[:, 1] = PERSON_ID
-    prims[:, 2:5] = limbs[:, 8:11]
-    prims[:, 5:8] = a
-    sph = shape == LIMB_SPHERE
-    cap = shape == LIMB_CAPSULE
-    box = shape == LIMB_BOX
-    prims[sph, 0] = rc.T_SPHERE
-    prims[cap, 0] = rc.T_CAPSULE
-    prims[box, 0] = rc.T_BOX
-    prims[:, 8:11] = np.where(box[:, None], b * 0.5, b)
-    c, s = np.cos(r), np.sin(r)
-    prims[:, 11] = np.where(box, c, r)
-    prims[:, 12] = np.where(box, s, 0.0)
-    # AABBs
-    rr = r[:, None]
-    lo = np.where(cap[:, None], np.minimum(a, b) - rr, a - rr)
-    hi = np.where(cap[:, None], np.maximum(a, b) + rr, a + rr)
-    hb = 0.5 * b
-    ex = np.abs(c) * hb[:, 0] + np.abs(s) * hb[:, 1]
-    ey = np.abs(s) * hb[:, 0] + np.abs(c) * hb[:, 1]
-    ext = np.stack([ex, ey, hb[:, 2]], axis=1)
-    lo = np.where(box[:, None], a - ext, lo)
-    hi = np.where(box[:, None], a + ext, hi)
-    aabbs[:, :3] = lo
-    aabbs[:, 3:] = hi
+    for k in range(limbs.shape[0]):
+        shape = limbs[k, 0]
+        ax, ay, az = limbs[k, 1], limbs[k, 2], limbs[k, 3]
+        bx, by, bz = limbs[k, 4], limbs[k, 5], limbs[k, 6]
+        r = limbs[k, 7]
+        prims[k, 1] = PERSON_ID
+        prims[k, 2] = limbs[k, 8]
+        prims[k, 3] = limbs[k, 9]
+        prims[k, 4] = limbs[k, 10]
+        prims[k, 5] = ax
+        prims[k, 6] = ay
+        prims[k, 7] = az
+        if shape == LIMB_BOX:
+            c, s = math.cos(r), math.sin(r)
+            hx, hy, hz = 0.5 * bx, 0.5 * by, 0.5 * bz
+            prims[k, 0] = rc.T_BOX
+            prims[k, 8] = hx
+            prims[k, 9] = hy
+            prims[k, 10] = hz
+            prims[k, 11] = c
+            prims[k, 12] = s
+            ex = abs(c) * hx + abs(s) * hy
+            ey = abs(s) * hx + abs(c) * hy
+            lo = (ax - ex, ay - ey, az - hz)
+            hi = (ax + ex, ay + ey, az + hz)
+        else:
+            prims[k, 0] = rc.T_CAPSULE if shape == LIMB_CAPSULE else rc.T_SPHERE
+            prims[k, 8] = bx
+            prims[k, 9] = by
+            prims[k, 10] = bz
+            prims[k, 11] = r
+            prims[k, 12] = 0.0
+            if shape == LIMB_CAPSULE:
+                lo = (min(ax, bx) - r, min(ay, by) - r, min(az, bz) - r)
+                hi = (max(ax, bx) + r, max(ay, by) + r, max(az, bz) + r)
+            else:
+                lo = (ax - r, ay - r, az - r)
+                hi = (ax + r, ay + r, az + r)
+        aabbs[k, 0] = lo[0]
+        aabbs[k, 1] = lo[1]
+        aabbs[k, 2] = lo[2]
+        aabbs[k, 3] = hi[0]
+        aabbs[k, 4] = hi[1]
+        aabbs[k, 5] = hi[2]
 
 
 class Camera:

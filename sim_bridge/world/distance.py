@@ -82,3 +82,22 @@ def nearest_sphere(px, py, pz, centers, radii):
             by = centers[i, 1] + ry * k
             bz = centers[i, 2] + rz * k
     return best, best_d, bx, by, bz
+
+
+@njit(cache=True, fastmath=False)
+def static_clearance_m(points, box_c, box_h, box_cos, box_sin, cyl_c, cyl_r, cyl_ztop,
+                       cyl_zbot, sph_c, sph_r):
+    """Smallest distance (m, 0 inside) from any of ``points`` (K, 3) NED to any box, cylinder
+    or sphere (arrays as in the three ``nearest_*`` queries); inf when there is nothing.
+    One call answers "is this whole set of points clear by r?" (the person's walk and
+    line-of-sight checks)."""
+    best = np.inf
+    for k in range(points.shape[0]):
+        px, py, pz = points[k, 0], points[k, 1], points[k, 2]
+        if box_c.shape[0]:
+            best = min(best, nearest_box(px, py, pz, box_c, box_h, box_cos, box_sin)[1])
+        if cyl_c.shape[0]:
+            best = min(best, nearest_cylinder(px, py, pz, cyl_c, cyl_r, cyl_ztop, cyl_zbot)[1])
+        if sph_c.shape[0]:
+            best = min(best, nearest_sphere(px, py, pz, sph_c, sph_r)[1])
+    return best

@@ -189,78 +189,84 @@ class Person:
 
     # ---------------------------------------------------------------- geometry
     def limbs(self) -> np.ndarray:
-        """Body primitives at the current pose and gait phase, shape (L, LIMB_COLS) float64."""
+        """Body primitives at the current pose and gait phase, shape (L, LIMB_COLS) float64.
+
+        Built in the person's own frame (metres forward, right, up from the point between the
+        feet) with plain floats, then moved into NED in one array operation (this runs once
+        per rendered frame)."""
         h = self.height_m
         lk = self.look
-        ch, sh = math.cos(self.heading_rad), math.sin(self.heading_rad)
-        fwd = np.array([ch, sh, 0.0])
-        rgt = np.array([-sh, ch, 0.0])
-        base = np.array([self.position_ne_m[0], self.position_ne_m[1], 0.0])
+        heading = self.heading_rad
         moving = self.spec.speed_mps > 0 and self.spec.behaviour != PersonBehaviour.NONE
         ph = self.phase_rad if moving else 0.0
+        sin, cos = math.sin, math.cos
 
-        def at(a, b, up):
-            """Point ``a`` m forward, ``b`` m right, ``up`` m above ground."""
-            return base + a * fwd + b * rgt + np.array([0.0, 0.0, -up])
+        def swing(o, length, angle):
+            """End of a segment hanging from ``o``, rotated ``angle`` forward of down."""
+            return (o[0] + length * sin(angle), o[1], o[2] - length * cos(angle))
 
-        def swing(origin, length, angle):
-            """End of a segment hanging from ``origin``, rotated ``angle`` forward of down."""
-            return origin + length * (math.sin(angle) * fwd + np.array([0, 0, math.cos(angle)]))
-
-        rows = []
+        rows = []  # (shape, a fwd/right/up, b, radius or heading, colour)
 
         def cap(a, b, r, col):
-            rows.append([LIMB_CAPSULE, *a, *b, r, *col])
+            rows.append((LIMB_CAPSULE, *a, *b, r, *col))
 
         def sph(c, r, col):
-            rows.append([LIMB_SPHERE, *c, 0.0, 0.0, 0.0, r, *col])
+            rows.append((LIMB_SPHERE, *c, 0.0, 0.0, 0.0, r, *col))
 
         def box(c, size, col):
-            rows.append([LIMB_BOX, *c, *size, self.heading_rad, *col])
+            rows.append((LIMB_BOX, *c, *size, heading, *col))
 
-        bob = 0.012 * h * abs(math.cos(ph)) if moving else 0.0
+        bob = 0.012 * h * abs(cos(ph)) if moving else 0.0
         hip_h = 0.53 * h + bob
         shoulder_h = 0.815 * h + bob
         r_thigh, r_shin = 0.038 * h, 0.030 * h
         thigh, shin = 0.245 * h, 0.245 * h - r_shin - 0.02 * h
         leg_amp = 0.42 if moving else 0.0
         for side, sgn in ((0.055 * h, 1.0), (-0.055 * h, -1.0)):
-            th = sgn * leg_amp * math.sin(ph)
+            th = sgn * leg_amp * sin(ph)
             # knee bends while the leg swings forward
-            knee_bend = (0.55 * max(0.0, math.sin(ph * sgn + math.pi * 0.5 * sgn)) if moving
+            knee_bend = (0.55 * max(0.0, sin(ph * sgn + math.pi * 0.5 * sgn)) if moving
                          else 0.0)
-            hip = at(0.0, side, hip_h)
+            hip = (0.0, side, hip_h)
             knee = swing(hip, thigh, th)
             ankle = swing(knee, shin, th - knee_bend)
             cap(hip, knee, r_thigh, lk.trousers_rgb)
             cap(knee, ankle, r_shin, lk.trousers_rgb)
-            toe = ankle + 0.07 * h * fwd + np.array([0.0, 0.0, 0.005 * h])
-            cap(ankle + np.array([0, 0, 0.01 * h]), toe, 0.028 * h, lk.shoes_rgb)
+            toe = (ankle[0] + 0.07 * h, ankle[1], ankle[2] - 0.005 * h)
+            cap((ankle[0], ankle[1], ankle[2] - 0.01 * h), toe, 0.028 * h, lk.shoes_rgb)
         # pelvis and torso (boxes yawed with the heading)
-        box(at(0.0, 0.0, hip_h + 0.02 * h), (0.12 * h, 0.20 * h, 0.08 * h), lk.trousers_rgb)
+        box((0.0, 0.0, hip_h + 0.02 * h), (0.12 * h, 0.20 * h, 0.08 * h), lk.trousers_rgb)
         torso_lo, torso_hi = hip_h + 0.05 * h, shoulder_h + 0.02 * h
-        box(at(0.0, 0.0, 0.5 * (torso_lo + torso_hi)), (0.12 * h, 0.215 * h, torso_hi - torso_lo),
+        box((0.0, 0.0, 0.5 * (torso_lo + torso_hi)), (0.12 * h, 0.215 * h, torso_hi - torso_lo),
             lk.shirt_rgb)
         # shoulders rounded
         for sgn in (1.0, -1.0):
-            cap(at(0.0, sgn * 0.075 * h, shoulder_h - 0.005 * h),
-                at(0.0, sgn * 0.115 * h, shoulder_h - 0.02 * h), 0.04 * h, lk.shirt_rgb)
+            cap((0.0, sgn * 0.075 * h, shoulder_h - 0.005 * h),
+                (0.0, sgn * 0.115 * h, shoulder_h - 0.02 * h), 0.04 * h, lk.shirt_rgb)
         # neck + head + hair
-        cap(at(0.0, 0.0, shoulder_h), at(0.0, 0.0, 0.89 * h), 0.028 * h, lk.skin_rgb)
+        cap((0.0, 0.0, shoulder_h), (0.0, 0.0, 0.89 * h), 0.028 * h, lk.skin_rgb)
         head_r = 0.062 * h
-        head_c = at(0.005 * h, 0.0, h - head_r + bob)
+        head_c = (0.005 * h, 0.0, h - head_r + bob)
         sph(head_c, head_r, lk.skin_rgb)
-        sph(head_c + (-0.012 * h) * fwd + np.array([0, 0, -0.014 * h]), head_r * 0.93,
+        sph((head_c[0] - 0.012 * h, head_c[1], head_c[2] + 0.014 * h), head_r * 0.93,
             lk.hair_rgb)
         # arms swing opposite to the legs
         arm_amp = 0.35 if moving else 0.05
         for sgn in (1.0, -1.0):
-            a = -sgn * arm_amp * math.sin(ph)
-            sh_pt = at(0.0, sgn * 0.13 * h, shoulder_h - 0.03 * h)
-            elbow = swing(sh_pt, 0.17 * h, a) + sgn * 0.01 * h * rgt
+            a = -sgn * arm_amp * sin(ph)
+            sh_pt = (0.0, sgn * 0.13 * h, shoulder_h - 0.03 * h)
+            elbow = swing(sh_pt, 0.17 * h, a)
+            elbow = (elbow[0], elbow[1] + sgn * 0.01 * h, elbow[2])
             wrist = swing(elbow, 0.15 * h, a + 0.25 + 0.3 * max(0.0, a))
             cap(sh_pt, elbow, 0.032 * h, lk.shirt_rgb)
             cap(elbow, wrist, 0.026 * h, lk.skin_rgb)
-            sph(wrist + 0.02 * h * (math.sin(a) * fwd + np.array([0, 0, math.cos(a)])),
-                0.03 * h, lk.skin_rgb)
-        return np.array(rows, dtype=np.float64)
+            sph(swing(wrist, 0.02 * h, a), 0.03 * h, lk.skin_rgb)
+        out = np.array(rows, dtype=np.float64)
+        # person frame (forward, right, up) → NED: point = base + a·fwd + b·right − up·ẑ
+        ch, sh = cos(heading), sin(heading)
+        n0, e0 = float(self.position_ne_m[0]), float(self.position_ne_m[1])
+        for c0, rows_sel in ((1, slice(None)), (4, out[:, 0] == LIMB_CAPSULE)):
+            f, r, u = out[rows_sel, c0], out[rows_sel, c0 + 1], out[rows_sel, c0 + 2]
+            out[rows_sel, c0:c0 + 3] = np.stack((n0 + f * ch - r * sh, e0 + f * sh + r * ch, -u),
+                                                axis=1)
+        return out

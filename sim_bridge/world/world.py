@@ -11,7 +11,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from .distance import nearest_box, nearest_cylinder, nearest_sphere
+from .distance import nearest_box, nearest_cylinder, nearest_sphere, static_clearance_m
 from .person import Person, random_appearance
 from .spec import (
     PERSON_ID,
@@ -79,6 +79,9 @@ class World:
         self._cyl_zbot = np.array([-c.bottom_m for c in cyls], float)
         self._sph_c = np.array([s.center_ned_m for s in sphs], float).reshape(-1, 3)
         self._sph_r = np.array([s.radius_m for s in sphs], float)
+        self._static_arrays = (self._box_c, self._box_h, self._box_cos, self._box_sin,
+                               self._cyl_c, self._cyl_r, self._cyl_ztop, self._cyl_zbot,
+                               self._sph_c, self._sph_r)
         self.start: StartPose = spec.start
         self.lighting: LightingSpec = spec.lighting
         self.person: Person | None = None
@@ -223,18 +226,15 @@ class World:
     def _person_hits(self, ne, r: float) -> bool:
         """True if a person cylinder of radius r at ne overlaps a static obstacle."""
         h = self.person.height_m if self.person is not None else 1.8
-        for z in (-0.25, -0.9, -h + 0.25):
-            if self._collide_static((ne[0], ne[1], z), r) is not None:
-                return True
-        return False
+        n, e = float(ne[0]), float(ne[1])
+        pts = np.array(((n, e, -0.25), (n, e, -0.9), (n, e, -h + 0.25)))
+        return static_clearance_m(pts, *self._static_arrays) < r
 
     def _line_of_sight(self, a: np.ndarray, b: np.ndarray) -> bool:
         d = b - a
         n = max(2, int(np.linalg.norm(d) / 0.5))
-        for k in range(1, n):
-            if self._collide_static(a + d * (k / n), 0.15) is not None:
-                return False
-        return True
+        pts = a + d * (np.arange(1, n) / n)[:, None]
+        return not static_clearance_m(pts, *self._static_arrays) < 0.15
 
     def _place_person_ahead(self, v: np.ndarray, yaw: float, first: bool) -> None:
         per = self.person
