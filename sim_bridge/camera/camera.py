@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from ..world.person import LIMB_BOX, LIMB_CAPSULE, LIMB_SPHERE
+from ..world.person import LIMB_BOX, LIMB_CAPSULE
 from ..world.spec import PERSON_ID, BoxSpec, CylinderSpec, SphereSpec
 from ..world.world import World
 from . import raycast as rc

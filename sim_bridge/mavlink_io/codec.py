@@ -20,6 +20,12 @@ CAMERA_COMPID = mavlink.MAV_COMP_ID_CAMERA
 _ENCAP_ID = mavlink.MAVLINK_MSG_ID_ENCAPSULATED_DATA
 _ENCAP_CRC_EXTRA = mavlink.MAVLink_encapsulated_data_message.crc_extra
 _HEADER = struct.Struct("<BBBBBBBHB")
+_CRC = struct.Struct("<H")
+
+
+def _payload_only(mav, crc_extra, payload, force_mavlink1=False):
+    """Stands in for ``MAVLink_message._pack``: hands back the payload bytes unframed."""
+    return payload
 
 try:  # fastcrc is a dependency; pymavlink uses it too
     from fastcrc.crc16 import mcrf4xx as _mcrf4xx
@@ -85,9 +91,26 @@ class Codec:
 
     def pack(self, msg, encoder: mavlink.MAVLink | None = None) -> bytes:
         """Encode a message as the autopilot (default) or the given component, advancing that
-        component's sequence number (pymavlink's ``pack`` alone does not)."""
+        component's sequence number (pymavlink's ``pack`` alone does not).
+
+        Without signing, the message's own generated ``pack`` builds the payload and the
+        framing (zero truncation, header, CRC) is done here: byte-identical to pymavlink
+        (tests/test_codec.py) at about half the cost; with signing it is pymavlink's."""
         enc = encoder or self.autopilot
-        data = msg.pack(enc)
+        if self.signing_key is not None or _mcrf4xx is None:
+            data = msg.pack(enc)
+        else:
+            msg._pack = _payload_only  # instance attribute: the generated pack returns the payload
+            try:
+                payload = msg.pack(enc)
+            finally:
+                del msg._pack
+            payload = payload.rstrip(b"\0") or b"\0"  # MAVLink 2 zero truncation, ≥ 1 byte
+            mid = msg._header.msgId  # not msg.id: STATUSTEXT has a field named "id"
+            header = _HEADER.pack(0xFD, len(payload), 0, 0, enc.seq, enc.srcSystem,
+                                  enc.srcComponent, mid & 0xFFFF, mid >> 16)
+            crc = _mcrf4xx(bytes((msg.crc_extra,)), _mcrf4xx(payload, _mcrf4xx(header[1:], 0xFFFF)))
+            data = header + payload + _CRC.pack(crc)
         enc.seq = (enc.seq + 1) & 0xFF
         enc.total_packets_sent += 1
         return data

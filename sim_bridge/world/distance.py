@@ -101,3 +101,32 @@ def static_clearance_m(points, box_c, box_h, box_cos, box_sin, cyl_c, cyl_r, cyl
         if sph_c.shape[0]:
             best = min(best, nearest_sphere(px, py, pz, sph_c, sph_r)[1])
     return best
+
+
+@njit(cache=True, fastmath=False)
+def person_spot_clear(pn, pe, height_m, radius_m, los_from_n, los_from_e, check_los, box_c,
+                      box_h, box_cos, box_sin, cyl_c, cyl_r, cyl_ztop, cyl_zbot, sph_c, sph_r):
+    """May the person stand at (pn, pe)? Its body (points at 0.25 m, 0.9 m and 0.25 m below
+    the head, NED z = −height) must be clear of every static obstacle by ``radius_m``, and,
+    when ``check_los``, the segment at 1 m height from (los_from_n, los_from_e) to it must be
+    clear by 0.15 m (sampled every ≤ 0.5 m, end points excluded)."""
+    arrays = (box_c, box_h, box_cos, box_sin, cyl_c, cyl_r, cyl_ztop, cyl_zbot, sph_c, sph_r)
+    pts = np.empty((3, 3))
+    for k, z in enumerate((-0.25, -0.9, -height_m + 0.25)):
+        pts[k, 0] = pn
+        pts[k, 1] = pe
+        pts[k, 2] = z
+    if static_clearance_m(pts, *arrays) < radius_m:
+        return False
+    if not check_los:
+        return True
+    dn = pn - los_from_n
+    de = pe - los_from_e
+    n = max(2, int(math.sqrt(dn * dn + de * de) / 0.5))
+    seg = np.empty((n - 1, 3))
+    for k in range(1, n):
+        t = k / n
+        seg[k - 1, 0] = los_from_n + dn * t
+        seg[k - 1, 1] = los_from_e + de * t
+        seg[k - 1, 2] = -1.0
+    return not static_clearance_m(seg, *arrays) < 0.15

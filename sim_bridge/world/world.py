@@ -11,7 +11,8 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from .distance import nearest_box, nearest_cylinder, nearest_sphere, static_clearance_m
+from .distance import (nearest_box, nearest_cylinder, nearest_sphere, person_spot_clear,
+                       static_clearance_m)
 from .person import Person, random_appearance
 from .spec import (
     PERSON_ID,
@@ -230,33 +231,27 @@ class World:
         pts = np.array(((n, e, -0.25), (n, e, -0.9), (n, e, -h + 0.25)))
         return static_clearance_m(pts, *self._static_arrays) < r
 
-    def _line_of_sight(self, a: np.ndarray, b: np.ndarray) -> bool:
-        d = b - a
-        n = max(2, int(np.linalg.norm(d) / 0.5))
-        pts = a + d * (np.arange(1, n) / n)[:, None]
-        return not static_clearance_m(pts, *self._static_arrays) < 0.15
-
     def _place_person_ahead(self, v: np.ndarray, yaw: float, first: bool) -> None:
         per = self.person
         ps = self.spec.person
         rng = self._rng_person
+        vn, ve = float(v[0]), float(v[1])
+        h = per.height_m
         for attempt in range(80):
             spread = 0.0 if attempt < 30 else math.radians(45.0) * (attempt - 30) / 50.0
             hd = yaw + rng.uniform(-spread, spread)
             d = rng.uniform(ps.ahead_min_m, ps.ahead_max_m)
-            fwd = np.array([math.cos(hd), math.sin(hd)])
-            perp = np.array([-fwd[1], fwd[0]])
-            center = v[:2] + d * fwd
+            fn, fe = math.cos(hd), math.sin(hd)
+            cn, ce = vn + d * fn, ve + d * fe  # centre of the crossing line
             off = rng.uniform(-ps.cross_half_width_m, ps.cross_half_width_m)
-            pos = center + off * perp
+            pos = (cn + off * -fe, ce + off * fn)
             if not self._inside_bounds(pos, ps.collision_radius_m + 0.6):
                 continue
-            if self._person_hits(pos, ps.collision_radius_m + 0.1):
+            if not person_spot_clear(pos[0], pos[1], h, ps.collision_radius_m + 0.1, vn, ve,
+                                     attempt < 50, *self._static_arrays):
                 continue
-            if attempt < 50 and not self._line_of_sight(
-                    np.array([v[0], v[1], -1.0]), np.array([pos[0], pos[1], -1.0])):
-                continue
-            per.place_on_line(center, perp, off, 1.0 if rng.uniform() < 0.5 else -1.0)
+            per.place_on_line(np.array([cn, ce]), np.array([-fe, fn]), off,
+                              1.0 if rng.uniform() < 0.5 else -1.0)
             if not first:
                 per.replacements += 1
             return
