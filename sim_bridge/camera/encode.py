@@ -1,8 +1,8 @@
 """Frame encoding for the MAVLink image stream (docs/mavlink.md, 'Camera frames').
 
 Depth → 16-bit greyscale PNG in millimetres (``scale`` 0.001 m per unit), clipped to the
-camera's maximum range; RGB → JPEG (OpenCV ``imencode``; input is RGB order, OpenCV's BGR is
-handled here). Decode helpers return the same layouts (for tests and receivers).
+camera's maximum range (written by :mod:`sim_bridge.camera.png16`); RGB → JPEG (OpenCV
+``imencode``; input is RGB order, OpenCV's BGR is handled here). Decode helpers return the same layouts (for tests and receivers).
 """
 
 from __future__ import annotations
@@ -10,12 +10,10 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
+from .png16 import encode_png16
+
 DEPTH_SCALE_M = 0.001
 """Metres per unit of the encoded 16-bit depth PNG."""
-
-# zlib level 1 with the PNG "Sub" row filter only: libpng's default tries all five filters per
-# row; for depth images the "Sub" filter alone is 1.3–2.3× faster and the file is no larger.
-_PNG_PARAMS = [cv2.IMWRITE_PNG_COMPRESSION, 1, cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_SUB]
 
 
 def depth_to_mm(depth_m: np.ndarray, max_depth_m: float) -> np.ndarray:
@@ -26,10 +24,7 @@ def depth_to_mm(depth_m: np.ndarray, max_depth_m: float) -> np.ndarray:
 
 def encode_depth_png(depth_m: np.ndarray, max_depth_m: float) -> bytes:
     """Depth (H, W) float metres → 16-bit PNG bytes (millimetres, clipped at max_depth_m)."""
-    ok, buf = cv2.imencode(".png", depth_to_mm(depth_m, max_depth_m), _PNG_PARAMS)
-    if not ok:
-        raise RuntimeError("cv2.imencode failed for the depth PNG")
-    return buf.tobytes()
+    return encode_png16(depth_to_mm(depth_m, max_depth_m))
 
 
 def decode_depth_png(data: bytes) -> np.ndarray:
