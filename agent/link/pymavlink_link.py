@@ -28,6 +28,7 @@ from .base import (CommandAck, CommandRejected, CommandResult, CommandTimeout, L
                    LinkLost, ParamError, SetpointFrame, SimResetUnsupported, StartState,
                    StepResult, VELOCITY_YAWRATE_TYPE_MASK, VelocitySetpoint)
 from .config import ClockMode, LinkConfig
+from .decode import MessageDecoder
 from .frames import FrameAssembler, Stream
 from .health import (HeartbeatMonitor, LinkHealth, ParserStats, SendJitter, SequenceTracker)
 from .telemetry import (AutopilotType, FlightMode, TelemetrySnapshot, TelemetryTracker,
@@ -131,10 +132,24 @@ class _UdpTransport:
     def local_address(self) -> tuple[str, int]:
         return self.sock.getsockname()
 
-    def recv(self):
+    def recv(self, timeout_s: float | None = None):
+        """One datagram as (data, addr), or None after ``timeout_s`` (default: the socket's
+        0.1 s)."""
         try:
+            self.sock.settimeout(0.1 if timeout_s is None else max(timeout_s, 1e-4))
             return self.sock.recvfrom(65535)
         except (socket.timeout, BlockingIOError, InterruptedError):
+            return None
+        except OSError:
+            return None
+
+    def recv_nowait(self):
+        """A datagram already waiting, or None (a timeout of 0: Python polls for the
+        socket's timeout before every receive, whatever the flags)."""
+        try:
+            self.sock.settimeout(0.0)
+            return self.sock.recvfrom(65535)
+        except (BlockingIOError, InterruptedError, socket.timeout):
             return None
         except OSError:
             return None
@@ -225,8 +240,7 @@ class PymavlinkLink:
         self._transport = None
         self._key = cfg.load_signing_key()
         # receive side
-        self._dec = mavlink2.MAVLink(None)
-        self._dec.robust_parsing = True
+        self._dec = MessageDecoder()
         self._leftover = b""
         self._seq = SequenceTracker()
         self._hb = HeartbeatMonitor(cfg.heartbeat_timeout_s)
@@ -249,6 +263,7 @@ class PymavlinkLink:
         self._event_n = 0
         self._events: deque = deque(maxlen=256)  # (n, CollisionEvent | StatusText)
         self._last_marker_ms: int | None = None
+        self._pump = False  # True: no reader thread, waits receive (lockstep over UDP)
         # send side
         self._mav = None
         self._setpoint = VelocitySetpoint()
@@ -276,8 +291,14 @@ class PymavlinkLink:
             s.link_id = cfg.signing_link_id
             s.timestamp = int((time.time() - _SIGNING_EPOCH_S) * 100000)
         self._stop.clear()
-        for name, fn in (("kestrel-link-reader", self._reader), ("kestrel-link-ticker",
-                                                                 self._ticker)):
+        # Lockstep over UDP: the calling thread receives while it waits (see _wait): nothing
+        # arrives between steps that cannot wait in the socket, and it saves a thread
+        # hand-off per datagram (bench/bridge.py: link CPU per step −40 %).
+        self._pump = cfg.clock is ClockMode.LOCKSTEP and self._transport.datagram
+        threads = [("kestrel-link-ticker", self._ticker)]
+        if not self._pump:
+            threads.insert(0, ("kestrel-link-reader", self._reader))
+        for name, fn in threads:
             t = threading.Thread(target=fn, name=name, daemon=True)
             t.start()
             self._threads.append(t)
@@ -288,7 +309,7 @@ class PymavlinkLink:
         self.open()
         timeout = self.config.connect_timeout_s if timeout_s is None else timeout_s
         with self._cv:
-            ok = self._cv.wait_for(lambda: self.target_component is not None, timeout)
+            ok = self._wait(lambda: self.target_component is not None, timeout)
         if not ok:
             raise LinkLost(f"no autopilot HEARTBEAT on {self.config.url} within {timeout} s")
 
@@ -322,17 +343,28 @@ class PymavlinkLink:
     def _reader(self) -> None:
         tr = self._transport
         cv = self._cv
-        datagram = tr.datagram
         while not self._stop.is_set():
             got = tr.recv()
             with cv:
-                if got is not None:
-                    data, addr = got
-                    src = self._feed(data, datagram)
-                    if src is not None and tr.follow_sender and addr is not None:
-                        tr.remote = addr
-                self._hb.check()
+                self._take(got)
                 cv.notify_all()
+
+    def _take(self, got) -> None:
+        """Feed one received (data, addr) (or None after a receive timeout); holds _cv."""
+        tr = self._transport
+        if got is not None:
+            data, addr = got
+            src = self._feed(data, tr.datagram)
+            if src is not None and tr.follow_sender and addr is not None:
+                tr.remote = addr
+        self._hb.check()
+
+    def _drain(self) -> None:
+        """Pump mode: feed every datagram already waiting in the socket (holds _cv)."""
+        if self._pump and self._transport is not None:
+            recv = self._transport.recv_nowait
+            while (got := recv()) is not None:
+                self._take(got)
 
     def _feed(self, data: bytes, datagram: bool):
         """Parse a datagram (or stream chunk). Returns the sysid of a valid packet from the
@@ -481,8 +513,17 @@ class PymavlinkLink:
     def _dispatch(self, msgid: int, pkt, sysid: int, compid: int, payload) -> None:
         frames = self._frames
         try:
-            m = self._dec.decode(bytearray(pkt))
-        except Exception:  # noqa: BLE001 - pymavlink raises MAVError and struct errors
+            if pkt[0] == 0xFD:
+                plen = pkt[1]
+                signed = bool(pkt[2] & 1) and self._key is not None  # _feed checked it
+                m = self._dec.decode(msgid, payload, pkt[4], sysid, compid, pkt[2], pkt[3],
+                                     pkt[10 + plen] | (pkt[11 + plen] << 8), signed,
+                                     pkt[12 + plen] if signed else None, pkt)
+            else:
+                plen = pkt[1]
+                m = self._dec.decode(msgid, payload, pkt[2], sysid, compid,
+                                     crc=pkt[6 + plen] | (pkt[7 + plen] << 8), packet=pkt)
+        except Exception:  # noqa: BLE001 - struct errors, a message id outside the dialect
             self._pstats["decode_errors"] += 1
             return
         if msgid == MSG_CAMERA_IMAGE_CAPTURED:
@@ -598,7 +639,10 @@ class PymavlinkLink:
         """Wait (holding self._cv) until predicate() is truthy; returns its value or None on
         timeout; raises LinkLost when the heartbeat is lost."""
         deadline = time.monotonic() + timeout_s
+        pump = self._pump
         while True:
+            if pump:
+                self._drain()
             v = predicate()
             if v:
                 return v
@@ -606,7 +650,10 @@ class PymavlinkLink:
             left = deadline - time.monotonic()
             if left <= 0:
                 return None
-            self._cv.wait(left)
+            if pump:
+                self._take(self._transport.recv(min(left, 0.1)))
+            else:
+                self._cv.wait(left)
 
     # ------------------------------------------------------------------ commands
     def command_long(self, command: int, p1: float = NAN, p2: float = NAN, p3: float = NAN,
@@ -903,11 +950,13 @@ class PymavlinkLink:
     def telemetry(self) -> TelemetrySnapshot:
         """The latest telemetry snapshot."""
         with self._cv:
+            self._drain()
             return self._tm.snapshot()
 
     def latest_frame(self, stream: Stream):
         """The newest whole, verified frame of ``stream`` (frames.Stream), or None."""
         with self._cv:
+            self._drain()
             return self._frames.latest(stream)
 
     def wait_for_frame(self, stream: Stream, after_index: int = -1,
@@ -922,6 +971,7 @@ class PymavlinkLink:
     def health(self) -> LinkHealth:
         """A snapshot of link health."""
         with self._cv:
+            self._drain()
             self._hb.check()
             return LinkHealth(
                 connected=self.target_component is not None, link_lost=self._hb.lost,
