@@ -1,10 +1,14 @@
 """Benchmark: the bridge's lockstep loop through real UDP MAVLink, with depth + RGB frames.
 
-Measures, medians over repeats:
-- lockstep control steps/s and real-time factor (agent period KS_STEP_S = 0.2 s, 84×84 depth
-  PNG + 256×256 RGB JPEG per step), bridge in its own process, client = plain pymavlink
-  socket that sends one setpoint and parses the reply up to SYSTEM_TIME;
-- the same with the camera off (physics + MAVLink only);
+Measures, medians over repeats (the bridge in its own process, lockstep, agent period
+KS_STEP_S = 0.2 s, 84×84 depth PNG16 + RGB JPEG q90 per step):
+- steps/s and real-time factor with the default camera (RGB 160×160, the person detector's
+  input size) for two clients: a plain pymavlink socket that sends one setpoint and parses
+  the whole reply up to SYSTEM_TIME, and the agent's own ``agent.link`` (every frame checked
+  and decoded: depth float32 metres, RGB uint8);
+- the bridge's own share of a step (its ``step_busy_s`` counter: physics, render, encoding,
+  packing, sending), i.e. the loop rate with an infinitely fast client;
+- the same loop with RGB 256×256 and with the camera off;
 - render ms/frame (depth + RGB, simple world) and physics steps/s (JSBSim + controller);
 - the peer: PyFlyt's ``Aviary`` with an 84×84 camera (if ``pyflyt`` is installed:
   ``pip install -e .[bench]``), steps of 1/120 s per second and its real-time factor.
@@ -16,6 +20,8 @@ Usage: ``python bench/bridge.py [--steps N] [--repeats R]``.
 from __future__ import annotations
 
 import argparse
+import json
+import math
 import os
 import platform
 import socket
@@ -86,13 +92,28 @@ class _Client:
         return self.until("SYSTEM_TIME")
 
 
-def bench_lockstep(steps: int, repeats: int, camera: bool, rgb: str = "256x256") -> tuple[float, float, float]:
-    """Median steps/s, and mean messages and bytes per step reply."""
-    port = free_udp_port()
+def _start_bridge(port: int, mode: str, rgb: str, camera: bool = True) -> subprocess.Popen:
     args = [sys.executable, "-m", "sim_bridge", "--world", "simple", "--clock", "lockstep",
-            "--mavlink", f"udpin:127.0.0.1:{port}", "--rgb", rgb] + ([] if camera else ["--no-camera"])
-    proc = subprocess.Popen(args, cwd=ROOT, env=dict(os.environ, PYTHONPATH=str(ROOT)),
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+            "--mavlink", f"{mode}:127.0.0.1:{port}", "--rgb", rgb] + ([] if camera else ["--no-camera"])
+    return subprocess.Popen(args, cwd=ROOT, env=dict(os.environ, PYTHONPATH=str(ROOT)),
+                            stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+
+
+def _stop_bridge(proc: subprocess.Popen) -> dict:
+    """Stop the bridge (SIGTERM) and return the counters it prints on exit."""
+    proc.terminate()
+    out, _ = proc.communicate(timeout=10)
+    for line in reversed(out.splitlines()):
+        if line.startswith("kestrel bridge: stopped; "):
+            return json.loads(line.split("; ", 1)[1])
+    return {}
+
+
+def bench_lockstep(steps: int, repeats: int, camera: bool, rgb: str = "160x160") -> dict:
+    """Plain pymavlink client. Median steps/s, mean messages and bytes per step reply, and
+    the bridge's own busy ms per step."""
+    port = free_udp_port()
+    proc = _start_bridge(port, "udpin", rgb, camera)
     rates, msgs, nbytes = [], [], []
     try:
         c = _Client(port)
@@ -111,12 +132,13 @@ def bench_lockstep(steps: int, repeats: int, camera: bool, rgb: str = "256x256")
                     c.reset()
             rates.append(steps / (time.perf_counter() - t0))
     finally:
-        proc.terminate()
-        proc.wait(timeout=10)
-    return statistics.median(rates), statistics.mean(msgs), statistics.mean(nbytes)
+        stats = _stop_bridge(proc)
+    busy_ms = 1e3 * stats.get("step_busy_s", math.nan) / max(stats.get("steps", 0), 1)
+    return dict(rate=statistics.median(rates), msgs=statistics.mean(msgs),
+                bytes=statistics.mean(nbytes), busy_ms=busy_ms)
 
 
-def bench_lockstep_link(steps: int, repeats: int, rgb: str) -> tuple[float, float]:
+def bench_lockstep_link(steps: int, repeats: int, rgb: str = "160x160") -> dict:
     """The same loop flown by the agent's own client, ``agent.link`` (CRC-32-verified,
     decoded frames: depth float32 metres, RGB uint8). Median steps/s and the client's CPU
     ms per step."""
@@ -124,10 +146,7 @@ def bench_lockstep_link(steps: int, repeats: int, rgb: str) -> tuple[float, floa
     from agent.link.pymavlink_link import PymavlinkLink
 
     port = free_udp_port()
-    args = [sys.executable, "-m", "sim_bridge", "--world", "simple", "--clock", "lockstep",
-            "--mavlink", f"udpout:127.0.0.1:{port}", "--rgb", rgb]
-    proc = subprocess.Popen(args, cwd=ROOT, env=dict(os.environ, PYTHONPATH=str(ROOT)),
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    proc = _start_bridge(port, "udpout", rgb)
     rates, cpu = [], []
     try:
         link = PymavlinkLink(LinkConfig(url=f"udpin:127.0.0.1:{port}", clock=ClockMode.LOCKSTEP))
@@ -150,9 +169,8 @@ def bench_lockstep_link(steps: int, repeats: int, rgb: str) -> tuple[float, floa
         finally:
             link.close()
     finally:
-        proc.terminate()
-        proc.wait(timeout=10)
-    return statistics.median(rates), statistics.median(cpu)
+        _stop_bridge(proc)
+    return dict(rate=statistics.median(rates), client_cpu_ms=statistics.median(cpu))
 
 
 def bench_render(repeats: int) -> tuple[float, float]:
@@ -216,34 +234,48 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=5)
     args = ap.parse_args()
 
-    with_cam, msgs, nbytes = bench_lockstep(args.steps, args.repeats, camera=True)
-    small, _, small_bytes = bench_lockstep(args.steps, args.repeats, camera=True, rgb="128x128")
-    no_cam, _, _ = bench_lockstep(args.steps, args.repeats, camera=False)
+    main_run = bench_lockstep(args.steps, args.repeats, camera=True)
+    link_run = bench_lockstep_link(args.steps, args.repeats)
+    big = bench_lockstep(args.steps, args.repeats, camera=True, rgb="256x256")
+    no_cam = bench_lockstep(args.steps, args.repeats, camera=False)
     render_ms, _ = bench_render(args.repeats)
     physics = bench_physics(args.repeats)
     pyflyt = bench_pyflyt(5.0, 3)
 
-    rtf_cam = with_cam * STEP_S
-    print(f"# bench/bridge.py — {platform.node()} ({os.cpu_count()} cores), {time.strftime('%Y-%m-%d')}")
-    print(f"{'measure':58s} {'value':>12s}  {'ratio':>16s}")
-    print(f"{'lockstep steps/s, depth 84x84 + RGB 256x256 frames':58s} {with_cam:12.1f}")
-    print(f"{'  real-time factor (x 0.2 s per step)':58s} {rtf_cam:12.1f}x {rtf_cam / 100:12.2f} of goal 100x")
-    print(f"{'  MAVLink messages / bytes per step reply (mean)':58s} {msgs:12.1f} {nbytes:12.0f} B")
-    print(f"{'lockstep steps/s, depth 84x84 + RGB 128x128 frames':58s} {small:12.1f}")
-    print(f"{'  real-time factor':58s} {small * STEP_S:12.1f}x {small * STEP_S / 100:12.2f} of goal 100x")
-    print(f"{'  bytes per step reply (mean)':58s} {small_bytes:12.0f} B")
-    print(f"{'lockstep steps/s, camera off':58s} {no_cam:12.1f}")
-    print(f"{'  real-time factor':58s} {no_cam * STEP_S:12.1f}x")
-    print(f"{'render ms/frame (depth + RGB, simple world)':58s} {render_ms:12.3f}")
-    print(f"{'physics + controller steps/s (1/120 s)':58s} {physics:12.0f}")
-    print(f"{'  real-time factor':58s} {physics / 120:12.1f}x")
-    if pyflyt is None:
-        print(f"{'PyFlyt Aviary 84x84 camera':58s} {'not installed':>12s}  (pip install -e .[bench])")
-    else:
+    def rtf(rate: float) -> float:
+        return rate * STEP_S
+
+    rows = [
+        ("lockstep steps/s, depth 84x84 + RGB 160x160, pymavlink client", main_run["rate"], ""),
+        ("  real-time factor (x 0.2 s per step)", rtf(main_run["rate"]),
+         f"{rtf(main_run['rate']) / 100:.2f} of goal 100x"),
+        ("  MAVLink messages / bytes per step reply (mean)", main_run["msgs"], f"{main_run['bytes']:.0f} B"),
+        ("  bridge ms per step to a ready reply (physics, render, encode)", main_run["busy_ms"],
+         f"{1e3 / main_run['busy_ms'] * STEP_S:.1f}x bridge-side RTF"),
+        ("lockstep steps/s, same, agent.link client (frames decoded)", link_run["rate"], ""),
+        ("  real-time factor", rtf(link_run["rate"]), f"{rtf(link_run['rate']) / 100:.2f} of goal 100x"),
+        ("  client CPU ms per step", link_run["client_cpu_ms"], ""),
+        ("lockstep steps/s, depth 84x84 + RGB 256x256, pymavlink client", big["rate"], ""),
+        ("  real-time factor", rtf(big["rate"]), f"{big['bytes']:.0f} B per reply"),
+        ("lockstep steps/s, camera off, pymavlink client", no_cam["rate"], ""),
+        ("  real-time factor", rtf(no_cam["rate"]), ""),
+        ("render ms/frame (depth 84x84 + RGB 160x160, simple world)", render_ms, ""),
+        ("physics + controller steps/s (1/120 s)", physics, f"{physics / 120:.1f}x real time"),
+    ]
+    if pyflyt is not None:
         pf_rtf = pyflyt / 120
-        print(f"{'PyFlyt Aviary 84x84 camera, steps/s (1/120 s)':58s} {pyflyt:12.1f}")
-        print(f"{'  PyFlyt real-time factor':58s} {pf_rtf:12.2f}x")
-        print(f"{'Kestrel lockstep RTF / PyFlyt RTF':58s} {rtf_cam / pf_rtf:12.1f}x {rtf_cam / pf_rtf / 30:12.2f} of goal 30x")
+        rows += [("PyFlyt Aviary 84x84 camera, steps/s (1/120 s)", pyflyt, f"{pf_rtf:.2f}x real time"),
+                 ("Kestrel lockstep RTF / PyFlyt RTF (pymavlink client)", rtf(main_run["rate"]) / pf_rtf,
+                  f"{rtf(main_run['rate']) / pf_rtf / 30:.2f} of goal 30x"),
+                 ("Kestrel lockstep RTF / PyFlyt RTF (agent.link client)", rtf(link_run["rate"]) / pf_rtf,
+                  f"{rtf(link_run['rate']) / pf_rtf / 30:.2f} of goal 30x")]
+    print(f"# bench/bridge.py — {platform.node()} ({os.cpu_count()} cores), {time.strftime('%Y-%m-%d')}, "
+          f"median of {args.repeats} x {args.steps} steps")
+    print(f"{'measure':64s} {'value':>10s}  ratio / note")
+    for name, value, note in rows:
+        print(f"{name:64s} {value:10.2f}  {note}")
+    if pyflyt is None:
+        print(f"{'PyFlyt Aviary 84x84 camera':64s} {'not installed':>10s}  (pip install -e .[bench])")
 
 
 if __name__ == "__main__":

@@ -83,6 +83,9 @@ class BridgeStats:
     commands_unsupported: int = 0
     ignored: int = 0
     steps: int = 0
+    step_busy_s: float = 0.0
+    """Lockstep: wall time from a setpoint to its step reply being ready to send (physics,
+    render, encoding, packing), s; step_busy_s / steps is the bridge's own share of a step."""
     frames_sent: int = 0
     collisions: int = 0
     resets: int = 0
@@ -140,6 +143,7 @@ class Bridge:
         self._thread: threading.Thread | None = None
         self._steps_requested = 0
         self._after_ack = None  # sent right after the COMMAND_ACK (requested messages, step reply)
+        self._reply_ready_t = 0.0  # perf_counter() when the last step reply was built
         self.params.set("KS_CAM_MAX_M", config.camera.max_depth_m, force=True)
         # PX4's geofence is a circle around home: the circle around the world's square bounds,
         # so that nothing inside the square (or its fence) counts as a breach.
@@ -594,6 +598,7 @@ class Bridge:
         if self.config.camera_enabled:
             out.extend(self.frames())
         out.append(self.codec.pack(tm.system_time(self.time_s, SIM_EPOCH_US)))
+        self._reply_ready_t = time.perf_counter()
         # Sent back to back once the whole reply is built: a datagram sent earlier wakes the
         # client, which then competes for the cores with the rest of this step (measured:
         # 72.6× incremental vs 74.8× real time batched, bench/bridge.py-style loop).
@@ -641,10 +646,12 @@ class Bridge:
             self.poll(0.1)
             self._flush_events()
             while self._steps_requested > 0:
+                t0 = time.perf_counter()
                 self._steps_requested -= 1
                 self.advance(self.params["KS_STEP_S"])  # a parameter: may change at run time
                 self.stats.steps += 1
                 self._send_step_reply()
+                self.stats.step_busy_s += self._reply_ready_t - t0
             self._wall_heartbeat()
 
     def _run_realtime(self) -> None:

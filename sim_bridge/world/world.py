@@ -11,8 +11,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from .distance import (nearest_box, nearest_cylinder, nearest_sphere, person_spot_clear,
-                       static_clearance_m)
+from .distance import (nearest_box, nearest_cylinder, nearest_sphere, person_spot_clear)
 from .person import Person, random_appearance
 from .spec import (
     PERSON_ID,
@@ -125,16 +124,17 @@ class World:
             p.walk_path(dt_s)
             return
         p.walk_line(dt_s, self._person_blocked)
-        v = np.asarray(vehicle_position_ned_m, float)
-        rel = p.position_ne_m - v[:2]
-        dist = float(np.hypot(rel[0], rel[1]))
+        vn, ve = float(vehicle_position_ned_m[0]), float(vehicle_position_ned_m[1])
+        rn, re_ = float(p.position_ne_m[0]) - vn, float(p.position_ne_m[1]) - ve
+        dist = math.hypot(rn, re_)
         ch, sh = math.cos(vehicle_yaw_rad), math.sin(vehicle_yaw_rad)
-        along = rel[0] * ch + rel[1] * sh
-        lat = -rel[0] * sh + rel[1] * ch
+        along = rn * ch + re_ * sh
+        lat = -rn * sh + re_ * ch
         bearing = abs(math.atan2(lat, along))
         if dist > self.spec.person.ahead_max_m + _REPLACE_FAR_MARGIN_M or (
                 bearing > _REPLACE_BEARING_RAD and dist > 1.0):
-            self._place_person_ahead(v, vehicle_yaw_rad, first=False)
+            self._place_person_ahead(np.asarray(vehicle_position_ned_m, float), vehicle_yaw_rad,
+                                     first=False)
 
     # ------------------------------------------------------------------ queries
     def ground_clearance_m(self, position_ned_m) -> float:
@@ -227,9 +227,8 @@ class World:
     def _person_hits(self, ne, r: float) -> bool:
         """True if a person cylinder of radius r at ne overlaps a static obstacle."""
         h = self.person.height_m if self.person is not None else 1.8
-        n, e = float(ne[0]), float(ne[1])
-        pts = np.array(((n, e, -0.25), (n, e, -0.9), (n, e, -h + 0.25)))
-        return static_clearance_m(pts, *self._static_arrays) < r
+        return not person_spot_clear(float(ne[0]), float(ne[1]), h, r, 0.0, 0.0, False,
+                                     *self._static_arrays)
 
     def _place_person_ahead(self, v: np.ndarray, yaw: float, first: bool) -> None:
         per = self.person
