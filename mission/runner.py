@@ -59,9 +59,10 @@ def wait_for_heartbeat(port: int, timeout_s: float, proc: subprocess.Popen | Non
 class BridgeRunner:
     """Start, watch, restart and stop ``python -m sim_bridge`` (lockstep by default).
 
-    The bridge renders on one thread (``--render-threads 1``): the agent's link and detector
-    run on the same cores between steps, and a 2-thread render then waits for a busy core
-    (measured: env 94 vs 73 steps/s, BENCHMARKS.md).
+    The bridge renders on one thread (``--render-threads 1``), leaving a core to the agent's
+    detector: with the threaded link of before this cost the env 94 vs 73 steps/s; with the
+    lockstep link receiving in the caller's thread 1 and 2 render threads are within noise
+    (BENCHMARKS.md, "The agent's env").
 
     Use as a context manager. ``restarts`` counts crash restarts; ``log_path`` collects the
     bridge's stdout/stderr (appended over restarts).
