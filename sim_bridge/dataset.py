@@ -56,7 +56,7 @@ class LabelRule:
     """Farthest counted camera → person distance, metres."""
 
     def status(self, box, distance_m: float | None, visible_fraction: float,
-               frame_height_px: int = 256) -> str:
+               frame_height_px: int) -> str:
         """'person', 'ignore' or 'none' for a frame's ground truth (see module docstring);
         ``box`` in pixels of a frame ``frame_height_px`` tall."""
         if box is None:

@@ -41,7 +41,8 @@ def _frame_ahead(world, camera, rng, dist):
             continue
         fr = camera.render(world, p, euler_to_quaternion(0.0, 0.0, yaw + rng.uniform(-.3, .3)))
         box = fr.person_box_rgb_px
-        if (rule.status(box, fr.person_distance_m, fr.person_visible_fraction) == "person"
+        if (rule.status(box, fr.person_distance_m, fr.person_visible_fraction,
+                        fr.rgb.shape[0]) == "person"
                 and fr.person_visible_fraction > 0.9):
             return jpeg_round_trip(fr.rgb, camera.config.jpeg_quality)[1], box
     return None
@@ -102,3 +103,15 @@ def test_corrupt_or_missing_weights(tmp_path):
 def test_detect_rejects_bad_input(detector):
     with pytest.raises(ValueError):
         detector.detect(np.zeros((64, 64), np.uint8))
+
+
+def test_label_rule_means_the_same_at_every_resolution():
+    rule = LabelRule()
+    # 10 px of a 256-px frame is 6.25 px of a 160-px one: 7 px counts there, 6 px does not
+    assert rule.status((0, 0, 4, 10), 8.0, 1.0, 256) == "person"
+    assert rule.status((0, 0, 4, 9), 8.0, 1.0, 256) == "ignore"
+    assert rule.status((0, 0, 3, 7), 8.0, 1.0, 160) == "person"
+    assert rule.status((0, 0, 3, 6), 8.0, 1.0, 160) == "ignore"
+    assert rule.status(None, None, 0.0, 160) == "none"
+    assert rule.status((0, 0, 3, 40), 16.0, 1.0, 160) == "ignore"  # beyond 15 m
+    assert rule.status((0, 0, 3, 40), 8.0, 0.3, 160) == "ignore"  # mostly occluded

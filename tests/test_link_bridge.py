@@ -3,6 +3,8 @@ from __future__ import annotations
 
 import subprocess
 import sys
+import threading
+import time
 from pathlib import Path
 
 import pytest
@@ -36,6 +38,40 @@ def test_lockstep_reset_and_steps_against_the_bridge():
             assert {f.stream for f in r.frames} == {Stream.DEPTH, Stream.RGB}
         h = link.health()
         assert not h.frame_drops and h.sequence_total.lost == 0
+    finally:
+        link.close()
+        proc.terminate()
+        try:
+            proc.wait(5)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+
+
+@pytest.mark.timeout(120)
+def test_lockstep_link_receives_in_the_callers_thread_and_survives_idle_time():
+    """In lockstep over UDP the link runs no reader thread: waits receive. Heartbeats that
+    queued while the agent was busy for longer than the heartbeat timeout are read before the
+    link judges the heartbeat, so an idle agent does not see a false LinkLost."""
+    port = free_udp_port()
+    proc = subprocess.Popen([sys.executable, "-m", "sim_bridge", "--clock", "lockstep",
+                             "--mavlink", f"udpout:127.0.0.1:{port}"], cwd=ROOT,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    link = PymavlinkLink(LinkConfig(url=f"udpin:127.0.0.1:{port}", clock=ClockMode.LOCKSTEP,
+                                    heartbeat_timeout_s=1.5, step_timeout_s=5.0))
+    try:
+        link.connect(timeout_s=60.0)
+        assert [t.name for t in threading.enumerate() if t.name == "kestrel-link-reader"] == []
+        link.sim_reset(seed=3, start_state=StartState.HOVER_OFFBOARD)
+        hb_before = link.health().heartbeats_received
+        time.sleep(3.5)  # "busy": nobody reads the socket; the bridge keeps sending 1 Hz heartbeats
+        h = link.health()  # drains what queued, then judges
+        assert not h.link_lost and h.heartbeats_received >= hb_before + 2
+        r = link.step(VelocitySetpoint.body(0.5, 0.0, 0.0))
+        assert {f.stream for f in r.frames} == {Stream.DEPTH, Stream.RGB}
+        time.sleep(3.5)
+        t_before = r.sim_time_s
+        r = link.step(VelocitySetpoint.body(0.5, 0.0, 0.0))  # straight into a step: no LinkLost
+        assert r.sim_time_s == pytest.approx(t_before + 0.2, abs=1e-3)
     finally:
         link.close()
         proc.terminate()
