@@ -129,24 +129,29 @@ class Person:
         d = self._direction * self._line_dir
         self.heading_rad = math.atan2(d[1], d[0])
 
+    def _on_line(self, offset_m: float) -> np.ndarray:
+        """The point ``offset_m`` along the crossing line, NE metres (2,)."""
+        c, d = self._line_center, self._line_dir
+        return np.array((float(c[0]) + offset_m * float(d[0]), float(c[1]) + offset_m * float(d[1])))
+
     def walk_line(self, dt_s: float, blocked) -> None:
         """AHEAD: walk along the crossing line for ``dt_s``, turning at ±cross_half_width_m or
         when ``blocked(position_ne)`` says the next position is not free."""
         step = self.spec.speed_mps * dt_s
         half = self.spec.cross_half_width_m
         new = self._offset_m + self._direction * step
-        pos = self._line_center + new * self._line_dir
+        pos = self._on_line(new)
         if abs(new) > half or blocked(pos):
             self._direction = -self._direction
             new = self._offset_m + self._direction * step
-            pos = self._line_center + new * self._line_dir
+            pos = self._on_line(new)
             if abs(new) > half or blocked(pos):
                 new = self._offset_m  # boxed in: stand still
                 pos = self.position_ne_m
         self._offset_m = new
         self.position_ne_m = pos
-        d = self._direction * self._line_dir
-        self.heading_rad = math.atan2(d[1], d[0])
+        d = self._line_dir
+        self.heading_rad = math.atan2(self._direction * float(d[1]), self._direction * float(d[0]))
         self._advance_gait(step)
 
     def start_path(self) -> None:
