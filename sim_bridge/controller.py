@@ -12,9 +12,10 @@ Cascade (rates in Hz of simulated time, physics at 120 Hz)::
 
 The rate loop is our own (``fcs/ScasEngage`` = 0 in :mod:`sim_bridge.fdm`), not JSBSim's
 built-in SCAS: it tracks better than the SCAS-based probe did (2 m/s velocity step: 90 % rise
-0.63 s, 2.9 % overshoot, < 0.01 m/s steady error vs. ~1 s / 4 % / 0.02 m/s), and the whole
-cascade plus physics costs ~13 µs per 1/120 s step (JSBSim alone ~6 µs), well inside the
-35 µs budget. JSBSim runs the physics at 120 Hz, so the attitude
+0.63 s, 2.9 % overshoot, < 0.01 m/s steady error vs. ~1 s / 4 % / 0.02 m/s). The loops are
+compiled with numba over a float64 state vector (same arithmetic as the plain-Python version
+they replaced, bit for bit: ≈ 1 µs instead of 3.5–5 µs per step; bench/physics.py). JSBSim
+runs the physics at 120 Hz, so the attitude
 and rate loops run at 120 Hz too (PX4 runs them faster on real hardware; here nothing happens
 between physics steps). Position and velocity run at ``120 / outer_loop_divider`` Hz
 (default 2 → 60 Hz; PX4 runs them at 50 Hz).
@@ -28,6 +29,9 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, fields
 
+import numpy as np
+from numba import njit
+
 __all__ = ["AxisMode", "ControlTarget", "Controller", "ControllerConfig", "GRAVITY_M_S2"]
 
 GRAVITY_M_S2 = 9.80665
@@ -38,11 +42,6 @@ _TWO_PI = 2.0 * math.pi
 
 def _isnan(x: float) -> bool:
     return x != x
-
-
-def _wrap_pi(a: float) -> float:
-    """Wrap an angle to [-π, π)."""
-    return (a + math.pi) % _TWO_PI - math.pi
 
 
 class AxisMode:
@@ -193,15 +192,288 @@ class ControlTarget:
                    velocity_ned_m_s=(_NAN, _NAN, float(land_speed_m_s)), yaw_rad=yaw_rad)
 
 
+# ---- state vector of the cascade (float64), indices
+_I_VX, _I_VY, _I_VZ = 0, 1, 2  # velocity integrators, m/s²
+_PREV_VX, _PREV_VY, _PREV_VZ = 3, 4, 5  # last measured velocity (NaN: none yet), m/s
+_I_P, _I_Q, _I_R = 6, 7, 8  # rate integrators, throttle
+_PREV_P, _PREV_Q, _PREV_R = 9, 10, 11  # last measured body rates (NaN: none yet), rad/s
+_YAW_SP, _PHI_SP, _THETA_SP = 12, 13, 14  # attitude setpoints, rad
+_YAW_RATE_FF, _ACC_Z_SP, _COUNT = 15, 16, 17
+_LAST_VEL, _LAST_ACC, _LAST_RATE, _LAST_COL = 18, 21, 24, 27  # (3,), (3,), (3,), scalar
+_MODE, _POS_SP, _VEL_SP = 28, 31, 34  # per-axis AxisMode, position and velocity setpoints
+_VZ_MIN, _VZ_MAX, _YAW_FIXED, _YAW_TARGET = 37, 38, 39, 40
+_N_STATE = 41
+
+# ---- configuration vector (float64): gains and limits, then derived constants
+_CFG_FIELDS = ("xy_pos_p_1_s", "z_pos_p_1_s", "xy_vel_p_1_s", "xy_vel_i_1_s2", "xy_vel_d",
+               "z_vel_p_1_s", "z_vel_i_1_s2", "z_vel_d", "vel_i_limit_m_s2", "vel_i_band_m_s",
+               "xy_vel_max_m_s", "tilt_max_rad", "thrust_min", "thrust_max",
+               "roll_pitch_p_1_s", "yaw_p_1_s", "roll_pitch_rate_max_rad_s",
+               "yaw_rate_max_rad_s", "roll_pitch_rate_p", "roll_pitch_rate_i",
+               "roll_pitch_rate_d", "yaw_rate_p", "yaw_rate_i", "rate_i_limit", "yaw_torque_max")
+(_XY_POS_P, _Z_POS_P, _XY_VEL_P, _XY_VEL_I, _XY_VEL_D, _Z_VEL_P, _Z_VEL_I, _Z_VEL_D,
+ _VEL_I_LIM, _VEL_I_BAND, _XY_VEL_MAX, _TILT_MAX, _THR_MIN, _THR_MAX, _RP_P, _YAW_P,
+ _RP_RATE_MAX, _YAW_RATE_MAX, _RP_RATE_P, _RP_RATE_I, _RP_RATE_D, _YAW_RATE_P, _YAW_RATE_I,
+ _RATE_I_LIM, _YAW_TORQUE_MAX) = range(len(_CFG_FIELDS))
+_DIV, _DT, _DT_OUTER, _TAN_TILT, _COS_MIN, _THR_PER_ACC = range(len(_CFG_FIELDS),
+                                                              len(_CFG_FIELDS) + 6)
+_N_CFG = len(_CFG_FIELDS) + 6
+
+_PI = math.pi
+
+
+@njit(cache=True)
+def _wrap_pi_nb(a):
+    """Wrap an angle to [-π, π)."""
+    return (a + _PI) % _TWO_PI - _PI
+
+
+@njit(cache=True)
+def _outer_nb(st, cf, n, e, d, vn, ve, vd, psi):
+    """Position P → velocity PID → acceleration → tilt, yaw setpoints (every divider steps)."""
+    dt = cf[_DT_OUTER]
+    mx = st[_MODE]
+    my = st[_MODE + 1]
+    mz = st[_MODE + 2]
+    px = st[_POS_SP]
+    py = st[_POS_SP + 1]
+    pz = st[_POS_SP + 2]
+    fx = st[_VEL_SP]
+    fy = st[_VEL_SP + 1]
+    fz = st[_VEL_SP + 2]
+    # ---- position P (+ feed-forward) or velocity setpoint
+    vx = fx + cf[_XY_POS_P] * (px - n) if mx == 0 else fx
+    vy = fy + cf[_XY_POS_P] * (py - e) if my == 0 else fy
+    vz = fz + cf[_Z_POS_P] * (pz - d) if mz == 0 else fz
+    vmax = cf[_XY_VEL_MAX]
+    h2 = vx * vx + vy * vy
+    if h2 > vmax * vmax:
+        sc = vmax / math.sqrt(h2)
+        vx *= sc
+        vy *= sc
+    if vz < st[_VZ_MIN]:
+        vz = st[_VZ_MIN]
+    elif vz > st[_VZ_MAX]:
+        vz = st[_VZ_MAX]
+    st[_LAST_VEL] = vx
+    st[_LAST_VEL + 1] = vy
+    st[_LAST_VEL + 2] = vz
+
+    # ---- velocity PID, D on measurement
+    ex = vx - vn
+    ey = vy - ve
+    ez = vz - vd
+    if st[_PREV_VX] != st[_PREV_VX]:
+        dvx = dvy = dvz = 0.0
+    else:
+        dvx = (vn - st[_PREV_VX]) / dt
+        dvy = (ve - st[_PREV_VY]) / dt
+        dvz = (vd - st[_PREV_VZ]) / dt
+    st[_PREV_VX] = vn
+    st[_PREV_VY] = ve
+    st[_PREV_VZ] = vd
+    ax = cf[_XY_VEL_P] * ex + st[_I_VX] - cf[_XY_VEL_D] * dvx
+    ay = cf[_XY_VEL_P] * ey + st[_I_VY] - cf[_XY_VEL_D] * dvy
+    az = cf[_Z_VEL_P] * ez + st[_I_VZ] - cf[_Z_VEL_D] * dvz
+
+    # ---- vertical first: specific thrust needed along -z, within the thrust range
+    g = GRAVITY_M_S2
+    tpa = cf[_THR_PER_ACC]
+    az_min = g - cf[_THR_MAX] / tpa  # most upward accel (negative, NED)
+    az_max = g - cf[_THR_MIN] / tpa
+    ilim = cf[_VEL_I_LIM]
+    sat_z = False
+    if az < az_min:
+        az = az_min
+        sat_z = ez < 0.0
+    elif az > az_max:
+        az = az_max
+        sat_z = ez > 0.0
+    band = cf[_VEL_I_BAND]
+    if not sat_z and -band < ez < band:
+        iz = st[_I_VZ] + cf[_Z_VEL_I] * ez * dt
+        st[_I_VZ] = ilim if iz > ilim else (-ilim if iz < -ilim else iz)
+    # ---- tilt limit on the horizontal acceleration
+    lift = g - az
+    amax = lift * cf[_TAN_TILT]
+    a2 = ax * ax + ay * ay
+    if a2 > amax * amax:
+        sc = amax / math.sqrt(a2)
+        ax *= sc
+        ay *= sc
+    else:
+        if -band < ex < band:
+            ix = st[_I_VX] + cf[_XY_VEL_I] * ex * dt
+            st[_I_VX] = ilim if ix > ilim else (-ilim if ix < -ilim else ix)
+        if -band < ey < band:
+            iy = st[_I_VY] + cf[_XY_VEL_I] * ey * dt
+            st[_I_VY] = ilim if iy > ilim else (-ilim if iy < -ilim else iy)
+    st[_LAST_ACC] = ax
+    st[_LAST_ACC + 1] = ay
+    st[_LAST_ACC + 2] = az
+    st[_ACC_Z_SP] = az
+
+    # ---- yaw setpoint
+    if st[_YAW_FIXED] != 0.0:
+        err = _wrap_pi_nb(st[_YAW_TARGET] - st[_YAW_SP])
+        step = cf[_YAW_RATE_MAX] * dt
+        if err > step:
+            err = step
+        elif err < -step:
+            err = -step
+        st[_YAW_SP] = _wrap_pi_nb(st[_YAW_SP] + err)
+    elif st[_YAW_RATE_FF] != 0.0:
+        ysp = st[_YAW_SP] + st[_YAW_RATE_FF] * dt
+        # Keep the setpoint within reach of the vehicle (no wind-up when saturated).
+        lead = _wrap_pi_nb(ysp - psi)
+        if lead > 0.5:
+            ysp = psi + 0.5
+        elif lead < -0.5:
+            ysp = psi - 0.5
+        st[_YAW_SP] = _wrap_pi_nb(ysp)
+
+    # ---- tilt setpoint from the acceleration, in the heading frame
+    cy = math.cos(psi)
+    sy = math.sin(psi)
+    a_fwd = cy * ax + sy * ay
+    a_right = -sy * ax + cy * ay
+    st[_THETA_SP] = math.atan2(-a_fwd, lift)
+    st[_PHI_SP] = math.atan2(a_right, math.sqrt(a_fwd * a_fwd + lift * lift))
+
+
+@njit(cache=True)
+def _cascade_step(st, cf, kin):
+    """One physics step of the cascade: ``kin`` = (n, e, d, vn, ve, vd, roll, pitch, yaw, p,
+    q, r); updates ``st`` in place and returns the (FR, AL, FL, AR) throttles 0..1."""
+    n, e, d, vn, ve, vd, phi, theta, psi, p, q, r = kin
+    if st[_COUNT] % cf[_DIV] == 0.0:
+        _outer_nb(st, cf, n, e, d, vn, ve, vd, psi)
+    st[_COUNT] += 1.0
+    dt = cf[_DT]
+
+    # ---- attitude P: Euler errors → Euler-rate setpoints → body-rate setpoints
+    sphi = math.sin(phi)
+    cphi = math.cos(phi)
+    sth = math.sin(theta)
+    cth = math.cos(theta)
+    kp_att = cf[_RP_P]
+    phidot = kp_att * (st[_PHI_SP] - phi)
+    thetadot = kp_att * (st[_THETA_SP] - theta)
+    ymax = cf[_YAW_RATE_MAX]
+    psidot = st[_YAW_RATE_FF] + cf[_YAW_P] * _wrap_pi_nb(st[_YAW_SP] - psi)
+    if psidot > ymax:
+        psidot = ymax
+    elif psidot < -ymax:
+        psidot = -ymax
+    p_sp = phidot - sth * psidot
+    q_sp = cphi * thetadot + sphi * cth * psidot
+    r_sp = -sphi * thetadot + cphi * cth * psidot
+    rmax = cf[_RP_RATE_MAX]
+    if p_sp > rmax:
+        p_sp = rmax
+    elif p_sp < -rmax:
+        p_sp = -rmax
+    if q_sp > rmax:
+        q_sp = rmax
+    elif q_sp < -rmax:
+        q_sp = -rmax
+
+    # ---- rate PID (D on measurement; integrator clamped)
+    ilim = cf[_RATE_I_LIM]
+    kp = cf[_RP_RATE_P]
+    ki = cf[_RP_RATE_I]
+    kd = cf[_RP_RATE_D]
+    ep = p_sp - p
+    eq = q_sp - q
+    er = r_sp - r
+    ip = st[_I_P] + ki * ep * dt
+    iq = st[_I_Q] + ki * eq * dt
+    ir = st[_I_R] + cf[_YAW_RATE_I] * er * dt
+    ip = ilim if ip > ilim else (-ilim if ip < -ilim else ip)
+    iq = ilim if iq > ilim else (-ilim if iq < -ilim else iq)
+    ir = ilim if ir > ilim else (-ilim if ir < -ilim else ir)
+    st[_I_P] = ip
+    st[_I_Q] = iq
+    st[_I_R] = ir
+    pp = st[_PREV_P]
+    if pp != pp:
+        dp = dq = 0.0
+    else:
+        dp = (p - pp) / dt
+        dq = (q - st[_PREV_Q]) / dt
+    st[_PREV_P] = p
+    st[_PREV_Q] = q
+    st[_PREV_R] = r
+    u_roll = kp * ep + ip - kd * dp
+    u_pitch = kp * eq + iq - kd * dq
+    u_yaw = cf[_YAW_RATE_P] * er + ir
+    ymx = cf[_YAW_TORQUE_MAX]
+    if u_yaw > ymx:
+        u_yaw = ymx
+    elif u_yaw < -ymx:
+        u_yaw = -ymx
+
+    # ---- collective: vertical specific force / (cosφ cosθ)
+    tilt_cos = cphi * cth
+    if tilt_cos < cf[_COS_MIN]:
+        tilt_cos = cf[_COS_MIN]
+    col = cf[_THR_PER_ACC] * (GRAVITY_M_S2 - st[_ACC_Z_SP]) / tilt_cos
+    if col > cf[_THR_MAX]:
+        col = cf[_THR_MAX]
+    elif col < cf[_THR_MIN]:
+        col = cf[_THR_MIN]
+    st[_LAST_COL] = col
+    st[_LAST_RATE] = p_sp
+    st[_LAST_RATE + 1] = q_sp
+    st[_LAST_RATE + 2] = r_sp
+
+    # ---- mixer (X quad): roll + → left motors up; pitch + → front up; yaw + → FR/AL up
+    rp_fr = -u_roll + u_pitch
+    rp_al = u_roll - u_pitch
+    rp_fl = u_roll + u_pitch
+    rp_ar = -u_roll - u_pitch
+    # Yield yaw first: keep every motor inside [0, 1] as long as roll/pitch allow.
+    hi = col + max(rp_fr, rp_al, rp_fl, rp_ar)
+    lo = col + min(rp_fr, rp_al, rp_fl, rp_ar)
+    room = min(1.0 - hi, lo)
+    if room < abs(u_yaw):
+        u_yaw = math.copysign(room, u_yaw) if room > 0.0 else 0.0
+    fr = col + rp_fr + u_yaw
+    al = col + rp_al + u_yaw
+    fl = col + rp_fl - u_yaw
+    ar = col + rp_ar - u_yaw
+    # Then shift the collective so roll/pitch keep their authority.
+    hi = max(fr, al, fl, ar)
+    lo = min(fr, al, fl, ar)
+    if hi > 1.0:
+        sh = hi - 1.0
+        fr -= sh
+        al -= sh
+        fl -= sh
+        ar -= sh
+    elif lo < 0.0:
+        sh = -lo
+        fr += sh
+        al += sh
+        fl += sh
+        ar += sh
+    return fr, al, fl, ar
+
+
 class Controller:
     """The cascade. Call :meth:`set_target` when the target changes and :meth:`update` once
     per physics step with the kinematics tuple of :meth:`sim_bridge.fdm.FlightDynamics.
     read_kinematics`; it returns the four motor throttles (FR, AL, FL, AR), 0..1.
+
+    The loops are compiled with numba (``_cascade_step``) over a float64 state vector; this
+    class keeps the configuration, the target decoding and the read-outs.
     """
 
     def __init__(self, config: ControllerConfig | None = None, dt_s: float = 1.0 / 120.0):
         self.dt_s = float(dt_s)
         self.config = config or ControllerConfig()
+        self._st = np.zeros(_N_STATE)
+        self._cf = np.zeros(_N_CFG)
         self._apply_config(self.config)
         self._target = ControlTarget()
         self.reset(yaw_rad=0.0)
@@ -214,291 +486,101 @@ class Controller:
         self.set_target(self._target)
 
     def _apply_config(self, c: ControllerConfig) -> None:
+        cf = self._cf
+        for k, name in enumerate(_CFG_FIELDS):
+            cf[k] = float(getattr(c, name))
         div = max(1, int(c.outer_loop_divider))
-        self._div = div
-        self._dt_outer = self.dt_s * div
-        self._tan_tilt = math.tan(min(max(c.tilt_max_rad, 0.0), math.radians(89.0)))
-        self._cos_min = math.cos(min(c.tilt_max_rad + math.radians(15.0), math.radians(80.0)))
-        self._thr_per_acc = c.hover_thrust / GRAVITY_M_S2
+        cf[_DIV] = div
+        cf[_DT] = self.dt_s
+        cf[_DT_OUTER] = self.dt_s * div
+        cf[_TAN_TILT] = math.tan(min(max(c.tilt_max_rad, 0.0), math.radians(89.0)))
+        cf[_COS_MIN] = math.cos(min(c.tilt_max_rad + math.radians(15.0), math.radians(80.0)))
+        cf[_THR_PER_ACC] = c.hover_thrust / GRAVITY_M_S2
 
     def reset(self, yaw_rad: float = 0.0) -> None:
         """Zero integrators and filters; hold velocity zero and heading ``yaw_rad``."""
-        self._i_vx = self._i_vy = self._i_vz = 0.0
-        self._prev_vx = self._prev_vy = self._prev_vz = _NAN
-        self._i_p = self._i_q = self._i_r = 0.0
-        self._prev_p = self._prev_q = self._prev_r = _NAN
-        self._yaw_sp = float(yaw_rad)
-        self._phi_sp = self._theta_sp = 0.0
-        self._yaw_rate_ff = 0.0
-        self._acc_z_sp = 0.0
-        self._count = 0
-        self.last_velocity_sp = (0.0, 0.0, 0.0)
-        self.last_accel_sp = (0.0, 0.0, 0.0)
-        self.last_rate_sp = (0.0, 0.0, 0.0)
-        self.last_collective = self.config.hover_thrust
+        st = self._st
+        st[:] = 0.0
+        st[[_PREV_VX, _PREV_VY, _PREV_VZ, _PREV_P, _PREV_Q, _PREV_R]] = _NAN
+        st[_YAW_SP] = float(yaw_rad)
+        st[_LAST_COL] = self.config.hover_thrust
         self.set_target(ControlTarget())
 
     def reset_integrators(self) -> None:
         """Zero all integrators (e.g. while landed or disarmed)."""
-        self._i_vx = self._i_vy = self._i_vz = 0.0
-        self._i_p = self._i_q = self._i_r = 0.0
+        st = self._st
+        st[_I_VX] = st[_I_VY] = st[_I_VZ] = 0.0
+        st[_I_P] = st[_I_Q] = st[_I_R] = 0.0
 
     @property
     def target(self) -> ControlTarget:
         """The target being tracked."""
         return self._target
 
+    @property
+    def last_velocity_sp(self) -> tuple[float, float, float]:
+        """Velocity setpoint of the last outer-loop update, m/s NED."""
+        st = self._st
+        return float(st[_LAST_VEL]), float(st[_LAST_VEL + 1]), float(st[_LAST_VEL + 2])
+
+    @property
+    def last_accel_sp(self) -> tuple[float, float, float]:
+        """Acceleration setpoint of the last outer-loop update, m/s² NED."""
+        st = self._st
+        return float(st[_LAST_ACC]), float(st[_LAST_ACC + 1]), float(st[_LAST_ACC + 2])
+
+    @property
+    def last_rate_sp(self) -> tuple[float, float, float]:
+        """Body-rate setpoint of the last step, rad/s FRD."""
+        st = self._st
+        return float(st[_LAST_RATE]), float(st[_LAST_RATE + 1]), float(st[_LAST_RATE + 2])
+
+    @property
+    def last_collective(self) -> float:
+        """Collective throttle of the last step, 0..1."""
+        return float(self._st[_LAST_COL])
+
     def set_target(self, target: ControlTarget) -> None:
         """Track ``target`` from the next :meth:`update` on (decoded once, not per step)."""
         self._target = target
         c = self.config
+        st = self._st
         p = target.position_ned_m
         v = target.velocity_ned_m_s
-        modes = []
-        pos = []
-        vel = []
         for k in range(3):
             pk, vk = float(p[k]), float(v[k])
             if not _isnan(pk):
-                modes.append(AxisMode.POSITION)
-                pos.append(pk)
-                vel.append(0.0 if _isnan(vk) else vk)
+                st[_MODE + k] = AxisMode.POSITION
+                st[_POS_SP + k] = pk
+                st[_VEL_SP + k] = 0.0 if _isnan(vk) else vk
             elif not _isnan(vk):
-                modes.append(AxisMode.VELOCITY)
-                pos.append(0.0)
-                vel.append(vk)
+                st[_MODE + k] = AxisMode.VELOCITY
+                st[_POS_SP + k] = 0.0
+                st[_VEL_SP + k] = vk
             else:
-                modes.append(AxisMode.HOLD_VELOCITY_ZERO)
-                pos.append(0.0)
-                vel.append(0.0)
-        self._mode = tuple(modes)
-        self._pos_sp = tuple(pos)
-        self._vel_sp = tuple(vel)
+                st[_MODE + k] = AxisMode.HOLD_VELOCITY_ZERO
+                st[_POS_SP + k] = 0.0
+                st[_VEL_SP + k] = 0.0
         up = c.z_vel_max_up_m_s
         if not _isnan(target.climb_rate_max_m_s):
             up = min(up, float(target.climb_rate_max_m_s))
         dn = c.z_vel_max_dn_m_s
         if not _isnan(target.descent_rate_max_m_s):
             dn = min(dn, float(target.descent_rate_max_m_s))
-        self._vz_min = -max(up, 0.0)
-        self._vz_max = max(dn, 0.0)
+        st[_VZ_MIN] = -max(up, 0.0)
+        st[_VZ_MAX] = max(dn, 0.0)
         ymax = c.yaw_rate_max_rad_s
         yr = float(target.yaw_rate_rad_s)
         yr = 0.0 if _isnan(yr) else max(-ymax, min(ymax, yr))
-        self._yaw_rate_ff = yr
+        st[_YAW_RATE_FF] = yr
         yaw = float(target.yaw_rad)
-        self._yaw_fixed = not _isnan(yaw)
-        if self._yaw_fixed:
-            self._yaw_target = yaw
+        fixed = not _isnan(yaw)
+        st[_YAW_FIXED] = 1.0 if fixed else 0.0
+        if fixed:
+            st[_YAW_TARGET] = yaw
 
     # ------------------------------------------------------------------ the loops
     def update(self, kin: tuple) -> tuple:
         """One physics step. ``kin`` = (n, e, d, vn, ve, vd, roll, pitch, yaw, p, q, r) in
         m, m/s, rad, rad/s (NED / FRD). Returns (FR, AL, FL, AR) throttles 0..1."""
-        n, e, d, vn, ve, vd, phi, theta, psi, p, q, r = kin
-        c = self.config
-        if self._count % self._div == 0:
-            self._outer(n, e, d, vn, ve, vd, psi)
-        self._count += 1
-        dt = self.dt_s
-
-        # ---- attitude P: Euler errors → Euler-rate setpoints → body-rate setpoints
-        sphi = math.sin(phi)
-        cphi = math.cos(phi)
-        sth = math.sin(theta)
-        cth = math.cos(theta)
-        kp_att = c.roll_pitch_p_1_s
-        phidot = kp_att * (self._phi_sp - phi)
-        thetadot = kp_att * (self._theta_sp - theta)
-        ymax = c.yaw_rate_max_rad_s
-        psidot = self._yaw_rate_ff + c.yaw_p_1_s * _wrap_pi(self._yaw_sp - psi)
-        if psidot > ymax:
-            psidot = ymax
-        elif psidot < -ymax:
-            psidot = -ymax
-        p_sp = phidot - sth * psidot
-        q_sp = cphi * thetadot + sphi * cth * psidot
-        r_sp = -sphi * thetadot + cphi * cth * psidot
-        rmax = c.roll_pitch_rate_max_rad_s
-        if p_sp > rmax:
-            p_sp = rmax
-        elif p_sp < -rmax:
-            p_sp = -rmax
-        if q_sp > rmax:
-            q_sp = rmax
-        elif q_sp < -rmax:
-            q_sp = -rmax
-
-        # ---- rate PID (D on measurement; integrator clamped)
-        ilim = c.rate_i_limit
-        kp, ki, kd = c.roll_pitch_rate_p, c.roll_pitch_rate_i, c.roll_pitch_rate_d
-        ep = p_sp - p
-        eq = q_sp - q
-        er = r_sp - r
-        ip = self._i_p + ki * ep * dt
-        iq = self._i_q + ki * eq * dt
-        ir = self._i_r + c.yaw_rate_i * er * dt
-        ip = ilim if ip > ilim else (-ilim if ip < -ilim else ip)
-        iq = ilim if iq > ilim else (-ilim if iq < -ilim else iq)
-        ir = ilim if ir > ilim else (-ilim if ir < -ilim else ir)
-        self._i_p, self._i_q, self._i_r = ip, iq, ir
-        pp = self._prev_p
-        if pp != pp:
-            dp = dq = 0.0
-        else:
-            dp = (p - pp) / dt
-            dq = (q - self._prev_q) / dt
-        self._prev_p, self._prev_q, self._prev_r = p, q, r
-        u_roll = kp * ep + ip - kd * dp
-        u_pitch = kp * eq + iq - kd * dq
-        u_yaw = c.yaw_rate_p * er + ir
-        ymx = c.yaw_torque_max
-        if u_yaw > ymx:
-            u_yaw = ymx
-        elif u_yaw < -ymx:
-            u_yaw = -ymx
-
-        # ---- collective: vertical specific force / (cosφ cosθ)
-        tilt_cos = cphi * cth
-        if tilt_cos < self._cos_min:
-            tilt_cos = self._cos_min
-        col = self._thr_per_acc * (GRAVITY_M_S2 - self._acc_z_sp) / tilt_cos
-        if col > c.thrust_max:
-            col = c.thrust_max
-        elif col < c.thrust_min:
-            col = c.thrust_min
-        self.last_collective = col
-        self.last_rate_sp = (p_sp, q_sp, r_sp)
-
-        # ---- mixer (X quad): roll + → left motors up; pitch + → front up; yaw + → FR/AL up
-        rp_fr = -u_roll + u_pitch
-        rp_al = u_roll - u_pitch
-        rp_fl = u_roll + u_pitch
-        rp_ar = -u_roll - u_pitch
-        # Yield yaw first: keep every motor inside [0, 1] as long as roll/pitch allow.
-        hi = col + max(rp_fr, rp_al, rp_fl, rp_ar)
-        lo = col + min(rp_fr, rp_al, rp_fl, rp_ar)
-        room = min(1.0 - hi, lo)
-        if room < abs(u_yaw):
-            u_yaw = math.copysign(room, u_yaw) if room > 0.0 else 0.0
-        fr = col + rp_fr + u_yaw
-        al = col + rp_al + u_yaw
-        fl = col + rp_fl - u_yaw
-        ar = col + rp_ar - u_yaw
-        # Then shift the collective so roll/pitch keep their authority.
-        hi = max(fr, al, fl, ar)
-        lo = min(fr, al, fl, ar)
-        if hi > 1.0:
-            s = hi - 1.0
-            fr -= s
-            al -= s
-            fl -= s
-            ar -= s
-        elif lo < 0.0:
-            s = -lo
-            fr += s
-            al += s
-            fl += s
-            ar += s
-        return fr, al, fl, ar
-
-    def _outer(self, n, e, d, vn, ve, vd, psi) -> None:
-        """Position P → velocity PID → acceleration → tilt, yaw setpoints (every divider steps)."""
-        c = self.config
-        dt = self._dt_outer
-        mx, my, mz = self._mode
-        px, py, pz = self._pos_sp
-        fx, fy, fz = self._vel_sp
-        # ---- position P (+ feed-forward) or velocity setpoint
-        vx = fx + c.xy_pos_p_1_s * (px - n) if mx == 0 else fx
-        vy = fy + c.xy_pos_p_1_s * (py - e) if my == 0 else fy
-        vz = fz + c.z_pos_p_1_s * (pz - d) if mz == 0 else fz
-        vmax = c.xy_vel_max_m_s
-        h2 = vx * vx + vy * vy
-        if h2 > vmax * vmax:
-            s = vmax / math.sqrt(h2)
-            vx *= s
-            vy *= s
-        if vz < self._vz_min:
-            vz = self._vz_min
-        elif vz > self._vz_max:
-            vz = self._vz_max
-        self.last_velocity_sp = (vx, vy, vz)
-
-        # ---- velocity PID, D on measurement
-        ex = vx - vn
-        ey = vy - ve
-        ez = vz - vd
-        if self._prev_vx != self._prev_vx:
-            dvx = dvy = dvz = 0.0
-        else:
-            dvx = (vn - self._prev_vx) / dt
-            dvy = (ve - self._prev_vy) / dt
-            dvz = (vd - self._prev_vz) / dt
-        self._prev_vx, self._prev_vy, self._prev_vz = vn, ve, vd
-        ax = c.xy_vel_p_1_s * ex + self._i_vx - c.xy_vel_d * dvx
-        ay = c.xy_vel_p_1_s * ey + self._i_vy - c.xy_vel_d * dvy
-        az = c.z_vel_p_1_s * ez + self._i_vz - c.z_vel_d * dvz
-
-        # ---- vertical first: specific thrust needed along -z, within the thrust range
-        g = GRAVITY_M_S2
-        tpa = self._thr_per_acc
-        az_min = g - c.thrust_max / tpa  # most upward accel (negative, NED)
-        az_max = g - c.thrust_min / tpa
-        ilim = c.vel_i_limit_m_s2
-        sat_z = False
-        if az < az_min:
-            az = az_min
-            sat_z = ez < 0.0
-        elif az > az_max:
-            az = az_max
-            sat_z = ez > 0.0
-        band = c.vel_i_band_m_s
-        if not sat_z and -band < ez < band:
-            iz = self._i_vz + c.z_vel_i_1_s2 * ez * dt
-            self._i_vz = ilim if iz > ilim else (-ilim if iz < -ilim else iz)
-        # ---- tilt limit on the horizontal acceleration
-        lift = g - az
-        amax = lift * self._tan_tilt
-        a2 = ax * ax + ay * ay
-        sat_xy = a2 > amax * amax
-        if sat_xy:
-            s = amax / math.sqrt(a2)
-            ax *= s
-            ay *= s
-        else:
-            if -band < ex < band:
-                ix = self._i_vx + c.xy_vel_i_1_s2 * ex * dt
-                self._i_vx = ilim if ix > ilim else (-ilim if ix < -ilim else ix)
-            if -band < ey < band:
-                iy = self._i_vy + c.xy_vel_i_1_s2 * ey * dt
-                self._i_vy = ilim if iy > ilim else (-ilim if iy < -ilim else iy)
-        self.last_accel_sp = (ax, ay, az)
-        self._acc_z_sp = az
-
-        # ---- yaw setpoint
-        if self._yaw_fixed:
-            err = _wrap_pi(self._yaw_target - self._yaw_sp)
-            step = c.yaw_rate_max_rad_s * dt
-            if err > step:
-                err = step
-            elif err < -step:
-                err = -step
-            self._yaw_sp = _wrap_pi(self._yaw_sp + err)
-        elif self._yaw_rate_ff != 0.0:
-            ysp = self._yaw_sp + self._yaw_rate_ff * dt
-            # Keep the setpoint within reach of the vehicle (no wind-up when saturated).
-            lead = _wrap_pi(ysp - psi)
-            if lead > 0.5:
-                ysp = psi + 0.5
-            elif lead < -0.5:
-                ysp = psi - 0.5
-            self._yaw_sp = _wrap_pi(ysp)
-
-        # ---- tilt setpoint from the acceleration, in the heading frame
-        cy = math.cos(psi)
-        sy = math.sin(psi)
-        a_fwd = cy * ax + sy * ay
-        a_right = -sy * ax + cy * ay
-        self._theta_sp = math.atan2(-a_fwd, lift)
-        self._phi_sp = math.atan2(a_right, math.sqrt(a_fwd * a_fwd + lift * lift))
+        return _cascade_step(self._st, self._cf, kin)
