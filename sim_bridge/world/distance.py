@@ -130,3 +130,32 @@ def person_spot_clear(pn, pe, height_m, radius_m, los_from_n, los_from_e, check_
         seg[k - 1, 1] = los_from_e + de * t
         seg[k - 1, 2] = -1.0
     return not static_clearance_m(seg, *arrays) < 0.15
+
+
+@njit(cache=True, fastmath=False)
+def first_person_spot(u, yaw, vn, ve, ahead_min_m, ahead_max_m, half_width_m, bound_m,
+                      bound_margin_m, height_m, radius_m, spread_max_rad, box_c, box_h,
+                      box_cos, box_sin, cyl_c, cyl_r, cyl_ztop, cyl_zbot, sph_c, sph_r):
+    """The person-placement search of ``World._place_person_ahead`` in one call: attempt k
+    uses the uniforms ``u[3k:3k+3]`` (heading spread, distance, offset along the crossing
+    line) exactly as three ``Generator.uniform`` calls would; returns (k, centre n, centre e,
+    line direction n, line direction e, offset) of the first spot inside ±``bound_m`` −
+    margin and clear (:func:`person_spot_clear`, line of sight for k < 50), or k = −1."""
+    arrays = (box_c, box_h, box_cos, box_sin, cyl_c, cyl_r, cyl_ztop, cyl_zbot, sph_c, sph_r)
+    lim = bound_m - bound_margin_m
+    for k in range(u.shape[0] // 3):
+        spread = 0.0 if k < 30 else spread_max_rad * (k - 30) / 50.0
+        hd = yaw + (-spread + (spread - -spread) * u[3 * k])
+        d = ahead_min_m + (ahead_max_m - ahead_min_m) * u[3 * k + 1]
+        fn = math.cos(hd)
+        fe = math.sin(hd)
+        cn = vn + d * fn
+        ce = ve + d * fe
+        off = -half_width_m + (half_width_m - -half_width_m) * u[3 * k + 2]
+        pn = cn + off * -fe
+        pe = ce + off * fn
+        if not (abs(pn) <= lim and abs(pe) <= lim):
+            continue
+        if person_spot_clear(pn, pe, height_m, radius_m, vn, ve, k < 50, *arrays):
+            return k, cn, ce, -fe, fn, off
+    return -1, 0.0, 0.0, 0.0, 0.0, 0.0

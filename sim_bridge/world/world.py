@@ -11,7 +11,8 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from .distance import (nearest_box, nearest_cylinder, nearest_sphere, person_spot_clear)
+from .distance import (first_person_spot, nearest_box, nearest_cylinder, nearest_sphere,
+                       person_spot_clear)
 from .person import Person, random_appearance
 from .spec import (
     PERSON_ID,
@@ -28,6 +29,7 @@ from .spec import (
 _REPLACE_BEARING_RAD = math.radians(70.0)
 """AHEAD: the person is re-placed once its bearing from the vehicle's heading exceeds this."""
 _REPLACE_FAR_MARGIN_M = 5.0
+_PLACEMENT_ATTEMPTS = 80
 """AHEAD: … or once it is farther than ``ahead_max_m`` plus this."""
 
 
@@ -234,22 +236,20 @@ class World:
         per = self.person
         ps = self.spec.person
         rng = self._rng_person
-        vn, ve = float(v[0]), float(v[1])
-        h = per.height_m
-        for attempt in range(80):
-            spread = 0.0 if attempt < 30 else math.radians(45.0) * (attempt - 30) / 50.0
-            hd = yaw + rng.uniform(-spread, spread)
-            d = rng.uniform(ps.ahead_min_m, ps.ahead_max_m)
-            fn, fe = math.cos(hd), math.sin(hd)
-            cn, ce = vn + d * fn, ve + d * fe  # centre of the crossing line
-            off = rng.uniform(-ps.cross_half_width_m, ps.cross_half_width_m)
-            pos = (cn + off * -fe, ce + off * fn)
-            if not self._inside_bounds(pos, ps.collision_radius_m + 0.6):
-                continue
-            if not person_spot_clear(pos[0], pos[1], h, ps.collision_radius_m + 0.1, vn, ve,
-                                     attempt < 50, *self._static_arrays):
-                continue
-            per.place_on_line(np.array([cn, ce]), np.array([-fe, fn]), off,
+        # Up to 80 attempts, 3 uniforms each: drawn in one go and searched by numba, then the
+        # generator is put exactly where drawing attempt by attempt would have left it.
+        bits = rng.bit_generator
+        state = bits.state
+        u = rng.random(_PLACEMENT_ATTEMPTS * 3)
+        b = self.spec.bounds_half_extent_m
+        k, cn, ce, ln, le, off = first_person_spot(
+            u, yaw, float(v[0]), float(v[1]), ps.ahead_min_m, ps.ahead_max_m,
+            ps.cross_half_width_m, math.inf if b is None else b, ps.collision_radius_m + 0.6,
+            per.height_m, ps.collision_radius_m + 0.1, math.radians(45.0), *self._static_arrays)
+        if k >= 0:
+            bits.state = state
+            bits.advance(3 * (k + 1))
+            per.place_on_line(np.array([cn, ce]), np.array([ln, le]), off,
                               1.0 if rng.uniform() < 0.5 else -1.0)
             if not first:
                 per.replacements += 1
