@@ -23,6 +23,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from .spec import PersonBehaviour, PersonSpec
 
@@ -97,6 +98,7 @@ class Person:
         self.phase_rad = 0.0
         self.replacements = 0
         """How many times the AHEAD behaviour re-placed the person."""
+        self._colours: np.ndarray | None = None  # (5, 3): skin, hair, shirt, trousers, shoes
         # AHEAD: crossing line centre, unit crossing direction, signed offset along it
         self._line_center = np.zeros(2)
         self._line_dir = np.array([0.0, 1.0])
@@ -194,84 +196,114 @@ class Person:
 
     # ---------------------------------------------------------------- geometry
     def limbs(self) -> np.ndarray:
-        """Body primitives at the current pose and gait phase, shape (L, LIMB_COLS) float64.
-
-        Built in the person's own frame (metres forward, right, up from the point between the
-        feet) with plain floats, then moved into NED in one array operation (this runs once
-        per rendered frame)."""
-        h = self.height_m
-        lk = self.look
-        heading = self.heading_rad
+        """Body primitives at the current pose and gait phase, shape (L, LIMB_COLS) float64
+        (built by the numba kernel :func:`_body_limbs`, once per rendered frame)."""
         moving = self.spec.speed_mps > 0 and self.spec.behaviour != PersonBehaviour.NONE
-        ph = self.phase_rad if moving else 0.0
-        sin, cos = math.sin, math.cos
-
-        def swing(o, length, angle):
-            """End of a segment hanging from ``o``, rotated ``angle`` forward of down."""
-            return (o[0] + length * sin(angle), o[1], o[2] - length * cos(angle))
-
-        rows = []  # (shape, a fwd/right/up, b, radius or heading, colour)
-
-        def cap(a, b, r, col):
-            rows.append((LIMB_CAPSULE, *a, *b, r, *col))
-
-        def sph(c, r, col):
-            rows.append((LIMB_SPHERE, *c, 0.0, 0.0, 0.0, r, *col))
-
-        def box(c, size, col):
-            rows.append((LIMB_BOX, *c, *size, heading, *col))
-
-        bob = 0.012 * h * abs(cos(ph)) if moving else 0.0
-        hip_h = 0.53 * h + bob
-        shoulder_h = 0.815 * h + bob
-        r_thigh, r_shin = 0.038 * h, 0.030 * h
-        thigh, shin = 0.245 * h, 0.245 * h - r_shin - 0.02 * h
-        leg_amp = 0.42 if moving else 0.0
-        for side, sgn in ((0.055 * h, 1.0), (-0.055 * h, -1.0)):
-            th = sgn * leg_amp * sin(ph)
-            # knee bends while the leg swings forward
-            knee_bend = (0.55 * max(0.0, sin(ph * sgn + math.pi * 0.5 * sgn)) if moving
-                         else 0.0)
-            hip = (0.0, side, hip_h)
-            knee = swing(hip, thigh, th)
-            ankle = swing(knee, shin, th - knee_bend)
-            cap(hip, knee, r_thigh, lk.trousers_rgb)
-            cap(knee, ankle, r_shin, lk.trousers_rgb)
-            toe = (ankle[0] + 0.07 * h, ankle[1], ankle[2] - 0.005 * h)
-            cap((ankle[0], ankle[1], ankle[2] - 0.01 * h), toe, 0.028 * h, lk.shoes_rgb)
-        # pelvis and torso (boxes yawed with the heading)
-        box((0.0, 0.0, hip_h + 0.02 * h), (0.12 * h, 0.20 * h, 0.08 * h), lk.trousers_rgb)
-        torso_lo, torso_hi = hip_h + 0.05 * h, shoulder_h + 0.02 * h
-        box((0.0, 0.0, 0.5 * (torso_lo + torso_hi)), (0.12 * h, 0.215 * h, torso_hi - torso_lo),
-            lk.shirt_rgb)
-        # shoulders rounded
-        for sgn in (1.0, -1.0):
-            cap((0.0, sgn * 0.075 * h, shoulder_h - 0.005 * h),
-                (0.0, sgn * 0.115 * h, shoulder_h - 0.02 * h), 0.04 * h, lk.shirt_rgb)
-        # neck + head + hair
-        cap((0.0, 0.0, shoulder_h), (0.0, 0.0, 0.89 * h), 0.028 * h, lk.skin_rgb)
-        head_r = 0.062 * h
-        head_c = (0.005 * h, 0.0, h - head_r + bob)
-        sph(head_c, head_r, lk.skin_rgb)
-        sph((head_c[0] - 0.012 * h, head_c[1], head_c[2] + 0.014 * h), head_r * 0.93,
-            lk.hair_rgb)
-        # arms swing opposite to the legs
-        arm_amp = 0.35 if moving else 0.05
-        for sgn in (1.0, -1.0):
-            a = -sgn * arm_amp * sin(ph)
-            sh_pt = (0.0, sgn * 0.13 * h, shoulder_h - 0.03 * h)
-            elbow = swing(sh_pt, 0.17 * h, a)
-            elbow = (elbow[0], elbow[1] + sgn * 0.01 * h, elbow[2])
-            wrist = swing(elbow, 0.15 * h, a + 0.25 + 0.3 * max(0.0, a))
-            cap(sh_pt, elbow, 0.032 * h, lk.shirt_rgb)
-            cap(elbow, wrist, 0.026 * h, lk.skin_rgb)
-            sph(swing(wrist, 0.02 * h, a), 0.03 * h, lk.skin_rgb)
-        out = np.array(rows, dtype=np.float64)
-        # person frame (forward, right, up) → NED: point = base + a·fwd + b·right − up·ẑ
-        ch, sh = cos(heading), sin(heading)
-        n0, e0 = float(self.position_ne_m[0]), float(self.position_ne_m[1])
-        for c0, rows_sel in ((1, slice(None)), (4, out[:, 0] == LIMB_CAPSULE)):
-            f, r, u = out[rows_sel, c0], out[rows_sel, c0 + 1], out[rows_sel, c0 + 2]
-            out[rows_sel, c0:c0 + 3] = np.stack((n0 + f * ch - r * sh, e0 + f * sh + r * ch, -u),
-                                                axis=1)
+        if self._colours is None:
+            lk = self.look
+            self._colours = np.array((lk.skin_rgb, lk.hair_rgb, lk.shirt_rgb, lk.trousers_rgb,
+                                      lk.shoes_rgb), np.float64)
+        out = np.empty((N_LIMBS, LIMB_COLS))
+        _body_limbs(self.height_m, self.heading_rad, self.phase_rad if moving else 0.0, moving,
+                    float(self.position_ne_m[0]), float(self.position_ne_m[1]), self._colours,
+                    out)
         return out
+
+
+N_LIMBS = 19
+"""Rows of :meth:`Person.limbs`: legs 3 × 2, pelvis, torso, shoulders 2, neck, head, hair,
+arms 3 × 2."""
+_C_SKIN, _C_HAIR, _C_SHIRT, _C_TROUSERS, _C_SHOES = range(5)
+
+
+@njit(cache=True)
+def _row(out, k, shape, a0, a1, a2, b0, b1, b2, r, colours, c):
+    out[k, 0] = shape
+    out[k, 1] = a0
+    out[k, 2] = a1
+    out[k, 3] = a2
+    out[k, 4] = b0
+    out[k, 5] = b1
+    out[k, 6] = b2
+    out[k, 7] = r
+    out[k, 8] = colours[c, 0]
+    out[k, 9] = colours[c, 1]
+    out[k, 10] = colours[c, 2]
+
+
+@njit(cache=True)
+def _body_limbs(h, heading, ph, moving, n0, e0, colours, out):
+    """Fill ``out`` (N_LIMBS, LIMB_COLS) with the body at gait phase ``ph`` (rad), heading
+    ``heading`` (rad), feet at (n0, e0) NED m, height ``h`` m. Points are built in the person's
+    frame (forward, right, up) and moved to NED at the end; ``colours`` (5, 3) RGB."""
+    bob = 0.012 * h * abs(math.cos(ph)) if moving else 0.0
+    hip_h = 0.53 * h + bob
+    shoulder_h = 0.815 * h + bob
+    r_thigh = 0.038 * h
+    r_shin = 0.030 * h
+    thigh = 0.245 * h
+    shin = 0.245 * h - r_shin - 0.02 * h
+    leg_amp = 0.42 if moving else 0.0
+    k = 0
+    for side, sgn in ((0.055 * h, 1.0), (-0.055 * h, -1.0)):
+        th = sgn * leg_amp * math.sin(ph)
+        # knee bends while the leg swings forward
+        knee_bend = 0.55 * max(0.0, math.sin(ph * sgn + math.pi * 0.5 * sgn)) if moving else 0.0
+        # swing(o, L, angle) = (o_f + L sin(angle), o_r, o_up − L cos(angle))
+        kf, kr, ku = 0.0 + thigh * math.sin(th), side, hip_h - thigh * math.cos(th)
+        a2 = th - knee_bend
+        af, ar, au = kf + shin * math.sin(a2), kr, ku - shin * math.cos(a2)
+        _row(out, k, LIMB_CAPSULE, 0.0, side, hip_h, kf, kr, ku, r_thigh, colours, _C_TROUSERS)
+        _row(out, k + 1, LIMB_CAPSULE, kf, kr, ku, af, ar, au, r_shin, colours, _C_TROUSERS)
+        _row(out, k + 2, LIMB_CAPSULE, af, ar, au - 0.01 * h, af + 0.07 * h, ar,
+             au - 0.005 * h, 0.028 * h, colours, _C_SHOES)
+        k += 3
+    # pelvis and torso (boxes yawed with the heading)
+    _row(out, k, LIMB_BOX, 0.0, 0.0, hip_h + 0.02 * h, 0.12 * h, 0.20 * h, 0.08 * h, heading,
+         colours, _C_TROUSERS)
+    torso_lo = hip_h + 0.05 * h
+    torso_hi = shoulder_h + 0.02 * h
+    _row(out, k + 1, LIMB_BOX, 0.0, 0.0, 0.5 * (torso_lo + torso_hi), 0.12 * h, 0.215 * h,
+         torso_hi - torso_lo, heading, colours, _C_SHIRT)
+    k += 2
+    # shoulders rounded
+    for sgn in (1.0, -1.0):
+        _row(out, k, LIMB_CAPSULE, 0.0, sgn * 0.075 * h, shoulder_h - 0.005 * h, 0.0,
+             sgn * 0.115 * h, shoulder_h - 0.02 * h, 0.04 * h, colours, _C_SHIRT)
+        k += 1
+    # neck + head + hair
+    _row(out, k, LIMB_CAPSULE, 0.0, 0.0, shoulder_h, 0.0, 0.0, 0.89 * h, 0.028 * h, colours,
+         _C_SKIN)
+    head_r = 0.062 * h
+    hf, hr_, hu = 0.005 * h, 0.0, h - head_r + bob
+    _row(out, k + 1, LIMB_SPHERE, hf, hr_, hu, 0.0, 0.0, 0.0, head_r, colours, _C_SKIN)
+    _row(out, k + 2, LIMB_SPHERE, hf - 0.012 * h, hr_, hu + 0.014 * h, 0.0, 0.0, 0.0,
+         head_r * 0.93, colours, _C_HAIR)
+    k += 3
+    # arms swing opposite to the legs
+    arm_amp = 0.35 if moving else 0.05
+    for sgn in (1.0, -1.0):
+        a = -sgn * arm_amp * math.sin(ph)
+        sf, sr, su = 0.0, sgn * 0.13 * h, shoulder_h - 0.03 * h
+        ef, er, eu = sf + 0.17 * h * math.sin(a), sr, su - 0.17 * h * math.cos(a)
+        er = er + sgn * 0.01 * h
+        a_w = a + 0.25 + 0.3 * max(0.0, a)
+        wf, wr, wu = ef + 0.15 * h * math.sin(a_w), er, eu - 0.15 * h * math.cos(a_w)
+        _row(out, k, LIMB_CAPSULE, sf, sr, su, ef, er, eu, 0.032 * h, colours, _C_SHIRT)
+        _row(out, k + 1, LIMB_CAPSULE, ef, er, eu, wf, wr, wu, 0.026 * h, colours, _C_SKIN)
+        _row(out, k + 2, LIMB_SPHERE, wf + 0.02 * h * math.sin(a), wr,
+             wu - 0.02 * h * math.cos(a), 0.0, 0.0, 0.0, 0.03 * h, colours, _C_SKIN)
+        k += 3
+    # person frame (forward, right, up) → NED: point = feet + f·fwd + r·right − up·ẑ
+    ch = math.cos(heading)
+    sh = math.sin(heading)
+    for i in range(k):
+        for c0 in (1, 4):
+            if c0 == 4 and out[i, 0] != LIMB_CAPSULE:
+                continue
+            f = out[i, c0]
+            r = out[i, c0 + 1]
+            u = out[i, c0 + 2]
+            out[i, c0] = n0 + f * ch - r * sh
+            out[i, c0 + 1] = e0 + f * sh + r * ch
+            out[i, c0 + 2] = -u
