@@ -87,6 +87,9 @@ class BridgeStats:
     """Lockstep: wall time from a setpoint to its step reply being ready to send (physics,
     render, encoding, packing), s; step_busy_s / steps is the bridge's own share of a step."""
     frames_sent: int = 0
+    frames_too_large: int = 0
+    """Frames not sent because their datagram would exceed 65,507 bytes (a smaller camera
+    resolution or JPEG quality fixes it)."""
     collisions: int = 0
     resets: int = 0
     rejections_by_reason: dict[str, int] = field(default_factory=dict)
@@ -572,7 +575,7 @@ class Bridge:
         cfg = self.config.camera
         depth = self.camera.render_depth(self.world, pos, q)
         rgb = self.camera.render_rgb(self.world, pos, q)
-        return [
+        out = [
             self._pack_frame(FrameStream.DEPTH, FrameEncoding.PNG16,
                              encode_depth_png(depth, cfg.max_depth_m), cfg.depth_width_px,
                              cfg.depth_height_px, pose, 0.001, 0),
@@ -580,13 +583,24 @@ class Bridge:
                              encode_rgb_jpeg(rgb, cfg.jpeg_quality), cfg.rgb_width_px,
                              cfg.rgb_height_px, pose, None, cfg.jpeg_quality),
         ]
+        return [d for d in out if d is not None]
 
     def _pack_frame(self, stream: FrameStream, encoding: FrameEncoding, data: bytes, w: int,
-                    h: int, pose: CapturePose, scale_m: float | None, quality: int) -> bytes:
+                    h: int, pose: CapturePose, scale_m: float | None,
+                    quality: int) -> bytes | None:
+        """One frame's datagram, or None (counted, and said in a STATUSTEXT) when it cannot
+        fit one UDP datagram: a frame never spans datagrams (docs/mavlink.md)."""
         idx = self._frame_index[stream]
         self._frame_index[stream] = idx + 1
+        datagram = pack_frame(self.codec, stream, idx, encoding, w, h, data, pose, scale_m, quality)
+        if len(datagram) > UdpEndpoint.MAX_DATAGRAM:
+            self.stats.frames_too_large += 1
+            self._statustext(int(Severity.WARNING),
+                             f"{stream.name} frame {len(datagram) // 1024} KiB > UDP: dropped",
+                             throttle=True)
+            return None
         self.stats.frames_sent += 1
-        return pack_frame(self.codec, stream, idx, encoding, w, h, data, pose, scale_m, quality)
+        return datagram
 
     def _send_step_reply(self) -> None:
         """The lockstep reply: events, telemetry, frames, then SYSTEM_TIME (end of step)."""

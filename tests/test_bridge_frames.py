@@ -3,12 +3,17 @@ every frame verifies (index, size, packets, CRC-32) and decodes to the right dep
 
 from __future__ import annotations
 
+import socket
 import urllib.parse
 import zlib
 
 import cv2
 import numpy as np
+from pymavlink.dialects.v20 import common as mavlink
 
+from sim_bridge.bridge import Bridge
+from sim_bridge.config import BridgeConfig, ClockMode
+from sim_bridge.mavlink_io.frames import FrameEncoding, FrameStream
 from tests.gcs import BridgeProcess, Gcs
 
 
@@ -61,3 +66,29 @@ def test_frames_verify_and_decode():
     finally:
         gcs.close()
         bridge.stop()
+
+
+def test_a_frame_too_large_for_one_datagram_is_dropped_and_said():
+    """A frame whose datagram would pass 65,507 bytes (a large camera of a busy scene) is not
+    sent, is counted, and a STATUSTEXT says why; frames that fit still go out."""
+    rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    rx.bind(("127.0.0.1", 0))
+    rx.settimeout(5.0)
+    bridge = Bridge(BridgeConfig(world="empty", clock=ClockMode.LOCKSTEP, camera_enabled=False,
+                                 mavlink_urls=(f"udpout:127.0.0.1:{rx.getsockname()[1]}",)))
+    try:
+        pose = bridge._capture_pose()
+        big = bytes(np.random.default_rng(0).integers(0, 256, 70_000, dtype=np.uint8))
+        assert bridge._pack_frame(FrameStream.RGB, FrameEncoding.JPEG, big, 1024, 1024, pose,
+                                  None, 90) is None
+        assert bridge.stats.frames_too_large == 1 and bridge.stats.frames_sent == 0
+        parser = mavlink.MAVLink(None)
+        texts = [m.text for m in parser.parse_buffer(rx.recv(65535)) or []
+                 if m.get_type() == "STATUSTEXT"]
+        assert texts and "RGB frame 72 KiB > UDP: dropped" in texts[0]  # 70,000 B + framing
+        ok = bridge._pack_frame(FrameStream.RGB, FrameEncoding.JPEG, big[:60_000], 1024, 1024,
+                                pose, None, 90)
+        assert ok is not None and len(ok) <= 65_507 and bridge.stats.frames_sent == 1
+    finally:
+        bridge.close()
+        rx.close()
