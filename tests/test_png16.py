@@ -36,3 +36,9 @@ def test_rejects_what_is_not_a_16_bit_greyscale_image():
                 np.zeros((0, 4), np.uint16)):
         with pytest.raises(ValueError, match="uint16"):
             encode_png16(bad)
+
+
+def test_depth_mm_saturates_instead_of_wrapping():
+    from sim_bridge.camera.encode import depth_to_mm
+    d = np.array([[65.534, 65.535, 70.0, 99.0]], np.float32)
+    assert depth_to_mm(d, 100.0).tolist() == [[65534, 65535, 65535, 65535]]

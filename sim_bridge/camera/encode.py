@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import cv2
 import numpy as np
+from numba import njit
 
 from .png16 import encode_png16
 
@@ -16,10 +17,30 @@ DEPTH_SCALE_M = 0.001
 """Metres per unit of the encoded 16-bit depth PNG."""
 
 
+@njit(cache=True)
+def _depth_mm(depth, max_depth, out):
+    md = np.float32(max_depth)
+    scale = np.float32(DEPTH_SCALE_M)
+    h, w = depth.shape
+    for i in range(h):
+        for j in range(w):
+            x = depth[i, j]
+            if not x <= md:  # NaN, +inf, beyond range
+                x = md
+            elif x < 0.0:
+                x = np.float32(0.0)
+            v = np.rint(x / scale)  # float32 arithmetic, round half to even
+            out[i, j] = 65535 if v > 65535.0 else np.uint16(v)
+
+
 def depth_to_mm(depth_m: np.ndarray, max_depth_m: float) -> np.ndarray:
-    """Depth (H, W) metres → uint16 millimetres, clipped to [0, max_depth_m], rounded."""
-    d = np.clip(np.nan_to_num(depth_m, nan=max_depth_m, posinf=max_depth_m), 0.0, max_depth_m)
-    return np.rint(d / DEPTH_SCALE_M).astype(np.uint16)
+    """Depth (H, W) metres → uint16 millimetres: NaN and +inf read ``max_depth_m``, values are
+    clipped to [0, max_depth_m] and rounded half to even in float32; the 16-bit encoding
+    saturates at 65.535 m."""
+    d = np.asarray(depth_m, dtype=np.float32)
+    out = np.empty(d.shape, np.uint16)
+    _depth_mm(d, float(max_depth_m), out)
+    return out
 
 
 def encode_depth_png(depth_m: np.ndarray, max_depth_m: float) -> bytes:

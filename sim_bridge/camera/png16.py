@@ -16,6 +16,7 @@ import struct
 import zlib
 
 import numpy as np
+from numba import njit
 
 try:
     from isal.isal_zlib import compress as _deflate
@@ -32,6 +33,26 @@ _SIGNATURE = b"\x89PNG\r\n\x1a\n"
 _IEND = b"\x00\x00\x00\x00IEND\xaeB`\x82"
 
 
+@njit(cache=True)
+def _sub_filter_rows(image, rows):
+    """PNG scanlines of a uint16 (H, W) image into ``rows`` (H, 2W + 1) uint8: filter byte 1
+    (Sub), then each big-endian sample byte minus the same byte of the pixel to its left
+    (mod 256)."""
+    h, w = image.shape
+    for i in range(h):
+        rows[i, 0] = 1
+        prev_hi = 0
+        prev_lo = 0
+        for j in range(w):
+            v = image[i, j]
+            hi = (v >> 8) & 0xFF
+            lo = v & 0xFF
+            rows[i, 1 + 2 * j] = (hi - prev_hi) & 0xFF
+            rows[i, 2 + 2 * j] = (lo - prev_lo) & 0xFF
+            prev_hi = hi
+            prev_lo = lo
+
+
 def _chunk(kind: bytes, data: bytes) -> bytes:
     return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data))
 
@@ -42,10 +63,7 @@ def encode_png16(image: np.ndarray, level: int = 1) -> bytes:
         raise ValueError(f"encode_png16 needs a non-empty uint16 (H, W) image, got "
                          f"{image.dtype} {image.shape}")
     h, w = image.shape
-    be = image.astype(">u2").view(np.uint8).reshape(h, 2 * w)  # PNG samples are big-endian
     rows = np.empty((h, 2 * w + 1), np.uint8)
-    rows[:, 0] = 1  # filter type 1 (Sub): each byte minus the byte one pixel (2 bytes) left
-    rows[:, 1:3] = be[:, :2]
-    np.subtract(be[:, 2:], be[:, :-2], out=rows[:, 3:])  # uint8 arithmetic wraps mod 256
+    _sub_filter_rows(np.ascontiguousarray(image), rows)
     ihdr = struct.pack(">IIBBBBB", w, h, 16, 0, 0, 0, 0)
     return _SIGNATURE + _chunk(b"IHDR", ihdr) + _chunk(b"IDAT", _deflate(rows.tobytes(), level)) + _IEND
