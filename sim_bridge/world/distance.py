@@ -159,3 +159,29 @@ def first_person_spot(u, yaw, vn, ve, ahead_min_m, ahead_max_m, half_width_m, bo
         if person_spot_clear(pn, pe, height_m, radius_m, vn, ve, k < 50, *arrays):
             return k, cn, ce, -fe, fn, off
     return -1, 0.0, 0.0, 0.0, 0.0, 0.0
+
+
+@njit(cache=True, fastmath=False)
+def deepest_static_contact(px, py, pz, radius_m, box_c, box_h, box_cos, box_sin, cyl_c, cyl_r,
+                           cyl_ztop, cyl_zbot, sph_c, sph_r):
+    """The deepest contact of a sphere (centre NED m, radius m) with the static primitives:
+    (kind, index, penetration m, x, y, z) with kind 0 box, 1 cylinder, 2 sphere, or kind −1
+    when nothing is closer than ``radius_m``. Ties keep the earlier kind (boxes, cylinders,
+    spheres), as comparing penetrations one kind after another would."""
+    kind = -1
+    best_i = -1
+    best_pen = 0.0
+    bx = by = bz = 0.0
+    if box_c.shape[0]:
+        i, d, x, y, z = nearest_box(px, py, pz, box_c, box_h, box_cos, box_sin)
+        if d < radius_m:
+            kind, best_i, best_pen, bx, by, bz = 0, i, radius_m - d, x, y, z
+    if cyl_c.shape[0]:
+        i, d, x, y, z = nearest_cylinder(px, py, pz, cyl_c, cyl_r, cyl_ztop, cyl_zbot)
+        if d < radius_m and (kind < 0 or radius_m - d > best_pen):
+            kind, best_i, best_pen, bx, by, bz = 1, i, radius_m - d, x, y, z
+    if sph_c.shape[0]:
+        i, d, x, y, z = nearest_sphere(px, py, pz, sph_c, sph_r)
+        if d < radius_m and (kind < 0 or radius_m - d > best_pen):
+            kind, best_i, best_pen, bx, by, bz = 2, i, radius_m - d, x, y, z
+    return kind, best_i, best_pen, bx, by, bz

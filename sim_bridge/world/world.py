@@ -11,8 +11,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from .distance import (first_person_spot, nearest_box, nearest_cylinder, nearest_sphere,
-                       person_spot_clear)
+from .distance import deepest_static_contact, first_person_spot, person_spot_clear
 from .person import Person, random_appearance
 from .spec import (
     PERSON_ID,
@@ -30,6 +29,7 @@ _REPLACE_BEARING_RAD = math.radians(70.0)
 """AHEAD: the person is re-placed once its bearing from the vehicle's heading exceeds this."""
 _REPLACE_FAR_MARGIN_M = 5.0
 _PLACEMENT_ATTEMPTS = 80
+_STATIC_KINDS = (ObstacleKind.BOX, ObstacleKind.CYLINDER, ObstacleKind.SPHERE)
 """AHEAD: … or once it is farther than ``ahead_max_m`` plus this."""
 
 
@@ -184,24 +184,12 @@ class World:
         return b is None or (abs(ne[0]) <= b - margin_m and abs(ne[1]) <= b - margin_m)
 
     def _collide_static(self, p, radius_m: float) -> Collision | None:
-        px, py, pz = float(p[0]), float(p[1]), float(p[2])
-        best: Collision | None = None
-        if self._boxes:
-            i, d, x, y, z = nearest_box(px, py, pz, self._box_c, self._box_h, self._box_cos, self._box_sin)
-            if d < radius_m:
-                b = self._boxes[i]
-                best = Collision(b.id, ObstacleKind.BOX, b.name, (x, y, z), radius_m - d)
-        if self._cyls:
-            i, d, x, y, z = nearest_cylinder(px, py, pz, self._cyl_c, self._cyl_r, self._cyl_ztop, self._cyl_zbot)
-            if d < radius_m and (best is None or radius_m - d > best.penetration_m):
-                cy = self._cyls[i]
-                best = Collision(cy.id, ObstacleKind.CYLINDER, cy.name, (x, y, z), radius_m - d)
-        if self._sphs:
-            i, d, x, y, z = nearest_sphere(px, py, pz, self._sph_c, self._sph_r)
-            if d < radius_m and (best is None or radius_m - d > best.penetration_m):
-                sp = self._sphs[i]
-                best = Collision(sp.id, ObstacleKind.SPHERE, sp.name, (x, y, z), radius_m - d)
-        return best
+        kind, i, pen, x, y, z = deepest_static_contact(float(p[0]), float(p[1]), float(p[2]),
+                                                       radius_m, *self._static_arrays)
+        if kind < 0:
+            return None
+        o = (self._boxes, self._cyls, self._sphs)[kind][i]
+        return Collision(o.id, _STATIC_KINDS[kind], o.name, (x, y, z), pen)
 
     def _collide_person(self, p: np.ndarray, radius_m: float) -> Collision | None:
         per = self.person
