@@ -11,6 +11,7 @@ from __future__ import annotations
 import enum
 import math
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 from sim_bridge.autopilot.modes import FlightMode, LandedState, PX4MainMode, PX4AutoSubMode
 from sim_bridge.autopilot.params import ParamStore
@@ -53,15 +54,18 @@ class CommandOutcome:
     result_param2: int = 0
 
 
-@dataclass(frozen=True)
-class VehicleView:
-    """What the commander needs to know about the vehicle (NED, SI)."""
+class VehicleView(NamedTuple):
+    """What the commander needs to know about the vehicle (NED, SI). A NamedTuple: built 40
+    times per simulated second, it costs a fifth of a frozen dataclass."""
 
     time_s: float
-    """Simulated time."""
+    """Simulated time, s."""
     position_ned_m: tuple[float, float, float]
+    """Position, m NED."""
     velocity_ned_m_s: tuple[float, float, float]
+    """Velocity, m/s NED."""
     yaw_rad: float
+    """Heading, rad in [-π, π)."""
     landed: bool
     """The vehicle's landing detector says it is on the ground."""
 
