@@ -229,7 +229,7 @@ class Camera:
         self._r_person = np.empty((c.rgb_height_px, c.rgb_width_px), np.uint8)
         self._dummy_person = np.empty((1, 1), np.uint8)
         self._trace = rc.trace_parallel if c.parallel else rc.trace_serial
-        self._shade = rc.shade_parallel if c.parallel else rc.shade_serial
+        self._trace_shade = rc.trace_shade_parallel if c.parallel else rc.trace_shade_serial
 
     # ------------------------------------------------------------------ public
     def render(self, world: World, position_ned_m, quaternion_wxyz,
@@ -355,12 +355,11 @@ class Camera:
         rects = np.empty((len(prims), 4), np.int32)
         rc.project_rects(aabbs, cam, right, down, fwd, f, w / 2, h / 2, w, h, c.near_m, far,
                          rects)
-        self._trace(prims, rects, cam, right, down, fwd, f, w / 2, h / 2, c.near_m, far,
-                    self._r_t, self._r_idx, self._r_person, True)
         rgb = np.empty((h, w, 3), np.uint8)
         ids = np.empty((h, w), np.int32)
-        self._shade(prims, cam, right, down, fwd, f, w / 2, h / 2, self._r_t, self._r_idx,
-                    self._light(world), self._ground_tex(world), rgb, ids)
+        self._trace_shade(prims, rects, cam, right, down, fwd, f, w / 2, h / 2, c.near_m, far,
+                          self._r_t, self._r_idx, self._r_person, self._light(world),
+                          self._ground_tex(world), rgb, ids)
         x0, y0, x1, y1, vis, tot = rc.person_stats(ids, self._r_person, c.person_box_min_px)
         box = None if x0 < 0 else (int(x0), int(y0), int(x1), int(y1))
         frac = float(vis) / tot if tot > 0 else 0.0

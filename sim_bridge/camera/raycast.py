@@ -525,22 +525,33 @@ def _shade_row(v, prims, cam, right, down, fwd, f, cx, cy, t_buf, idx_buf, light
         out[v, u, 2] = np.uint8(min(max(b * 255.0, 0.0), 255.0))
 
 
+@njit(**_JIT_INLINE)
+def _trace_shade_row(v, prims, rects, cam, right, down, fwd, f, cx, cy, near, far, t_buf,
+                     idx_buf, person_buf, light, tex, out, ids):
+    _trace_row(v, prims, rects, cam, right, down, fwd, f, cx, cy, near, far, t_buf, idx_buf,
+               person_buf, True)
+    _shade_row(v, prims, cam, right, down, fwd, f, cx, cy, t_buf, idx_buf, light, tex, out, ids)
+
+
 @njit(**_JIT)
-def shade_serial(prims, cam, right, down, fwd, f, cx, cy, t_buf, idx_buf, light, tex, out, ids):
-    """Shade every pixel into out (H, W, 3) uint8 RGB and ids (H, W) int32 obstacle ids
-    (-1 sky, 0 ground, 1… obstacles, 1000 person)."""
+def trace_shade_serial(prims, rects, cam, right, down, fwd, f, cx, cy, near, far, t_buf,
+                       idx_buf, person_buf, light, tex, out, ids):
+    """The RGB capture: trace each row (with person coverage, as :func:`trace_serial`) and
+    shade it while its hits are in cache into out (H, W, 3) uint8 RGB and ids (H, W) int32
+    obstacle ids (-1 sky, 0 ground, 1… obstacles, 1000 person)."""
     for v in range(t_buf.shape[0]):
-        _shade_row(v, prims, cam, right, down, fwd, f, cx, cy, t_buf, idx_buf, light, tex, out,
-                   ids)
+        _trace_shade_row(v, prims, rects, cam, right, down, fwd, f, cx, cy, near, far, t_buf,
+                         idx_buf, person_buf, light, tex, out, ids)
 
 
 @njit(parallel=True, **_JIT)
-def shade_parallel(prims, cam, right, down, fwd, f, cx, cy, t_buf, idx_buf, light, tex, out,
-                   ids):
-    """As :func:`shade_serial`, rows over numba threads."""
+def trace_shade_parallel(prims, rects, cam, right, down, fwd, f, cx, cy, near, far, t_buf,
+                         idx_buf, person_buf, light, tex, out, ids):
+    """As :func:`trace_shade_serial`, rows over numba threads: one parallel region per RGB
+    frame instead of two."""
     for v in prange(t_buf.shape[0]):
-        _shade_row(v, prims, cam, right, down, fwd, f, cx, cy, t_buf, idx_buf, light, tex, out,
-                   ids)
+        _trace_shade_row(v, prims, rects, cam, right, down, fwd, f, cx, cy, near, far, t_buf,
+                         idx_buf, person_buf, light, tex, out, ids)
 
 
 @njit(**_JIT)
