@@ -1,8 +1,11 @@
 """Nearest-primitive distance queries, compiled with numba (the hot path of collision checks
 and of the person's walk, several calls per control update).
 
-All inputs are NED metres; each function returns the index of the nearest primitive (−1 when
-there is none), its distance from the query point (0 inside) and the closest point on it.
+All inputs are NED metres. ``nearest_box`` / ``nearest_cylinder`` / ``nearest_sphere`` return
+the index of the nearest primitive (−1 when there is none), its distance from the query point
+(0 inside) and the closest point on it; the queries built on them answer one question each in
+a single call (clearance of a set of points, the deepest contact, whether and where the person
+may stand) so that Python pays one dispatch instead of several.
 """
 
 from __future__ import annotations

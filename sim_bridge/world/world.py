@@ -28,9 +28,11 @@ from .spec import (
 _REPLACE_BEARING_RAD = math.radians(70.0)
 """AHEAD: the person is re-placed once its bearing from the vehicle's heading exceeds this."""
 _REPLACE_FAR_MARGIN_M = 5.0
-_PLACEMENT_ATTEMPTS = 80
-_STATIC_KINDS = (ObstacleKind.BOX, ObstacleKind.CYLINDER, ObstacleKind.SPHERE)
 """AHEAD: … or once it is farther than ``ahead_max_m`` plus this."""
+_PLACEMENT_ATTEMPTS = 80
+"""AHEAD: candidate spots tried per placement (3 uniforms each) before giving up."""
+_STATIC_KINDS = (ObstacleKind.BOX, ObstacleKind.CYLINDER, ObstacleKind.SPHERE)
+"""ObstacleKind of distance.deepest_static_contact's kind 0, 1, 2."""
 
 
 @dataclass(frozen=True)
