@@ -2,10 +2,11 @@
 
 Measures, medians over repeats (the bridge in its own process, lockstep, agent period
 KS_STEP_S = 0.2 s, 84×84 depth PNG16 + RGB JPEG q90 per step):
-- steps/s and real-time factor with the default camera (RGB 160×160, the person detector's
-  input size) for two clients: a plain pymavlink socket that sends one setpoint and parses
+- steps/s and real-time factor (throughput, resets after collisions included) with the default
+  camera (RGB 160×160, the person detector's input size) for two clients: a plain pymavlink socket that sends one setpoint and parses
   the whole reply up to SYSTEM_TIME, and the agent's own ``agent.link`` (every frame checked
-  and decoded: depth float32 metres, RGB uint8);
+  and decoded: depth float32 metres, RGB uint8); for the first, the median and p90 of single
+  step round trips too;
 - the bridge's own share of a step (its ``step_busy_s`` counter: physics, render, encoding,
   packing, sending), i.e. the loop rate with an infinitely fast client;
 - the same loop with RGB 256×256 and with the camera off;
@@ -114,7 +115,7 @@ def bench_lockstep(steps: int, repeats: int, camera: bool, rgb: str = "160x160")
     the bridge's own busy ms per step."""
     port = free_udp_port()
     proc = _start_bridge(port, "udpin", rgb, camera)
-    rates, msgs, nbytes = [], [], []
+    rates, msgs, nbytes, step_s, resets = [], [], [], [], 0
     try:
         c = _Client(port)
         c.hello()
@@ -125,17 +126,23 @@ def bench_lockstep(steps: int, repeats: int, camera: bool, rgb: str = "160x160")
             c.reset()
             t0 = time.perf_counter()
             for k in range(steps):
+                ts = time.perf_counter()
                 n, b = c.step(k)
+                step_s.append(time.perf_counter() - ts)
                 msgs.append(n)
                 nbytes.append(b)
                 if c.collided:  # as an RL loop would: a new episode (reset time included)
                     c.reset()
+                    resets += 1
             rates.append(steps / (time.perf_counter() - t0))
     finally:
         stats = _stop_bridge(proc)
     busy_ms = 1e3 * stats.get("step_busy_s", math.nan) / max(stats.get("steps", 0), 1)
     return dict(rate=statistics.median(rates), msgs=statistics.mean(msgs),
-                bytes=statistics.mean(nbytes), busy_ms=busy_ms)
+                bytes=statistics.mean(nbytes), busy_ms=busy_ms,
+                step_median_ms=1e3 * statistics.median(step_s),
+                step_p90_ms=1e3 * sorted(step_s)[int(0.9 * len(step_s))],
+                resets_per_100=100.0 * resets / len(step_s))
 
 
 def bench_lockstep_link(steps: int, repeats: int, rgb: str = "160x160") -> dict:
@@ -250,6 +257,9 @@ def main() -> None:
         ("  real-time factor (x 0.2 s per step)", rtf(main_run["rate"]),
          f"{rtf(main_run['rate']) / 100:.2f} of goal 100x"),
         ("  MAVLink messages / bytes per step reply (mean)", main_run["msgs"], f"{main_run['bytes']:.0f} B"),
+        ("  step round trip, median ms (p90 in the note)", main_run["step_median_ms"],
+         f"{STEP_S * 1e3 / main_run['step_median_ms']:.1f}x at the median; p90 "
+         f"{main_run['step_p90_ms']:.2f} ms; {main_run['resets_per_100']:.1f} resets per 100 steps"),
         ("  bridge ms per step to a ready reply (physics, render, encode)", main_run["busy_ms"],
          f"{1e3 / main_run['busy_ms'] * STEP_S:.1f}x bridge-side RTF"),
         ("lockstep steps/s, same, agent.link client (frames decoded)", link_run["rate"], ""),
