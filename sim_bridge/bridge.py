@@ -30,6 +30,7 @@ from sim_bridge.autopilot.commander import (
 from sim_bridge.autopilot.params import ParamError, ParamStore, decode_value, encode_value
 from sim_bridge.autopilot.setpoints import SetpointRejected, decode_setpoint
 from sim_bridge.camera import Camera, encode_depth_png, encode_rgb_jpeg
+from sim_bridge.controller import Controller
 from sim_bridge.config import BridgeConfig, ClockMode
 from sim_bridge.mavlink_io import telemetry as tm
 from sim_bridge.mavlink_io.codec import AUTOPILOT_COMPID, Codec, load_signing_key
@@ -155,11 +156,22 @@ class Bridge:
         self._apply_params()
         start = StartState.HOVER_HOLD if config.start_airborne else StartState.GROUND
         self._reset_vehicle(start)
-        if config.camera_enabled:
-            # Compile the render kernels now (seconds on a cold numba cache), before the first
-            # heartbeat: a compile inside the loop would stall heartbeats and look like link loss.
-            s = self.vehicle.state
-            self.camera.render(self.world, s.position_ned_m, s.quaternion_wxyz)
+        self._warm_up()
+
+    def _warm_up(self) -> None:
+        """Compile every numba kernel of a step now (seconds on a cold cache), before the
+        first heartbeat: a compile inside the loop would stall heartbeats and the first step
+        (measured on a fresh clone: 1.1 s for the first step without this). Side-effect free:
+        queries only, a throwaway controller, frames rendered but not sent."""
+        Controller().update(self.vehicle.kinematics())
+        s = self.vehicle.state
+        self.world.collide(s.position_ned_m, self.params["KS_COLL_RADIUS"])
+        if self.world.person is not None:
+            self.world._person_blocked(self.world.person.position_ne_m)
+        if self.config.camera_enabled:
+            depth = self.camera.render_depth(self.world, s.position_ned_m, s.quaternion_wxyz)
+            self.camera.render_rgb(self.world, s.position_ned_m, s.quaternion_wxyz)
+            encode_depth_png(depth, self.config.camera.max_depth_m)
 
     # ------------------------------------------------------------------ setup
     def _apply_params(self) -> None:
