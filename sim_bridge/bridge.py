@@ -169,9 +169,8 @@ class Bridge:
         if self.world.person is not None:
             self.world._person_blocked(self.world.person.position_ne_m)
         if self.config.camera_enabled:
-            depth = self.camera.render_depth(self.world, s.position_ned_m, s.quaternion_wxyz)
-            self.camera.render_rgb(self.world, s.position_ned_m, s.quaternion_wxyz)
-            encode_depth_png(depth, self.config.camera.max_depth_m)
+            frame = self.camera.render(self.world, s.position_ned_m, s.quaternion_wxyz)
+            encode_depth_png(frame.depth_m, self.config.camera.max_depth_m)
 
     # ------------------------------------------------------------------ setup
     def _apply_params(self) -> None:
@@ -585,14 +584,13 @@ class Bridge:
         pos, q = s.position_ned_m, s.quaternion_wxyz
         pose = self._capture_pose()
         cfg = self.config.camera
-        depth = self.camera.render_depth(self.world, pos, q)
-        rgb = self.camera.render_rgb(self.world, pos, q)
+        frame = self.camera.render(self.world, pos, q)  # both streams from one pose and scene
         out = [
             self._pack_frame(FrameStream.DEPTH, FrameEncoding.PNG16,
-                             encode_depth_png(depth, cfg.max_depth_m), cfg.depth_width_px,
+                             encode_depth_png(frame.depth_m, cfg.max_depth_m), cfg.depth_width_px,
                              cfg.depth_height_px, pose, 0.001, 0),
             self._pack_frame(FrameStream.RGB, FrameEncoding.JPEG,
-                             encode_rgb_jpeg(rgb, cfg.jpeg_quality), cfg.rgb_width_px,
+                             encode_rgb_jpeg(frame.rgb, cfg.jpeg_quality), cfg.rgb_width_px,
                              cfg.rgb_height_px, pose, None, cfg.jpeg_quality),
         ]
         return [d for d in out if d is not None]

@@ -216,8 +216,8 @@ def test_encode_roundtrip():
     assert decode_rgb_jpeg(encode_rgb_jpeg(red))[8, 8, 0] > 200
 
 
-def test_render_depth_and_render_rgb_match_render():
-    """The bridge renders the two streams separately; they are the same images as render()."""
+def test_render_depth_matches_render():
+    """The depth-only path gives the same image as the full capture."""
     w = _world(BoxSpec(1, "b", (9.0, -2.0, -1.0), (2.0, 2.0, 2.0), color_rgb=(0.2, 0.6, 0.3)),
                person=_standing_person(6.0, 0.5))
     cam = Camera()
@@ -225,4 +225,3 @@ def test_render_depth_and_render_rgb_match_render():
         q = euler_to_quaternion(0.02, -0.05, yaw)
         fr = cam.render(w, (0.0, 0.0, -1.5), q)
         assert np.array_equal(cam.render_depth(w, (0.0, 0.0, -1.5), q), fr.depth_m)
-        assert np.array_equal(cam.render_rgb(w, (0.0, 0.0, -1.5), q), fr.rgb)

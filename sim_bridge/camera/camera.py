@@ -257,11 +257,6 @@ class Camera:
         prims, aabbs = self._scene(world)
         return self._depth(prims, aabbs, *self.pose(position_ned_m, quaternion_wxyz))
 
-    def render_rgb(self, world: World, position_ned_m, quaternion_wxyz) -> np.ndarray:
-        """Only the colour image, uint8 (H, W, 3) RGB (no ground truth kept)."""
-        prims, aabbs = self._scene(world)
-        return self._rgb(world, prims, aabbs, *self.pose(position_ned_m, quaternion_wxyz))[0]
-
     def pose(self, position_ned_m, quaternion_wxyz):
         """Camera centre and its right/down/forward unit axes in NED, each float64 (3,)."""
         c = self.config
