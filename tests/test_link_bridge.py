@@ -1,6 +1,7 @@
 """End-to-end: the link against the real bridge (``python -m sim_bridge``) in a subprocess."""
 from __future__ import annotations
 
+import contextlib
 import subprocess
 import sys
 import threading
@@ -16,16 +17,30 @@ from mission.runner import free_udp_port
 ROOT = Path(__file__).resolve().parents[1]
 
 
-@pytest.mark.timeout(120)
-def test_lockstep_reset_and_steps_against_the_bridge():
+@contextlib.contextmanager
+def _bridge_and_link(**link_config):
+    """``python -m sim_bridge`` in lockstep sending to a link that listens (udpin), connected."""
     port = free_udp_port()
     proc = subprocess.Popen([sys.executable, "-m", "sim_bridge", "--clock", "lockstep",
                              "--mavlink", f"udpout:127.0.0.1:{port}"], cwd=ROOT,
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     link = PymavlinkLink(LinkConfig(url=f"udpin:127.0.0.1:{port}", clock=ClockMode.LOCKSTEP,
-                                    step_timeout_s=5.0))
+                                    step_timeout_s=5.0, **link_config))
     try:
         link.connect(timeout_s=60.0)
+        yield link
+    finally:
+        link.close()
+        proc.terminate()
+        try:
+            proc.wait(5)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+
+
+@pytest.mark.timeout(120)
+def test_lockstep_reset_and_steps_against_the_bridge():
+    with _bridge_and_link() as link:
         assert (link.target_system, link.target_component) == (1, 1)
         obs = link.sim_reset(seed=1, start_state=StartState.HOVER_OFFBOARD)
         assert obs.seed == 1
@@ -38,13 +53,6 @@ def test_lockstep_reset_and_steps_against_the_bridge():
             assert {f.stream for f in r.frames} == {Stream.DEPTH, Stream.RGB}
         h = link.health()
         assert not h.frame_drops and h.sequence_total.lost == 0
-    finally:
-        link.close()
-        proc.terminate()
-        try:
-            proc.wait(5)
-        except subprocess.TimeoutExpired:
-            proc.kill()
 
 
 @pytest.mark.timeout(120)
@@ -52,14 +60,7 @@ def test_lockstep_link_receives_in_the_callers_thread_and_survives_idle_time():
     """In lockstep over UDP the link runs no reader thread: waits receive. Heartbeats that
     queued while the agent was busy for longer than the heartbeat timeout are read before the
     link judges the heartbeat, so an idle agent does not see a false LinkLost."""
-    port = free_udp_port()
-    proc = subprocess.Popen([sys.executable, "-m", "sim_bridge", "--clock", "lockstep",
-                             "--mavlink", f"udpout:127.0.0.1:{port}"], cwd=ROOT,
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    link = PymavlinkLink(LinkConfig(url=f"udpin:127.0.0.1:{port}", clock=ClockMode.LOCKSTEP,
-                                    heartbeat_timeout_s=1.5, step_timeout_s=5.0))
-    try:
-        link.connect(timeout_s=60.0)
+    with _bridge_and_link(heartbeat_timeout_s=1.5) as link:
         assert [t.name for t in threading.enumerate() if t.name == "kestrel-link-reader"] == []
         link.sim_reset(seed=3, start_state=StartState.HOVER_OFFBOARD)
         hb_before = link.health().heartbeats_received
@@ -72,10 +73,3 @@ def test_lockstep_link_receives_in_the_callers_thread_and_survives_idle_time():
         t_before = r.sim_time_s
         r = link.step(VelocitySetpoint.body(0.5, 0.0, 0.0))  # straight into a step: no LinkLost
         assert r.sim_time_s == pytest.approx(t_before + 0.2, abs=1e-3)
-    finally:
-        link.close()
-        proc.terminate()
-        try:
-            proc.wait(5)
-        except subprocess.TimeoutExpired:
-            proc.kill()
