@@ -330,11 +330,6 @@ class FlightDynamics:
         """True after :meth:`kill` until the next :meth:`reset`."""
         return self._killed
 
-    @property
-    def frozen(self) -> bool:
-        """True once a killed vehicle lies at rest on its gear (physics no longer run)."""
-        return self._frozen
-
     # ------------------------------------------------------------------ hot path
     def set_motors(self, fr: float, al: float, fl: float, ar: float) -> None:
         """Per-motor throttle commands 0..1 (clipped by the model), :class:`Motor` order."""
@@ -409,6 +404,17 @@ class FlightDynamics:
             self._g_r(),
         )
 
+    def kinematics(self) -> tuple:
+        """As :meth:`read_kinematics`, as the outside sees it: yaw wrapped to [-π, π) and
+        velocities and rates zero once a crashed vehicle lies at rest (what :attr:`state`
+        reports, without allocating)."""
+        n, e, d, vn, ve, vd, phi, theta, psi, p, q, r = self.read_kinematics()
+        if self._frozen:
+            vn = ve = vd = p = q = r = 0.0
+        if psi > math.pi:
+            psi -= 2.0 * math.pi
+        return n, e, d, vn, ve, vd, phi, theta, psi, p, q, r
+
     # ------------------------------------------------------------------ snapshots
     @property
     def time_s(self) -> float:
@@ -428,11 +434,7 @@ class FlightDynamics:
     @property
     def state(self) -> VehicleState:
         """A fresh :class:`VehicleState` (allocates numpy arrays; once per control period)."""
-        n, e, d, vn, ve, vd, phi, theta, psi, p, q, r = self.read_kinematics()
-        if self._frozen:
-            vn = ve = vd = p = q = r = 0.0
-        if psi > math.pi:
-            psi -= 2.0 * math.pi
+        n, e, d, vn, ve, vd, phi, theta, psi, p, q, r = self.kinematics()
         hr, hp, hy = 0.5 * phi, 0.5 * theta, 0.5 * psi
         cr, sr = math.cos(hr), math.sin(hr)
         cp, sp = math.cos(hp), math.sin(hp)

@@ -205,12 +205,7 @@ class Vehicle:
         yaw, p, q, r)`` in m NED, m/s NED, rad (yaw wrapped to [-π, π) as in
         :attr:`state`), rad/s FRD; velocities and rates are zero once a crashed vehicle
         has come to rest (as in :attr:`state`)."""
-        n, e, d, vn, ve, vd, phi, theta, psi, p, q, r = self.fdm.read_kinematics()
-        if self.fdm.frozen:
-            vn = ve = vd = p = q = r = 0.0
-        if psi > math.pi:
-            psi -= 2.0 * math.pi
-        return n, e, d, vn, ve, vd, phi, theta, psi, p, q, r
+        return self.fdm.kinematics()
 
     @property
     def on_ground(self) -> bool:
