@@ -166,7 +166,9 @@ def test_offboard_streams_setpoints_before_request_at_rate(pair):
     j = link.health().setpoint_jitter
     assert j.count >= 20 and j.mean_rate_hz >= 10.0
     assert j.median_interval_s == pytest.approx(0.05, abs=0.01)
-    assert j.max_interval_s < 0.1
+    # One late tick is the OS's to give (a loaded 2-core CI box once showed 0.133 s); what
+    # must hold is that no gap comes near PX4's offboard-loss timeout (COM_OF_LOSS_T, 1 s).
+    assert j.max_interval_s < 0.5
     link.stop_offboard()
     n = len(ap.setpoints)
     time.sleep(0.2)
