@@ -165,9 +165,7 @@ class Bridge:
         queries only, a throwaway controller, frames rendered but not sent."""
         Controller().update(self.vehicle.kinematics())
         s = self.vehicle.state
-        self.world.collide(s.position_ned_m, self.params["KS_COLL_RADIUS"])
-        if self.world.person is not None:
-            self.world._person_blocked(self.world.person.position_ne_m)
+        self.world.warm_up()
         if self.config.camera_enabled:
             frame = self.camera.render(self.world, s.position_ned_m, s.quaternion_wxyz)
             encode_depth_png(frame.depth_m, self.config.camera.max_depth_m)

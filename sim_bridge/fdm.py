@@ -356,6 +356,26 @@ class FlightDynamics:
         if self._killed and self._g_wow() > 0.5:
             self._lay_to_rest()
 
+    def step_from(self, kin: tuple) -> None:
+        """As :meth:`step`, for a caller that has just read ``kin`` =
+        :meth:`read_kinematics` (and changed nothing but the motors since): its height and
+        vertical speed pick the sub-stepping instead of reading JSBSim again (the
+        controller's hot path; the same physics bit for bit)."""
+        self._time_s += DT_S
+        self._steps += 1
+        if self._frozen:
+            return
+        vd = kin[5]
+        # -d = h_agl - CG height exactly (IEEE subtraction is sign-symmetric)
+        if -kin[2] > _SUBSTEP_CLEARANCE_M + (vd * 0.1 if vd > 0.0 else 0.0):
+            if self._dt_now != DT_S:
+                self._set_dt(DT_S)
+            self._run()
+        else:
+            self._step_physics()
+        if self._killed and self._g_wow() > 0.5:
+            self._lay_to_rest()
+
     def _step_physics(self) -> None:
         clearance_m = self._g_agl() * FT_M - CG_HEIGHT_ON_GEAR_M
         vd = self._g_vd() * FT_M

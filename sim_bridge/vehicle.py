@@ -152,7 +152,7 @@ class Vehicle:
         read = fdm.read_kinematics
         update = ctrl.update
         set_motors = fdm.set_motors
-        fdm_step = fdm.step
+        step_from = fdm.step_from
         wow = fdm._g_wow
         lc = self.land_config
         low_thrust = lc.low_thrust_ratio * ctrl.config.hover_thrust
@@ -160,13 +160,15 @@ class Vehicle:
         trig = lc.trigger_time_s
         zv2 = lc.z_vel_max_m_s
         xyv2 = lc.xy_vel_max_m_s * lc.xy_vel_max_m_s
+        takeoff_vz = lc.takeoff_vz_sp_m_s
         timer = self._landed_timer_s
         landed = self._landed
+        armed = self._armed
         for _ in range(n_steps):
             kin = read()
-            if self._armed:
+            if armed:
                 m = update(kin)
-                if landed and ctrl.last_velocity_sp[2] > lc.takeoff_vz_sp_m_s:
+                if landed and ctrl.last_velocity_sp[2] > takeoff_vz:
                     ctrl.reset_integrators()
                     set_motors(idle, idle, idle, idle)
                     col = 0.0
@@ -175,7 +177,7 @@ class Vehicle:
                     col = ctrl.last_collective
             else:
                 col = 0.0
-            fdm_step()
+            step_from(kin)
             vn, ve, vd = kin[3], kin[4], kin[5]
             if (wow() > 0.5 and -zv2 < vd < zv2 and vn * vn + ve * ve < xyv2
                     and col < low_thrust):
@@ -187,7 +189,7 @@ class Vehicle:
                 landed = False
         self._landed_timer_s = timer
         self._landed = landed
-        if not self._armed:
+        if not armed:
             ctrl.reset_integrators()
         self._state = None
 

@@ -136,6 +136,36 @@ def person_spot_clear(pn, pe, height_m, radius_m, los_from_n, los_from_e, check_
 
 
 @njit(cache=True, fastmath=False)
+def walk_line_step(cn, ce, dn, de, offset_m, direction, step_m, half_width_m, bound_m,
+                   bound_margin_m, height_m, radius_m, box_c, box_h, box_cos, box_sin, cyl_c,
+                   cyl_r, cyl_ztop, cyl_zbot, sph_c, sph_r):
+    """One step of the AHEAD walk along the crossing line through (cn, ce) with unit
+    direction (dn, de): try ``offset_m + direction·step_m``; if that leaves ±``half_width_m``
+    or is blocked (outside the square ±(``bound_m`` − ``bound_margin_m``), or not clear of
+    the static obstacles by ``radius_m``, see :func:`person_spot_clear`), turn round and try
+    the other way; boxed in both ways, stand still. Returns ``(offset_m, direction, n, e,
+    moved)`` — the new offset and walking sign, the position (NED m) and whether it changed.
+    All in one call: the walk runs at every control update."""
+    lim = bound_m - bound_margin_m
+    for attempt in range(2):
+        if attempt == 1:
+            direction = -direction
+        new = offset_m + direction * step_m
+        n = cn + new * dn
+        e = ce + new * de
+        if abs(new) > half_width_m:
+            continue
+        if not (abs(n) <= lim and abs(e) <= lim):
+            continue
+        if not person_spot_clear(n, e, height_m, radius_m, 0.0, 0.0, False, box_c, box_h,
+                                 box_cos, box_sin, cyl_c, cyl_r, cyl_ztop, cyl_zbot, sph_c,
+                                 sph_r):
+            continue
+        return new, direction, n, e, True
+    return offset_m, direction, 0.0, 0.0, False
+
+
+@njit(cache=True, fastmath=False)
 def first_person_spot(u, yaw, vn, ve, ahead_min_m, ahead_max_m, half_width_m, bound_m,
                       bound_margin_m, height_m, radius_m, spread_max_rad, box_c, box_h,
                       box_cos, box_sin, cyl_c, cyl_r, cyl_ztop, cyl_zbot, sph_c, sph_r):

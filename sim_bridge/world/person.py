@@ -25,7 +25,13 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
+from .distance import walk_line_step
 from .spec import PersonBehaviour, PersonSpec
+
+WALK_CLEARANCE_M = 0.1
+"""The walking person keeps its collision cylinder this far from static obstacles, m."""
+WALK_BOUND_MARGIN_M = 0.5
+"""... and its clearance radius this far inside the world's square bounds, m."""
 
 LIMB_COLS = 11
 LIMB_SPHERE = 0
@@ -136,24 +142,26 @@ class Person:
         c, d = self._line_center, self._line_dir
         return np.array((float(c[0]) + offset_m * float(d[0]), float(c[1]) + offset_m * float(d[1])))
 
-    def walk_line(self, dt_s: float, blocked) -> None:
+    def walk_line(self, dt_s: float, bound_m: float, obstacles: tuple) -> None:
         """AHEAD: walk along the crossing line for ``dt_s``, turning at ±cross_half_width_m or
-        when ``blocked(position_ne)`` says the next position is not free."""
+        where the next position is blocked: closer than :data:`WALK_BOUND_MARGIN_M` (plus
+        the clearance) to the square bounds ±``bound_m`` (inf: none), or not clear of the
+        static obstacles (``obstacles``: the world's static arrays, see
+        :mod:`sim_bridge.world.distance`) by the collision radius + :data:`WALK_CLEARANCE_M`.
+        One numba call (:func:`walk_line_step`)."""
         step = self.spec.speed_mps * dt_s
-        half = self.spec.cross_half_width_m
-        new = self._offset_m + self._direction * step
-        pos = self._on_line(new)
-        if abs(new) > half or blocked(pos):
-            self._direction = -self._direction
-            new = self._offset_m + self._direction * step
-            pos = self._on_line(new)
-            if abs(new) > half or blocked(pos):
-                new = self._offset_m  # boxed in: stand still
-                pos = self.position_ne_m
-        self._offset_m = new
-        self.position_ne_m = pos
-        d = self._line_dir
-        self.heading_rad = math.atan2(self._direction * float(d[1]), self._direction * float(d[0]))
+        c, d = self._line_center, self._line_dir
+        dn, de = float(d[0]), float(d[1])
+        r = self.spec.collision_radius_m + WALK_CLEARANCE_M
+        off, direction, n, e, moved = walk_line_step(
+            float(c[0]), float(c[1]), dn, de, self._offset_m, self._direction, step,
+            self.spec.cross_half_width_m, bound_m, r + WALK_BOUND_MARGIN_M, self.look.height_m,
+            r, *obstacles)
+        self._offset_m = off
+        self._direction = direction
+        if moved:
+            self.position_ne_m = np.array((n, e))
+        self.heading_rad = math.atan2(direction * de, direction * dn)
         self._advance_gait(step)
 
     def start_path(self) -> None:

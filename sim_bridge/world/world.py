@@ -11,7 +11,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from .distance import deepest_static_contact, first_person_spot, person_spot_clear
+from .distance import deepest_static_contact, first_person_spot, walk_line_step
 from .person import Person, random_appearance
 from .spec import (
     PERSON_ID,
@@ -127,7 +127,8 @@ class World:
         if self.spec.person.behaviour == PersonBehaviour.PATH:
             p.walk_path(dt_s)
             return
-        p.walk_line(dt_s, self._person_blocked)
+        b = self.spec.bounds_half_extent_m
+        p.walk_line(dt_s, math.inf if b is None else b, self._static_arrays)
         vn, ve = float(vehicle_position_ned_m[0]), float(vehicle_position_ned_m[1])
         rn, re_ = float(p.position_ne_m[0]) - vn, float(p.position_ne_m[1]) - ve
         dist = math.hypot(rn, re_)
@@ -139,6 +140,14 @@ class World:
                 bearing > _REPLACE_BEARING_RAD and dist > 1.0):
             self._place_person_ahead(np.asarray(vehicle_position_ned_m, float), vehicle_yaw_rad,
                                      first=False)
+
+    def warm_up(self) -> None:
+        """Run each numba kernel of :meth:`step` and :meth:`collide` once (compiled, or
+        loaded from numba's cache, now instead of at the first step); changes nothing."""
+        self.collide((0.0, 0.0, -1.0), 0.3)
+        if self.person is not None:
+            walk_line_step(0.0, 0.0, 1.0, 0.0, 0.0, 1.0, 0.01, 1.0, math.inf, 0.6, 1.8, 0.5,
+                           *self._static_arrays)
 
     # ------------------------------------------------------------------ queries
     def ground_clearance_m(self, position_ned_m) -> float:
@@ -208,19 +217,6 @@ class World:
             return None
         pt = (per.position_ne_m[0] + rx * scale, per.position_ne_m[1] + ry * scale, qz)
         return Collision(PERSON_ID, ObstacleKind.PERSON, "person", pt, radius_m - dist)
-
-    def _person_blocked(self, ne) -> bool:
-        per = self.person
-        r = per.collision_radius_m + 0.1
-        if not self._inside_bounds(ne, r + 0.5):
-            return True
-        return self._person_hits(ne, r)
-
-    def _person_hits(self, ne, r: float) -> bool:
-        """True if a person cylinder of radius r at ne overlaps a static obstacle."""
-        h = self.person.height_m if self.person is not None else 1.8
-        return not person_spot_clear(float(ne[0]), float(ne[1]), h, r, 0.0, 0.0, False,
-                                     *self._static_arrays)
 
     def _place_person_ahead(self, v: np.ndarray, yaw: float, first: bool) -> None:
         per = self.person
