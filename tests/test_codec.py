@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
@@ -49,16 +50,35 @@ def test_fast_pack_matches_pymavlink_with_sequence_numbers(compid_attr):
     assert m.pack(r1) == fresh.pack(r2) and "_pack" not in vars(m)
 
 
-def test_fast_encapsulated_matches_pymavlink():
-    codec = Codec(sysid=1)
-    ref = mavlink.MAVLink(None, 1, codec.camera.srcComponent)
-    data = bytes((i * 37) & 0xFF for i in range(253 * 3 + 17)) + bytes(40)
-    chunks = [data[i:i + 253] for i in range(0, len(data), 253)]
+def _pymavlink_encapsulated(ref, data: bytes) -> bytes:
     want = b""
-    for i, c in enumerate(chunks):
-        want += mavlink.MAVLink_encapsulated_data_message(i, c.ljust(253, b"\0")).pack(ref)
+    for i in range(0, len(data), 253):
+        chunk = data[i:i + 253].ljust(253, b"\0")
+        want += mavlink.MAVLink_encapsulated_data_message(i // 253, chunk).pack(ref)
         ref.seq = (ref.seq + 1) & 0xFF
+    return want
+
+
+@pytest.mark.parametrize("size", [0, 1, 253, 254, 253 * 3 + 17, 253 * 300 + 100])
+def test_fast_encapsulated_matches_pymavlink(size):
+    """Every packet byte for byte: sequence numbers wrapping, seqnr past 255, all-zero
+    chunks whose payload truncates to one or two bytes, a zero-padded last chunk."""
+    rng = np.random.default_rng(size)
+    data = bytearray(rng.integers(0, 256, size, dtype=np.uint8).tobytes())
+    for k in (0, 1, 2, 256, 257, 299):  # all-zero chunks (payload = seqnr bytes, truncated)
+        data[k * 253:(k + 1) * 253] = bytes(len(data[k * 253:(k + 1) * 253]))
+    if size > 40:
+        data[-40:] = bytes(40)  # trailing zeros inside the last chunk
+    data = bytes(data)
+    codec = Codec(sysid=1)
+    codec.camera.seq = 250
+    ref = mavlink.MAVLink(None, 1, codec.camera.srcComponent)
+    ref.seq = 250
+    want = _pymavlink_encapsulated(ref, data)
+    chunks = [data[i:i + 253] for i in range(0, len(data), 253)]
     assert codec.pack_encapsulated(chunks) == want
+    assert codec.camera.seq == ref.seq
+    assert codec.pack_encapsulated(chunks) == _pymavlink_encapsulated(ref, data)  # seq carries on
 
 
 def test_signed_pack_goes_through_pymavlink_and_parses():

@@ -157,8 +157,9 @@ class World:
     def collide(self, position_ned_m, radius_m: float) -> Collision | None:
         """The deepest contact of a sphere (centre NED m, radius m) with any obstacle or the
         person, or None. The ground is not reported (see :meth:`ground_clearance_m`)."""
-        best = self._collide_static(np.asarray(position_ned_m, float), radius_m)
-        pc = self._collide_person(np.asarray(position_ned_m, float), radius_m)
+        x, y, z = position_ned_m
+        best = self._collide_static((float(x), float(y), float(z)), radius_m)
+        pc = self._collide_person(float(x), float(y), float(z), radius_m)
         if pc is not None and (best is None or pc.penetration_m > best.penetration_m):
             best = pc
         return best
@@ -202,20 +203,22 @@ class World:
         o = (self._boxes, self._cyls, self._sphs)[kind][i]
         return Collision(o.id, _STATIC_KINDS[kind], o.name, (x, y, z), pen)
 
-    def _collide_person(self, p: np.ndarray, radius_m: float) -> Collision | None:
+    def _collide_person(self, x: float, y: float, z: float, radius_m: float) -> Collision | None:
         per = self.person
         if per is None:
             return None
-        rx = p[0] - per.position_ne_m[0]
-        ry = p[1] - per.position_ne_m[1]
+        pn, pe = per.position_ne_m
+        pn, pe = float(pn), float(pe)
+        rx = x - pn
+        ry = y - pe
         rr = math.hypot(rx, ry)
         r = per.collision_radius_m
         scale = min(1.0, r / max(rr, 1e-12))
-        qz = min(max(p[2], -per.height_m), 0.0)
-        dist = math.hypot(rr - rr * scale, p[2] - qz)
+        qz = min(max(z, -per.height_m), 0.0)
+        dist = math.hypot(rr - rr * scale, z - qz)
         if dist >= radius_m:
             return None
-        pt = (per.position_ne_m[0] + rx * scale, per.position_ne_m[1] + ry * scale, qz)
+        pt = (pn + rx * scale, pe + ry * scale, qz)
         return Collision(PERSON_ID, ObstacleKind.PERSON, "person", pt, radius_m - dist)
 
     def _place_person_ahead(self, v: np.ndarray, yaw: float, first: bool) -> None:
