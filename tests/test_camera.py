@@ -176,6 +176,49 @@ def test_numba_depth_matches_numpy_reference(name):
         assert np.abs(d - ref).max() < 1e-3
 
 
+def test_screen_culling_is_exact_beside_and_against_rotated_boxes():
+    """Culling (each primitive's screen rectangle, narrowed per row to its screen hull) only
+    skips rays that cannot hit: the camera grazing a long fence, beside a yawed block, at its
+    face, inside it — every depth and hit index equals tracing every primitive at every
+    pixel, and the row spans did narrow."""
+    fence = BoxSpec(1, "fence", (0.0, 6.0, -1.0), (60.0, 0.2, 2.0), yaw_rad=0.0)
+    block = BoxSpec(2, "block", (3.0, -2.0, -1.5), (2.0, 3.0, 3.0), yaw_rad=0.6)
+    tower = BoxSpec(3, "tower", (9.0, 1.0, -3.0), (1.0, 1.0, 6.0), yaw_rad=-1.1)
+    w = _world(fence, block, tower, person=_standing_person(7.0, 0.5))
+    cfg = CameraConfig(parallel=False)
+    cam = Camera(cfg)
+    W, H, F = cfg.rgb_width_px, cfg.rgb_height_px, cfg.focal_rgb_px
+    poses = [((0.0, 4.5, -1.5), euler_to_quaternion(0.0, 0.0, 0.3)),  # grazing the fence
+             ((1.2, -0.6, -1.5), euler_to_quaternion(0.1, 0.0, 0.9)),  # beside the block
+             ((2.0, -0.2, -1.5), euler_to_quaternion(0.0, 0.2, -1.2)),  # at its face
+             ((3.0, -2.0, -1.5), LEVEL),  # inside it
+             ((-5.0, 0.0, -4.0), euler_to_quaternion(-0.2, 0.3, 0.1))]
+    narrowed = 0
+    for pos, q in poses:
+        prims, aabbs = cam._scene(w)
+        n = len(prims)
+        pose = cam.pose(pos, q)
+        geo = (F, W / 2, H / 2)
+        rects, hulls, hull_n = cam._screen_buffers(n)
+        rc.project_rects(prims, aabbs, *pose, *geo, W, H, cfg.near_m, cfg.max_depth_m, rects,
+                         hulls, hull_n)
+        out = []
+        for r, hn in ((rects, hull_n), (np.tile(np.int32([0, 0, W - 1, H - 1]), (n, 1)),
+                                        np.zeros(n, np.int32))):  # culled, then none
+            t, idx = np.empty((H, W), np.float32), np.empty((H, W), np.int32)
+            person = np.empty((H, W), np.uint8)
+            rc.trace_serial(prims, r, hulls, hn, *pose, *geo, cfg.near_m, cfg.max_depth_m, t,
+                            idx, person, True)
+            out.append((t, idx, person))
+        for got, want in zip(out[0], out[1]):
+            assert np.array_equal(got, want)
+        for i in range(n):
+            for v in range(rects[i, 1], rects[i, 3] + 1):
+                u0, u1 = rc._row_span(hulls, hull_n, i, v, rects[i, 0], rects[i, 2])
+                narrowed += (u1 - u0) < (rects[i, 2] - rects[i, 0])
+    assert narrowed > 100
+
+
 def test_serial_and_parallel_agree():
     w = World(load_world("complex", 1), seed=3)
     pos, q = w.start.position_ned_m, euler_to_quaternion(0, 0, w.start.yaw_rad)

@@ -228,6 +228,9 @@ class Camera:
         self._r_idx = np.empty((c.rgb_height_px, c.rgb_width_px), np.int32)
         self._r_person = np.empty((c.rgb_height_px, c.rgb_width_px), np.uint8)
         self._dummy_person = np.empty((1, 1), np.uint8)
+        self._rects = np.empty((0, 4), np.int32)
+        self._hulls = np.empty((0, rc.HULL_MAX, 2))
+        self._hull_n = np.empty(0, np.int32)
         self._trace = rc.trace_parallel if c.parallel else rc.trace_serial
         self._trace_shade = rc.trace_shade_parallel if c.parallel else rc.trace_shade_serial
 
@@ -314,14 +317,22 @@ class Camera:
         self._n_limbs_end = m
         return self._prims[:m], self._aabbs[:m]
 
+    def _screen_buffers(self, n: int):
+        """Scratch (rects, hulls, hull_n) for n primitives (re-used; grown when needed)."""
+        if self._rects.shape[0] < n:
+            self._rects = np.empty((n, 4), np.int32)
+            self._hulls = np.empty((n, rc.HULL_MAX, 2))
+            self._hull_n = np.empty(n, np.int32)
+        return self._rects[:n], self._hulls[:n], self._hull_n[:n]
+
     def _depth(self, prims, aabbs, cam, right, down, fwd) -> np.ndarray:
         c = self.config
         w, h, f = self._intr(False)
-        rects = np.empty((len(prims), 4), np.int32)
-        rc.project_rects(aabbs, cam, right, down, fwd, f, w / 2, h / 2, w, h, c.near_m,
-                         c.max_depth_m, rects)
-        self._trace(prims, rects, cam, right, down, fwd, f, w / 2, h / 2, c.near_m,
-                    c.max_depth_m, self._d_t, self._d_idx, self._dummy_person, False)
+        rects, hulls, hull_n = self._screen_buffers(len(prims))
+        rc.project_rects(prims, aabbs, cam, right, down, fwd, f, w / 2, h / 2, w, h, c.near_m,
+                         c.max_depth_m, rects, hulls, hull_n)
+        self._trace(prims, rects, hulls, hull_n, cam, right, down, fwd, f, w / 2, h / 2,
+                    c.near_m, c.max_depth_m, self._d_t, self._d_idx, self._dummy_person, False)
         out = np.empty((h, w), np.float32)
         rc.finish_depth(self._d_t, c.max_depth_m, out)
         return out
@@ -347,12 +358,13 @@ class Camera:
         c = self.config
         w, h, f = self._intr(True)
         far = c.rgb_max_distance_m
-        rects = np.empty((len(prims), 4), np.int32)
-        rc.project_rects(aabbs, cam, right, down, fwd, f, w / 2, h / 2, w, h, c.near_m, far,
-                         rects)
+        rects, hulls, hull_n = self._screen_buffers(len(prims))
+        rc.project_rects(prims, aabbs, cam, right, down, fwd, f, w / 2, h / 2, w, h, c.near_m,
+                         far, rects, hulls, hull_n)
         rgb = np.empty((h, w, 3), np.uint8)
         ids = np.empty((h, w), np.int32)
-        self._trace_shade(prims, rects, cam, right, down, fwd, f, w / 2, h / 2, c.near_m, far,
+        self._trace_shade(prims, rects, hulls, hull_n, cam, right, down, fwd, f, w / 2, h / 2,
+                          c.near_m, far,
                           self._r_t, self._r_idx, self._r_person, self._light(world),
                           self._ground_tex(world), rgb, ids)
         x0, y0, x1, y1, vis, tot = rc.person_stats(ids, self._r_person, c.person_box_min_px)

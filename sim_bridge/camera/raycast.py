@@ -209,27 +209,91 @@ def _hit(prims, i, ox, oy, oz, dx, dy, dz, tmin):
 # --------------------------------------------------------------------------------------------
 # Screen-rectangle culling
 # --------------------------------------------------------------------------------------------
+HULL_MAX = 20
+"""Most vertices of a primitive's screen hull: 8 corners in front of the near plane plus
+12 edge crossings of it."""
+SPAN_MIN_PX = 12
+"""Rows of a primitive's rectangle at least this wide are narrowed to its hull's span."""
+
+
+@njit(**_JIT_INLINE)
+def _box_corner(prims, aabbs, i, k):
+    """Corner k (bit 0: +x, bit 1: +y, bit 2: +z) of primitive i's bounding volume, NED m:
+    the box itself for a box (its own yawed axes), the AABB otherwise. Corners differing
+    in one bit share an edge."""
+    if prims[i, 0] == T_BOX:
+        hx = prims[i, 8] if (k & 1) else -prims[i, 8]
+        hy = prims[i, 9] if (k & 2) else -prims[i, 9]
+        hz = prims[i, 10] if (k & 4) else -prims[i, 10]
+        c = prims[i, 11]
+        s = prims[i, 12]
+        return (prims[i, 5] + c * hx - s * hy, prims[i, 6] + s * hx + c * hy,
+                prims[i, 7] + hz)
+    return (aabbs[i, 3] if (k & 1) else aabbs[i, 0], aabbs[i, 4] if (k & 2) else aabbs[i, 1],
+            aabbs[i, 5] if (k & 4) else aabbs[i, 2])
+
+
+@njit(**_JIT_INLINE)
+def _convex_hull(px, py, m, hull, i):
+    """Convex hull (Andrew's monotone chain) of the m points (px, py) into hull[i] (as
+    (x, y) rows, counter-clockwise in pixel coordinates); returns the vertex count (< 3:
+    degenerate)."""
+    order = np.empty(m, np.int64)
+    for k in range(m):  # insertion sort by (x, y): m <= HULL_MAX
+        j = k
+        while j > 0 and (px[order[j - 1]] > px[k]
+                         or (px[order[j - 1]] == px[k] and py[order[j - 1]] > py[k])):
+            order[j] = order[j - 1]
+            j -= 1
+        order[j] = k
+    hx = np.empty(2 * m)
+    hy = np.empty(2 * m)
+    h = 0
+    for rep in range(2):  # lower chain left→right, then upper chain right→left
+        start = h
+        for kk in range(m):
+            k = order[kk] if rep == 0 else order[m - 1 - kk]
+            while h >= start + 2 and ((hx[h - 1] - hx[h - 2]) * (py[k] - hy[h - 2])
+                                      - (hy[h - 1] - hy[h - 2]) * (px[k] - hx[h - 2])) <= 0.0:
+                h -= 1
+            hx[h] = px[k]
+            hy[h] = py[k]
+            h += 1
+        h -= 1  # the last point of each chain starts the other
+    h = min(h, HULL_MAX)
+    for k in range(h):
+        hull[i, k, 0] = hx[k]
+        hull[i, k, 1] = hy[k]
+    return h
+
+
 @njit(**_JIT)
-def project_rects(aabbs, cam, right, down, fwd, f, cx, cy, width, height, near, far, rects):
+def project_rects(prims, aabbs, cam, right, down, fwd, f, cx, cy, width, height, near, far,
+                  rects, hulls, hull_n):
     """Fill ``rects`` (N, 4) int32 with inclusive pixel rectangles (x0, y0, x1, y1) that contain
     every pixel whose ray can hit primitive i between ``near`` and ``far``; x0 > x1 = culled.
+    ``hulls`` (N, HULL_MAX, 2) float64 and ``hull_n`` (N,) int32 receive the convex hull of the
+    same projected points in pixel coordinates (x right, y down; pixel centres at +0.5), so
+    that a row's span of a wide primitive can be narrowed (see :func:`_row_span`).
 
-    The AABB is clipped against the near plane (12 edges) so boxes around the camera are exact.
+    The bounding volume (a box's own yawed corners, an AABB for the other shapes) is clipped
+    against the near plane (12 edges), so volumes around or beside the camera stay exact.
     """
     n = aabbs.shape[0]
     zc = np.empty(8)
     xc = np.empty(8)
     yc = np.empty(8)
+    px = np.empty(HULL_MAX)
+    py = np.empty(HULL_MAX)
     for i in range(n):
         zmin = _INF
         zmax = -_INF
+        hull_n[i] = 0
         for k in range(8):
-            px = aabbs[i, 3] if (k & 1) else aabbs[i, 0]
-            py = aabbs[i, 4] if (k & 2) else aabbs[i, 1]
-            pz = aabbs[i, 5] if (k & 4) else aabbs[i, 2]
-            rx = px - cam[0]
-            ry = py - cam[1]
-            rz = pz - cam[2]
+            cxk, cyk, czk = _box_corner(prims, aabbs, i, k)
+            rx = cxk - cam[0]
+            ry = cyk - cam[1]
+            rz = czk - cam[2]
             xc[k] = rx * right[0] + ry * right[1] + rz * right[2]
             yc[k] = rx * down[0] + ry * down[1] + rz * down[2]
             zc[k] = rx * fwd[0] + ry * fwd[1] + rz * fwd[2]
@@ -239,18 +303,12 @@ def project_rects(aabbs, cam, right, down, fwd, f, cx, cy, width, height, near, 
             rects[i, 0] = 1
             rects[i, 2] = 0
             continue
-        umin = _INF
-        umax = -_INF
-        vmin = _INF
-        vmax = -_INF
+        m = 0
         for k in range(8):
             if zc[k] >= near:
-                u = xc[k] / zc[k]
-                v = yc[k] / zc[k]
-                umin = min(umin, u)
-                umax = max(umax, u)
-                vmin = min(vmin, v)
-                vmax = max(vmax, v)
+                px[m] = cx + f * (xc[k] / zc[k])
+                py[m] = cy + f * (yc[k] / zc[k])
+                m += 1
             for bit in (1, 2, 4):
                 if (k & bit) == 0:
                     j = k | bit
@@ -258,18 +316,22 @@ def project_rects(aabbs, cam, right, down, fwd, f, cx, cy, width, height, near, 
                     zb = zc[j]
                     if (za < near) != (zb < near):
                         s = (near - za) / (zb - za)
-                        x = xc[k] + s * (xc[j] - xc[k])
-                        y = yc[k] + s * (yc[j] - yc[k])
-                        u = x / near
-                        v = y / near
-                        umin = min(umin, u)
-                        umax = max(umax, u)
-                        vmin = min(vmin, v)
-                        vmax = max(vmax, v)
-        x0 = int(math.floor(cx + f * umin - 0.5)) - 1
-        x1 = int(math.floor(cx + f * umax - 0.5)) + 1
-        y0 = int(math.floor(cy + f * vmin - 0.5)) - 1
-        y1 = int(math.floor(cy + f * vmax - 0.5)) + 1
+                        px[m] = cx + f * ((xc[k] + s * (xc[j] - xc[k])) / near)
+                        py[m] = cy + f * ((yc[k] + s * (yc[j] - yc[k])) / near)
+                        m += 1
+        xmin = _INF
+        xmax = -_INF
+        ymin = _INF
+        ymax = -_INF
+        for k in range(m):
+            xmin = min(xmin, px[k])
+            xmax = max(xmax, px[k])
+            ymin = min(ymin, py[k])
+            ymax = max(ymax, py[k])
+        x0 = int(math.floor(xmin - 0.5)) - 1
+        x1 = int(math.floor(xmax - 0.5)) + 1
+        y0 = int(math.floor(ymin - 0.5)) - 1
+        y1 = int(math.floor(ymax - 0.5)) + 1
         if x1 < 0 or y1 < 0 or x0 > width - 1 or y0 > height - 1:
             rects[i, 0] = 1
             rects[i, 2] = 0
@@ -278,13 +340,47 @@ def project_rects(aabbs, cam, right, down, fwd, f, cx, cy, width, height, near, 
         rects[i, 1] = max(y0, 0)
         rects[i, 2] = min(x1, width - 1)
         rects[i, 3] = min(y1, height - 1)
+        if rects[i, 2] - rects[i, 0] >= SPAN_MIN_PX:
+            hull_n[i] = _convex_hull(px, py, m, hulls, i)
+
+
+@njit(**_JIT_INLINE)
+def _row_span(hulls, hull_n, i, v, u0, u1):
+    """Columns [u0', u1'] of row v whose pixels can see primitive i: the rectangle's
+    [u0, u1] narrowed to the x-extent of i's screen hull over the row's band [v, v+1]
+    (plus one pixel each side); u0' > u1' when the band misses the hull."""
+    m = hull_n[i]
+    if m < 3:
+        return u0, u1
+    ya = float(v)
+    yb = ya + 1.0
+    xmin = _INF
+    xmax = -_INF
+    for k in range(m):
+        x1 = hulls[i, k, 0]
+        y1 = hulls[i, k, 1]
+        if ya <= y1 <= yb:
+            xmin = min(xmin, x1)
+            xmax = max(xmax, x1)
+        j = k + 1 if k + 1 < m else 0
+        x2 = hulls[i, j, 0]
+        y2 = hulls[i, j, 1]
+        if y1 != y2:
+            for y in (ya, yb):
+                if (y1 <= y <= y2) or (y2 <= y <= y1):
+                    x = x1 + (y - y1) * (x2 - x1) / (y2 - y1)
+                    xmin = min(xmin, x)
+                    xmax = max(xmax, x)
+    if xmin > xmax:
+        return 1, 0
+    return max(u0, int(math.floor(xmin - 0.5)) - 1), min(u1, int(math.floor(xmax - 0.5)) + 1)
 
 
 # --------------------------------------------------------------------------------------------
 # Tracing
 # --------------------------------------------------------------------------------------------
 @njit(**_JIT)
-def _trace_row(v, prims, rects, cam, right, down, fwd, f, cx, cy, near, far,
+def _trace_row(v, prims, rects, hulls, hull_n, cam, right, down, fwd, f, cx, cy, near, far,
                t_buf, idx_buf, person_buf, want_person):
     width = t_buf.shape[1]
     ox = cam[0]
@@ -314,7 +410,8 @@ def _trace_row(v, prims, rects, cam, right, down, fwd, f, cx, cy, near, far,
         if v < rects[i, 1] or v > rects[i, 3] or rects[i, 0] > rects[i, 2]:
             continue
         is_person = want_person and prims[i, 1] == PERSON_ID
-        for u in range(rects[i, 0], rects[i, 2] + 1):
+        u0, u1 = _row_span(hulls, hull_n, i, v, rects[i, 0], rects[i, 2])
+        for u in range(u0, u1 + 1):
             xc = (u + 0.5 - cx) / f
             dx = bx + xc * right[0]
             dy = by + xc * right[1]
@@ -329,24 +426,24 @@ def _trace_row(v, prims, rects, cam, right, down, fwd, f, cx, cy, near, far,
 
 
 @njit(**_JIT)
-def trace_serial(prims, rects, cam, right, down, fwd, f, cx, cy, near, far,
+def trace_serial(prims, rects, hulls, hull_n, cam, right, down, fwd, f, cx, cy, near, far,
                  t_buf, idx_buf, person_buf, want_person):
     """Ray cast every pixel (single thread). Fills t_buf (H, W) float32 z-depth (``far`` for
     sky), idx_buf (H, W) int32 primitive index / IDX_GROUND / IDX_SKY and, when
     ``want_person``, person_buf (H, W) uint8 = 1 where any person primitive is hit regardless
     of occlusion."""
     for v in range(t_buf.shape[0]):
-        _trace_row(v, prims, rects, cam, right, down, fwd, f, cx, cy, near, far,
-                   t_buf, idx_buf, person_buf, want_person)
+        _trace_row(v, prims, rects, hulls, hull_n, cam, right, down, fwd, f, cx, cy, near,
+                   far, t_buf, idx_buf, person_buf, want_person)
 
 
 @njit(parallel=True, **_JIT)
-def trace_parallel(prims, rects, cam, right, down, fwd, f, cx, cy, near, far,
-                   t_buf, idx_buf, person_buf, want_person):
+def trace_parallel(prims, rects, hulls, hull_n, cam, right, down, fwd, f, cx, cy, near,
+                   far, t_buf, idx_buf, person_buf, want_person):
     """As :func:`trace_serial`, rows distributed over numba threads (prange)."""
     for v in prange(t_buf.shape[0]):
-        _trace_row(v, prims, rects, cam, right, down, fwd, f, cx, cy, near, far,
-                   t_buf, idx_buf, person_buf, want_person)
+        _trace_row(v, prims, rects, hulls, hull_n, cam, right, down, fwd, f, cx, cy, near,
+                   far, t_buf, idx_buf, person_buf, want_person)
 
 
 @njit(**_JIT)
@@ -526,32 +623,32 @@ def _shade_row(v, prims, cam, right, down, fwd, f, cx, cy, t_buf, idx_buf, light
 
 
 @njit(**_JIT_INLINE)
-def _trace_shade_row(v, prims, rects, cam, right, down, fwd, f, cx, cy, near, far, t_buf,
-                     idx_buf, person_buf, light, tex, out, ids):
-    _trace_row(v, prims, rects, cam, right, down, fwd, f, cx, cy, near, far, t_buf, idx_buf,
-               person_buf, True)
+def _trace_shade_row(v, prims, rects, hulls, hull_n, cam, right, down, fwd, f, cx, cy, near,
+                     far, t_buf, idx_buf, person_buf, light, tex, out, ids):
+    _trace_row(v, prims, rects, hulls, hull_n, cam, right, down, fwd, f, cx, cy, near, far,
+               t_buf, idx_buf, person_buf, True)
     _shade_row(v, prims, cam, right, down, fwd, f, cx, cy, t_buf, idx_buf, light, tex, out, ids)
 
 
 @njit(**_JIT)
-def trace_shade_serial(prims, rects, cam, right, down, fwd, f, cx, cy, near, far, t_buf,
-                       idx_buf, person_buf, light, tex, out, ids):
+def trace_shade_serial(prims, rects, hulls, hull_n, cam, right, down, fwd, f, cx, cy, near, far,
+                       t_buf, idx_buf, person_buf, light, tex, out, ids):
     """The RGB capture: trace each row (with person coverage, as :func:`trace_serial`) and
     shade it while its hits are in cache into out (H, W, 3) uint8 RGB and ids (H, W) int32
     obstacle ids (-1 sky, 0 ground, 1… obstacles, 1000 person)."""
     for v in range(t_buf.shape[0]):
-        _trace_shade_row(v, prims, rects, cam, right, down, fwd, f, cx, cy, near, far, t_buf,
-                         idx_buf, person_buf, light, tex, out, ids)
+        _trace_shade_row(v, prims, rects, hulls, hull_n, cam, right, down, fwd, f, cx, cy,
+                         near, far, t_buf, idx_buf, person_buf, light, tex, out, ids)
 
 
 @njit(parallel=True, **_JIT)
-def trace_shade_parallel(prims, rects, cam, right, down, fwd, f, cx, cy, near, far, t_buf,
-                         idx_buf, person_buf, light, tex, out, ids):
+def trace_shade_parallel(prims, rects, hulls, hull_n, cam, right, down, fwd, f, cx, cy, near, far,
+                         t_buf, idx_buf, person_buf, light, tex, out, ids):
     """As :func:`trace_shade_serial`, rows over numba threads: one parallel region per RGB
     frame instead of two."""
     for v in prange(t_buf.shape[0]):
-        _trace_shade_row(v, prims, rects, cam, right, down, fwd, f, cx, cy, near, far, t_buf,
-                         idx_buf, person_buf, light, tex, out, ids)
+        _trace_shade_row(v, prims, rects, hulls, hull_n, cam, right, down, fwd, f, cx, cy,
+                         near, far, t_buf, idx_buf, person_buf, light, tex, out, ids)
 
 
 @njit(**_JIT)
