@@ -261,14 +261,24 @@ class Camera:
         return self._depth(prims, aabbs, *self.pose(position_ned_m, quaternion_wxyz))
 
     def pose(self, position_ned_m, quaternion_wxyz):
-        """Camera centre and its right/down/forward unit axes in NED, each float64 (3,)."""
+        """Camera centre and its right/down/forward unit axes in NED, each float64 (3,).
+        (Scalar arithmetic: once per frame, numpy's small-array overhead would be most of it.)"""
         c = self.config
-        R = quaternion_to_matrix(quaternion_wxyz)
+        w, x, y, z = (float(v) for v in quaternion_wxyz)
+        n = math.sqrt(w * w + x * x + y * y + z * z) or 1.0
+        w, x, y, z = w / n, x / n, y / n, z / n
+        r00, r01, r02 = 1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)
+        r10, r11, r12 = 2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)
+        r20, r21, r22 = 2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)
         th = math.radians(c.mount_pitch_deg)
-        fwd = R @ np.array([math.cos(th), 0.0, -math.sin(th)])
-        down = R @ np.array([math.sin(th), 0.0, math.cos(th)])
-        right = R[:, 1].copy()
-        cam = np.asarray(position_ned_m, float) + R @ np.asarray(c.mount_offset_body_m, float)
+        ct, st = math.cos(th), math.sin(th)
+        fwd = np.array((r00 * ct - r02 * st, r10 * ct - r12 * st, r20 * ct - r22 * st))
+        down = np.array((r00 * st + r02 * ct, r10 * st + r12 * ct, r20 * st + r22 * ct))
+        right = np.array((r01, r11, r21))
+        ox, oy, oz = c.mount_offset_body_m
+        px, py, pz = (float(v) for v in position_ned_m)
+        cam = np.array((px + (r00 * ox + r01 * oy + r02 * oz), py + (r10 * ox + r11 * oy + r12 * oz),
+                        pz + (r20 * ox + r21 * oy + r22 * oz)))
         return cam, right, down, fwd
 
     def project(self, point_ned_m, position_ned_m, quaternion_wxyz, rgb: bool = True):
