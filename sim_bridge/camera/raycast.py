@@ -41,8 +41,10 @@ IDX_GROUND = -2
 PERSON_ID = 1000
 _INF = 1.0e30
 
-_JIT = dict(cache=True, fastmath=True, nogil=True)
-_JIT_INLINE = dict(cache=True, fastmath=True, nogil=True, inline="always")
+# error_model="numpy": no ZeroDivisionError check (a compare and branch) on every float
+# division — each kernel guards its divisors itself; measured 8 % off the RGB shading.
+_JIT = dict(cache=True, fastmath=True, nogil=True, error_model="numpy")
+_JIT_INLINE = dict(cache=True, fastmath=True, nogil=True, inline="always", error_model="numpy")
 
 
 # --------------------------------------------------------------------------------------------
