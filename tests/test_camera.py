@@ -268,3 +268,12 @@ def test_render_depth_matches_render():
         q = euler_to_quaternion(0.02, -0.05, yaw)
         fr = cam.render(w, (0.0, 0.0, -1.5), q)
         assert np.array_equal(cam.render_depth(w, (0.0, 0.0, -1.5), q), fr.depth_m)
+
+
+@pytest.mark.parametrize("bad", [dict(depth_width_px=0), dict(rgb_height_px=2.5),
+                                 dict(hfov_deg=180.0), dict(near_m=0.0),
+                                 dict(near_m=30.0, max_depth_m=20.0), dict(fog_distance_m=0.0),
+                                 dict(jpeg_quality=0), dict(rgb_max_distance_m=0.01)])
+def test_bad_camera_config_is_refused_naming_the_field(bad):
+    with pytest.raises(ValueError, match=next(iter(bad))):
+        CameraConfig(**bad)

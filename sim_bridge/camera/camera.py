@@ -12,6 +12,7 @@ image centre; square pixels; vertical FOV follows from the aspect ratio.
 from __future__ import annotations
 
 import math
+import numbers
 from dataclasses import dataclass
 
 import numpy as np
@@ -61,6 +62,25 @@ class CameraConfig:
     """True: distribute image rows over numba threads (prange); on 2 cores this cut the simple
     world's depth+RGB render from ≈1.2 to ≈0.7 ms (bench/render.py). False: one thread (use
     it when many simulators share the cores)."""
+
+    def __post_init__(self) -> None:
+        bad = []
+        for name in ("depth_width_px", "depth_height_px", "rgb_width_px", "rgb_height_px"):
+            v = getattr(self, name)
+            if not (isinstance(v, numbers.Integral) and 1 <= v <= 4096):
+                bad.append(f"{name}={v!r} (an integer 1–4096)")
+        if not 1.0 <= self.hfov_deg <= 170.0:
+            bad.append(f"hfov_deg={self.hfov_deg!r} (1–170)")
+        if not 0.0 < self.near_m < self.max_depth_m:
+            bad.append(f"near_m={self.near_m!r}, max_depth_m={self.max_depth_m!r} (0 < near < max)")
+        if not self.near_m < self.rgb_max_distance_m:
+            bad.append(f"rgb_max_distance_m={self.rgb_max_distance_m!r} (> near_m)")
+        if not self.fog_distance_m > 0.0:
+            bad.append(f"fog_distance_m={self.fog_distance_m!r} (> 0)")
+        if not 1 <= self.jpeg_quality <= 100:
+            bad.append(f"jpeg_quality={self.jpeg_quality!r} (1–100)")
+        if bad:
+            raise ValueError("camera config: " + "; ".join(bad))
 
     @property
     def focal_depth_px(self) -> float:
