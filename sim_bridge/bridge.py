@@ -509,15 +509,17 @@ class Bridge:
         self.time_s += dt
         self.battery.update(dt, cmd.armed)
         k = vehicle.kinematics()
-        self.world.step(dt, (k[0], k[1], k[2]), k[8])
-        if not cmd.crashed:
-            self._check_collision((k[0], k[1], k[2] - CG_HEIGHT_ON_GEAR_M), before.velocity_ned_m_s)
+        # the world's step and the vehicle's contact (at the CG, NED m) in one call
+        crashed = cmd.crashed
+        hit = self.world.update(dt, (k[0], k[1], k[2]), k[8],
+                                None if crashed else (k[0], k[1], k[2] - CG_HEIGHT_ON_GEAR_M),
+                                self.params["KS_COLL_RADIUS"])
+        if not crashed:
+            self._check_collision(hit, before.velocity_ned_m_s)
 
-    def _check_collision(self, cg_ned_m: tuple[float, float, float],
-                         velocity_before_m_s: tuple[float, float, float]) -> None:
-        """Obstacles and the person at the CG (NED m); the ground by the speed just before
-        contact."""
-        hit = self.world.collide(cg_ned_m, self.params["KS_COLL_RADIUS"])
+    def _check_collision(self, hit, velocity_before_m_s: tuple[float, float, float]) -> None:
+        """Obstacles and the person (``hit``: the world's contact at the CG, or None); the
+        ground by the speed just before contact."""
         what = None
         if hit is not None:
             self._collision_id = int(hit.id)

@@ -265,3 +265,34 @@ def test_unreadable_world_files(tmp_path):
         load_world(y)
     with pytest.raises(WorldFileError, match="top level"):
         parse_world([1, 2], "inline")
+
+
+@pytest.mark.parametrize("name", ["simple", "complex"])
+def test_update_is_step_then_collide(name):
+    """World.update (the person's step and the vehicle's contact in one numba call) gives
+    exactly what step() followed by collide() gives: every contact (static obstacles through
+    one kernel, the person through another) bit for bit, and asking for the contact does not
+    change the walk or the re-placements."""
+    spec = load_world(name, 2)
+    a, b = World(spec, 2), World(spec, 2)
+    rng = np.random.default_rng(7)
+    pos = np.array(a.start.position_ned_m, float)
+    yaw = a.start.yaw_rad
+    contacts = 0
+    for k in range(900):
+        yaw += 0.02 * math.sin(k / 40.0)
+        pos[:2] += 0.06 * np.array([math.cos(yaw), math.sin(yaw)])
+        near = a.person.position_ne_m  # probe around the person and along the flight
+        probe = ((float(near[0]) + rng.normal(0, 0.5), float(near[1]) + rng.normal(0, 0.5),
+                  -rng.uniform(0.0, 2.2)) if k % 2 else (pos[0], pos[1], pos[2] - 0.15))
+        radius = 0.3 + 0.2 * rng.uniform()
+        a.step(0.025, pos, yaw)
+        want = a.collide(probe, radius)
+        got = b.update(0.025, pos, yaw, probe, radius)
+        assert a.time_s == b.time_s
+        assert np.array_equal(a.person.position_ne_m, b.person.position_ne_m)
+        assert (a.person.heading_rad, a.person.phase_rad) == (b.person.heading_rad,
+                                                              b.person.phase_rad)
+        assert got == want
+        contacts += want is not None
+    assert contacts > 50 and a.person.replacements == b.person.replacements > 0

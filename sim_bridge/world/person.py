@@ -25,7 +25,6 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from .distance import walk_line_step
 from .spec import PersonBehaviour, PersonSpec
 
 WALK_CLEARANCE_M = 0.1
@@ -142,27 +141,28 @@ class Person:
         c, d = self._line_center, self._line_dir
         return np.array((float(c[0]) + offset_m * float(d[0]), float(c[1]) + offset_m * float(d[1])))
 
-    def walk_line(self, dt_s: float, bound_m: float, obstacles: tuple) -> None:
-        """AHEAD: walk along the crossing line for ``dt_s``, turning at ±cross_half_width_m or
-        where the next position is blocked: closer than :data:`WALK_BOUND_MARGIN_M` (plus
-        the clearance) to the square bounds ±``bound_m`` (inf: none), or not clear of the
-        static obstacles (``obstacles``: the world's static arrays, see
-        :mod:`sim_bridge.world.distance`) by the collision radius + :data:`WALK_CLEARANCE_M`.
-        One numba call (:func:`walk_line_step`)."""
-        step = self.spec.speed_mps * dt_s
+    def walk_inputs(self, dt_s: float) -> tuple:
+        """The AHEAD walk's state for one step of ``dt_s``: (line centre n, e, unit direction
+        n, e, offset m, walking sign, step m, half width m, clearance radius m) — what
+        :func:`sim_bridge.world.tick.ahead_tick` needs (the walk itself runs there, turning
+        at ±half width or where the next spot is not clear of the static obstacles by the
+        clearance radius, nor :data:`WALK_BOUND_MARGIN_M` more inside the world's bounds)."""
         c, d = self._line_center, self._line_dir
-        dn, de = float(d[0]), float(d[1])
-        r = self.spec.collision_radius_m + WALK_CLEARANCE_M
-        off, direction, n, e, moved = walk_line_step(
-            float(c[0]), float(c[1]), dn, de, self._offset_m, self._direction, step,
-            self.spec.cross_half_width_m, bound_m, r + WALK_BOUND_MARGIN_M, self.look.height_m,
-            r, *obstacles)
-        self._offset_m = off
+        return (float(c[0]), float(c[1]), float(d[0]), float(d[1]), self._offset_m,
+                self._direction, self.spec.speed_mps * dt_s, self.spec.cross_half_width_m,
+                self.spec.collision_radius_m + WALK_CLEARANCE_M)
+
+    def apply_walk(self, offset_m: float, direction: float, north_m: float | None,
+                   east_m: float, step_m: float) -> None:
+        """Take the result of a walk step: new offset and sign, the new position (None: it
+        stood still) and the gait advanced by ``step_m``."""
+        self._offset_m = offset_m
         self._direction = direction
-        if moved:
-            self.position_ne_m = np.array((n, e))
-        self.heading_rad = math.atan2(direction * de, direction * dn)
-        self._advance_gait(step)
+        if north_m is not None:
+            self.position_ne_m = np.array((north_m, east_m))
+        d = self._line_dir
+        self.heading_rad = math.atan2(direction * float(d[1]), direction * float(d[0]))
+        self._advance_gait(step_m)
 
     def start_path(self) -> None:
         """PATH: start at the first waypoint."""

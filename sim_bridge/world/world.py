@@ -11,8 +11,9 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from .distance import deepest_static_contact, first_person_spot, walk_line_step
-from .person import Person, random_appearance
+from .distance import deepest_static_contact, first_person_spot
+from .tick import KIND_PERSON, ahead_tick, person_contact
+from .person import WALK_BOUND_MARGIN_M, Person, random_appearance
 from .spec import (
     PERSON_ID,
     BoxSpec,
@@ -120,34 +121,65 @@ class World:
     def step(self, dt_s: float, vehicle_position_ned_m, vehicle_yaw_rad: float) -> None:
         """Advance the person by ``dt_s`` seconds given the vehicle's position (NED m) and yaw
         (rad); AHEAD re-places the person ahead when the vehicle got past it or far away."""
-        self.time_s += dt_s
+        if self.person is not None and self.spec.person.behaviour == PersonBehaviour.PATH:
+            self.time_s += dt_s
+            self.person.walk_path(dt_s)
+            return
+        self.update(dt_s, vehicle_position_ned_m, vehicle_yaw_rad)
+
+    def update(self, dt_s: float, vehicle_position_ned_m, vehicle_yaw_rad: float,
+               contact_position_ned_m=None, radius_m: float = 0.0) -> Collision | None:
+        """:meth:`step`, then — given ``contact_position_ned_m`` (NED m) — :meth:`collide`
+        for a sphere of ``radius_m`` there (None without). Same results as the two calls,
+        in one numba call (:func:`sim_bridge.world.tick.ahead_tick`) unless the person
+        follows a PATH or has to be re-placed: the bridge's hot path, once per control
+        update."""
         p = self.person
-        if p is None:
-            return
-        if self.spec.person.behaviour == PersonBehaviour.PATH:
+        if p is not None and self.spec.person.behaviour == PersonBehaviour.PATH:
+            self.time_s += dt_s
             p.walk_path(dt_s)
-            return
-        b = self.spec.bounds_half_extent_m
-        p.walk_line(dt_s, math.inf if b is None else b, self._static_arrays)
+            return (None if contact_position_ned_m is None
+                    else self.collide(contact_position_ned_m, radius_m))
+        self.time_s += dt_s
+        want = contact_position_ned_m is not None
+        x, y, z = (float(v) for v in contact_position_ned_m) if want else (0.0, 0.0, 0.0)
         vn, ve = float(vehicle_position_ned_m[0]), float(vehicle_position_ned_m[1])
-        rn, re_ = float(p.position_ne_m[0]) - vn, float(p.position_ne_m[1]) - ve
-        dist = math.hypot(rn, re_)
-        ch, sh = math.cos(vehicle_yaw_rad), math.sin(vehicle_yaw_rad)
-        along = rn * ch + re_ * sh
-        lat = -rn * sh + re_ * ch
-        bearing = abs(math.atan2(lat, along))
-        if dist > self.spec.person.ahead_max_m + _REPLACE_FAR_MARGIN_M or (
-                bearing > _REPLACE_BEARING_RAD and dist > 1.0):
-            self._place_person_ahead(np.asarray(vehicle_position_ned_m, float), vehicle_yaw_rad,
-                                     first=False)
+        yaw = float(vehicle_yaw_rad)
+        if p is None:
+            walk = (0.0, 0.0, 1.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0)
+            pn = pe = 0.0
+            p_r, p_h = -1.0, 0.0
+        else:
+            walk = p.walk_inputs(dt_s)
+            pn, pe = float(p.position_ne_m[0]), float(p.position_ne_m[1])
+            p_r, p_h = p.collision_radius_m, p.look.height_m
+        b = self.spec.bounds_half_extent_m
+        ps = self.spec.person
+        off, direction, n, e, replace, kind, i, pen, cx, cy, cz = ahead_tick(
+            p is not None, *walk[:8], math.inf if b is None else b,
+            walk[8] + WALK_BOUND_MARGIN_M, walk[8], pn, pe, p_r, p_h, vn, ve, yaw,
+            ps.ahead_max_m + _REPLACE_FAR_MARGIN_M, _REPLACE_BEARING_RAD, want, x, y, z,
+            radius_m, *self._static_arrays)
+        if p is not None:
+            p.apply_walk(off, direction, n if (n, e) != (pn, pe) else None, e, walk[6])
+            if replace:
+                self._place_person_ahead(np.array((vn, ve, float(vehicle_position_ned_m[2]))),
+                                         yaw, first=False)
+                return self.collide((x, y, z), radius_m) if want else None
+        if kind < 0:
+            return None
+        if kind == KIND_PERSON:
+            return Collision(PERSON_ID, ObstacleKind.PERSON, "person", (cx, cy, cz), pen)
+        o = (self._boxes, self._cyls, self._sphs)[kind][i]
+        return Collision(o.id, _STATIC_KINDS[kind], o.name, (cx, cy, cz), pen)
 
     def warm_up(self) -> None:
-        """Run each numba kernel of :meth:`step` and :meth:`collide` once (compiled, or
+        """Run each numba kernel of :meth:`update` and :meth:`collide` once (compiled, or
         loaded from numba's cache, now instead of at the first step); changes nothing."""
         self.collide((0.0, 0.0, -1.0), 0.3)
-        if self.person is not None:
-            walk_line_step(0.0, 0.0, 1.0, 0.0, 0.0, 1.0, 0.01, 1.0, math.inf, 0.6, 1.8, 0.5,
-                           *self._static_arrays)
+        ahead_tick(True, 0.0, 0.0, 1.0, 0.0, 0.0, 1.0, 0.01, 1.0, math.inf, 0.6, 0.5, 0.0, 0.0,
+                   0.3, 1.8, 0.0, 0.0, 0.0, 10.0, 1.0, True, 0.0, 0.0, -1.0, 0.3,
+                   *self._static_arrays)
 
     # ------------------------------------------------------------------ queries
     def ground_clearance_m(self, position_ned_m) -> float:
@@ -207,19 +239,12 @@ class World:
         per = self.person
         if per is None:
             return None
-        pn, pe = per.position_ne_m
-        pn, pe = float(pn), float(pe)
-        rx = x - pn
-        ry = y - pe
-        rr = math.hypot(rx, ry)
-        r = per.collision_radius_m
-        scale = min(1.0, r / max(rr, 1e-12))
-        qz = min(max(z, -per.height_m), 0.0)
-        dist = math.hypot(rr - rr * scale, z - qz)
-        if dist >= radius_m:
+        pen, cx, cy, cz = person_contact(x, y, z, radius_m, float(per.position_ne_m[0]),
+                                         float(per.position_ne_m[1]), per.collision_radius_m,
+                                         per.look.height_m)
+        if pen < 0.0:
             return None
-        pt = (pn + rx * scale, pe + ry * scale, qz)
-        return Collision(PERSON_ID, ObstacleKind.PERSON, "person", pt, radius_m - dist)
+        return Collision(PERSON_ID, ObstacleKind.PERSON, "person", (cx, cy, cz), pen)
 
     def _place_person_ahead(self, v: np.ndarray, yaw: float, first: bool) -> None:
         per = self.person
