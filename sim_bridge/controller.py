@@ -541,19 +541,21 @@ class Controller:
         return float(self._st[_LAST_COL])
 
     def set_target(self, target: ControlTarget) -> None:
-        """Track ``target`` from the next :meth:`update` on (decoded once, not per step)."""
+        """Track ``target`` from the next :meth:`update` on (decoded once, not per step).
+        (NaN tests as ``x != x``: this runs at every control update.)"""
         self._target = target
         c = self.config
         st = self._st
         p = target.position_ned_m
         v = target.velocity_ned_m_s
         for k in range(3):
-            pk, vk = float(p[k]), float(v[k])
-            if not _isnan(pk):
+            pk = float(p[k])
+            vk = float(v[k])
+            if pk == pk:
                 st[_MODE + k] = AxisMode.POSITION
                 st[_POS_SP + k] = pk
-                st[_VEL_SP + k] = 0.0 if _isnan(vk) else vk
-            elif not _isnan(vk):
+                st[_VEL_SP + k] = vk if vk == vk else 0.0
+            elif vk == vk:
                 st[_MODE + k] = AxisMode.VELOCITY
                 st[_POS_SP + k] = 0.0
                 st[_VEL_SP + k] = vk
@@ -562,19 +564,21 @@ class Controller:
                 st[_POS_SP + k] = 0.0
                 st[_VEL_SP + k] = 0.0
         up = c.z_vel_max_up_m_s
-        if not _isnan(target.climb_rate_max_m_s):
-            up = min(up, float(target.climb_rate_max_m_s))
+        climb = target.climb_rate_max_m_s
+        if climb == climb:
+            up = min(up, float(climb))
         dn = c.z_vel_max_dn_m_s
-        if not _isnan(target.descent_rate_max_m_s):
-            dn = min(dn, float(target.descent_rate_max_m_s))
+        descent = target.descent_rate_max_m_s
+        if descent == descent:
+            dn = min(dn, float(descent))
         st[_VZ_MIN] = -max(up, 0.0)
         st[_VZ_MAX] = max(dn, 0.0)
         ymax = c.yaw_rate_max_rad_s
         yr = float(target.yaw_rate_rad_s)
-        yr = 0.0 if _isnan(yr) else max(-ymax, min(ymax, yr))
+        yr = max(-ymax, min(ymax, yr)) if yr == yr else 0.0
         st[_YAW_RATE_FF] = yr
         yaw = float(target.yaw_rad)
-        fixed = not _isnan(yaw)
+        fixed = yaw == yaw
         st[_YAW_FIXED] = 1.0 if fixed else 0.0
         if fixed:
             st[_YAW_TARGET] = yaw

@@ -179,8 +179,9 @@ class Vehicle:
                 col = 0.0
             step_from(kin)
             vn, ve, vd = kin[3], kin[4], kin[5]
-            if (wow() > 0.5 and -zv2 < vd < zv2 and vn * vn + ve * ve < xyv2
-                    and col < low_thrust):
+            # (cheap comparisons first: in flight the gear is not read at all)
+            if (col < low_thrust and -zv2 < vd < zv2 and vn * vn + ve * ve < xyv2
+                    and wow() > 0.5):
                 timer += DT_S
                 if timer >= trig:
                     landed = True
