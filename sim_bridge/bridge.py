@@ -573,8 +573,8 @@ class Bridge:
             lat_e7=int(round(s.lat_deg * 1e7)),
             lon_e7=int(round(s.lon_deg * 1e7)),
             alt_mm=int(round(s.alt_amsl_m * 1000)),
-            relative_alt_mm=int(round(-s.position_ned_m[2] * 1000)),
-            quaternion_wxyz=tuple(float(v) for v in s.quaternion_wxyz),
+            relative_alt_mm=int(round(-float(s.position_ned_m[2]) * 1000)),
+            quaternion_wxyz=tuple(s.quaternion_wxyz.tolist()),
         )
 
     def frames(self) -> list[bytes]:

@@ -103,43 +103,43 @@ def extended_sys_state(cmd: Commander):
 
 
 def attitude(state):
-    r, p, y = state.euler_rad
-    wr, wp, wy = state.body_rates_frd_rad_s
+    r, p, y = state.euler_rad.tolist()  # Python floats: numpy scalars are slow in arithmetic
+    wr, wp, wy = state.body_rates_frd_rad_s.tolist()
     return mavlink.MAVLink_attitude_message(_ms(state.time_s), r, p, y, wr, wp, wy)
 
 
 def attitude_quaternion(state):
-    w, x, y, z = state.quaternion_wxyz
-    wr, wp, wy = state.body_rates_frd_rad_s
+    w, x, y, z = state.quaternion_wxyz.tolist()
+    wr, wp, wy = state.body_rates_frd_rad_s.tolist()
     return mavlink.MAVLink_attitude_quaternion_message(_ms(state.time_s), w, x, y, z, wr, wp, wy, [0.0] * 4)
 
 
 def local_position_ned(state):
-    x, y, z = state.position_ned_m
-    vx, vy, vz = state.velocity_ned_m_s
+    x, y, z = state.position_ned_m.tolist()
+    vx, vy, vz = state.velocity_ned_m_s.tolist()
     return mavlink.MAVLink_local_position_ned_message(_ms(state.time_s), x, y, z, vx, vy, vz)
 
 
 def global_position_int(state):
-    vx, vy, vz = state.velocity_ned_m_s
-    hdg = math.degrees(state.euler_rad[2]) % 360.0
+    vx, vy, vz = state.velocity_ned_m_s.tolist()
+    hdg = math.degrees(float(state.euler_rad[2])) % 360.0
     return mavlink.MAVLink_global_position_int_message(
         _ms(state.time_s), int(round(state.lat_deg * 1e7)), int(round(state.lon_deg * 1e7)),
-        int(round(state.alt_amsl_m * 1000)), int(round(-state.position_ned_m[2] * 1000)),
+        int(round(state.alt_amsl_m * 1000)), int(round(-float(state.position_ned_m[2]) * 1000)),
         _cms(vx), _cms(vy), _cms(vz), int(hdg * 100) % 36000,
     )
 
 
 def altitude(state):
     amsl = state.alt_amsl_m
-    rel = -state.position_ned_m[2]
+    rel = -float(state.position_ned_m[2])
     return mavlink.MAVLink_altitude_message(
         _us(state.time_s), amsl, amsl, HOME_ALT_AMSL_M + rel, rel, rel, -1.0,
     )
 
 
 def gps_raw_int(state):
-    vx, vy, _ = state.velocity_ned_m_s
+    vx, vy, _ = state.velocity_ned_m_s.tolist()
     cog = int(math.degrees(math.atan2(vy, vx)) % 360 * 100) if math.hypot(vx, vy) > 0.2 else 65535
     return mavlink.MAVLink_gps_raw_int_message(
         _us(state.time_s), mavlink.GPS_FIX_TYPE_3D_FIX, int(round(state.lat_deg * 1e7)),
