@@ -89,6 +89,7 @@ def main() -> None:
     cam = Camera()
     world = World(load_world("simple", 1), seed=0)
     per = world.person
+    world.warm_up()  # numba kernels loaded before timing
     t0 = time.perf_counter()
     for _ in range(200):
         world.step(0.2, world.start.position_ned_m, world.start.yaw_rad)

@@ -12,7 +12,6 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from .distance import deepest_static_contact, first_person_spot
-from .tick import KIND_PERSON, ahead_tick, person_contact
 from .person import WALK_BOUND_MARGIN_M, Person, random_appearance
 from .spec import (
     PERSON_ID,
@@ -25,6 +24,7 @@ from .spec import (
     StartPose,
     WorldSpec,
 )
+from .tick import KIND_PERSON, ahead_tick, person_contact
 
 _REPLACE_BEARING_RAD = math.radians(70.0)
 """AHEAD: the person is re-placed once its bearing from the vehicle's heading exceeds this."""
@@ -121,10 +121,6 @@ class World:
     def step(self, dt_s: float, vehicle_position_ned_m, vehicle_yaw_rad: float) -> None:
         """Advance the person by ``dt_s`` seconds given the vehicle's position (NED m) and yaw
         (rad); AHEAD re-places the person ahead when the vehicle got past it or far away."""
-        if self.person is not None and self.spec.person.behaviour == PersonBehaviour.PATH:
-            self.time_s += dt_s
-            self.person.walk_path(dt_s)
-            return
         self.update(dt_s, vehicle_position_ned_m, vehicle_yaw_rad)
 
     def update(self, dt_s: float, vehicle_position_ned_m, vehicle_yaw_rad: float,
@@ -166,12 +162,7 @@ class World:
                 self._place_person_ahead(np.array((vn, ve, float(vehicle_position_ned_m[2]))),
                                          yaw, first=False)
                 return self.collide((x, y, z), radius_m) if want else None
-        if kind < 0:
-            return None
-        if kind == KIND_PERSON:
-            return Collision(PERSON_ID, ObstacleKind.PERSON, "person", (cx, cy, cz), pen)
-        o = (self._boxes, self._cyls, self._sphs)[kind][i]
-        return Collision(o.id, _STATIC_KINDS[kind], o.name, (cx, cy, cz), pen)
+        return self._contact(kind, i, pen, (cx, cy, cz))
 
     def warm_up(self) -> None:
         """Run each numba kernel of :meth:`update` and :meth:`collide` once (compiled, or
@@ -230,10 +221,17 @@ class World:
     def _collide_static(self, p, radius_m: float) -> Collision | None:
         kind, i, pen, x, y, z = deepest_static_contact(float(p[0]), float(p[1]), float(p[2]),
                                                        radius_m, *self._static_arrays)
+        return self._contact(kind, i, pen, (x, y, z))
+
+    def _contact(self, kind: int, i: int, penetration_m: float, point) -> Collision | None:
+        """The Collision of a kernel's (kind, index, penetration, point): kind −1 none, 0–2
+        static (box, cylinder, sphere), :data:`KIND_PERSON` the person."""
         if kind < 0:
             return None
+        if kind == KIND_PERSON:
+            return Collision(PERSON_ID, ObstacleKind.PERSON, "person", point, penetration_m)
         o = (self._boxes, self._cyls, self._sphs)[kind][i]
-        return Collision(o.id, _STATIC_KINDS[kind], o.name, (x, y, z), pen)
+        return Collision(o.id, _STATIC_KINDS[kind], o.name, point, penetration_m)
 
     def _collide_person(self, x: float, y: float, z: float, radius_m: float) -> Collision | None:
         per = self.person
