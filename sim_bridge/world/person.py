@@ -136,11 +136,6 @@ class Person:
         d = self._direction * self._line_dir
         self.heading_rad = math.atan2(d[1], d[0])
 
-    def _on_line(self, offset_m: float) -> np.ndarray:
-        """The point ``offset_m`` along the crossing line, NE metres (2,)."""
-        c, d = self._line_center, self._line_dir
-        return np.array((float(c[0]) + offset_m * float(d[0]), float(c[1]) + offset_m * float(d[1])))
-
     def walk_inputs(self, dt_s: float) -> tuple:
         """The AHEAD walk's state for one step of ``dt_s``: (line centre n, e, unit direction
         n, e, offset m, walking sign, step m, half width m, clearance radius m) — what
