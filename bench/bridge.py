@@ -9,7 +9,8 @@ KS_STEP_S = 0.2 s, 84×84 depth PNG16 + RGB JPEG q90 per step):
   step round trips too;
 - the bridge's own share of a step (its ``step_busy_s`` counter: physics, render, encoding,
   packing, sending), i.e. the loop rate with an infinitely fast client;
-- the same loop with RGB 256×256 and with the camera off;
+- the same loop with RGB 256×256, with depth in 5 mm units (`--depth-unit-mm 5`) and with the
+  camera off;
 - render ms/frame (depth + RGB, simple world) and physics steps/s (JSBSim + controller);
 - the peer: PyFlyt's ``Aviary`` with an 84×84 camera (if ``pyflyt`` is installed:
   ``pip install -e .[bench]``), steps of 1/120 s per second and its real-time factor.
@@ -93,9 +94,11 @@ class _Client:
         return self.until("SYSTEM_TIME")
 
 
-def _start_bridge(port: int, mode: str, rgb: str, camera: bool = True) -> subprocess.Popen:
-    args = [sys.executable, "-m", "sim_bridge", "--world", "simple", "--clock", "lockstep",
-            "--mavlink", f"{mode}:127.0.0.1:{port}", "--rgb", rgb] + ([] if camera else ["--no-camera"])
+def _start_bridge(port: int, mode: str, rgb: str, camera: bool = True,
+                  extra: tuple[str, ...] = ()) -> subprocess.Popen:
+    args = ([sys.executable, "-m", "sim_bridge", "--world", "simple", "--clock", "lockstep",
+             "--mavlink", f"{mode}:127.0.0.1:{port}", "--rgb", rgb]
+            + ([] if camera else ["--no-camera"]) + list(extra))
     return subprocess.Popen(args, cwd=ROOT, env=dict(os.environ, PYTHONPATH=str(ROOT)),
                             stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
 
@@ -110,11 +113,12 @@ def _stop_bridge(proc: subprocess.Popen) -> dict:
     return {}
 
 
-def bench_lockstep(steps: int, repeats: int, camera: bool, rgb: str = "160x160") -> dict:
+def bench_lockstep(steps: int, repeats: int, camera: bool, rgb: str = "160x160",
+                   extra: tuple[str, ...] = ()) -> dict:
     """Plain pymavlink client. Median steps/s, mean messages and bytes per step reply, and
-    the bridge's own busy ms per step."""
+    the bridge's own busy ms per step. ``extra``: more ``kestrel bridge`` flags."""
     port = free_udp_port()
-    proc = _start_bridge(port, "udpin", rgb, camera)
+    proc = _start_bridge(port, "udpin", rgb, camera, extra)
     rates, msgs, nbytes, step_s, resets = [], [], [], [], 0
     try:
         c = _Client(port)
@@ -245,6 +249,7 @@ def main() -> None:
     link_run = bench_lockstep_link(args.steps, args.repeats)
     big = bench_lockstep(args.steps, args.repeats, camera=True, rgb="256x256")
     no_cam = bench_lockstep(args.steps, args.repeats, camera=False)
+    coarse = bench_lockstep(args.steps, args.repeats, camera=True, extra=("--depth-unit-mm", "5"))
     render_ms, _ = bench_render(args.repeats)
     physics = bench_physics(args.repeats)
     pyflyt = bench_pyflyt(5.0, 3)
@@ -267,6 +272,9 @@ def main() -> None:
         ("  client CPU ms per step", link_run["client_cpu_ms"], ""),
         ("lockstep steps/s, depth 84x84 + RGB 256x256, pymavlink client", big["rate"], ""),
         ("  real-time factor", rtf(big["rate"]), f"{big['bytes']:.0f} B per reply"),
+        ("lockstep steps/s, depth in 5 mm units, pymavlink client", coarse["rate"], ""),
+        ("  real-time factor", rtf(coarse["rate"]),
+         f"{coarse['msgs']:.1f} messages, {coarse['bytes']:.0f} B per reply"),
         ("lockstep steps/s, camera off, pymavlink client", no_cam["rate"], ""),
         ("  real-time factor", rtf(no_cam["rate"]), ""),
         ("render ms/frame (depth 84x84 + RGB 160x160, simple world)", render_ms, ""),

@@ -168,7 +168,8 @@ class Bridge:
         self.world.warm_up()
         if self.config.camera_enabled:
             frame = self.camera.render(self.world, s.position_ned_m, s.quaternion_wxyz)
-            encode_depth_png(frame.depth_m, self.config.camera.max_depth_m)
+            encode_depth_png(frame.depth_m, self.config.camera.max_depth_m,
+                             self.config.camera.depth_unit_m)
 
     # ------------------------------------------------------------------ setup
     def _apply_params(self) -> None:
@@ -587,8 +588,8 @@ class Bridge:
         frame = self.camera.render(self.world, pos, q)  # both streams from one pose and scene
         out = [
             self._pack_frame(FrameStream.DEPTH, FrameEncoding.PNG16,
-                             encode_depth_png(frame.depth_m, cfg.max_depth_m), cfg.depth_width_px,
-                             cfg.depth_height_px, pose, 0.001, 0),
+                             encode_depth_png(frame.depth_m, cfg.max_depth_m, cfg.depth_unit_m),
+                             cfg.depth_width_px, cfg.depth_height_px, pose, cfg.depth_unit_m, 0),
             self._pack_frame(FrameStream.RGB, FrameEncoding.JPEG,
                              encode_rgb_jpeg(frame.rgb, cfg.jpeg_quality), cfg.rgb_width_px,
                              cfg.rgb_height_px, pose, None, cfg.jpeg_quality),

@@ -54,6 +54,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="depth camera resolution (default 84x84); RGB keeps its own size")
     p.add_argument("--rgb", type=_camera_size, default=None, metavar="WxH", help="RGB camera resolution (default 160x160, the person detector's input size)")
     p.add_argument("--no-camera", action="store_true", help="do not render or send frames")
+    p.add_argument("--depth-unit-mm", type=float, default=None, metavar="MM",
+                   help="depth PNG unit in millimetres (default 1; 5 sends 84x84 frames in "
+                        "10 instead of 14 MAVLink packets)")
     p.add_argument("--render-threads", type=int, default=0, metavar="N",
                    help="numba threads for rendering (0: all cores, default; 1: serial — faster when "
                         "the agent runs on the same cores, as `kestrel fly` does)")
@@ -68,6 +71,11 @@ def config_from_args(args: argparse.Namespace) -> BridgeConfig:
         cam = dataclasses.replace(cam, depth_width_px=args.camera[0], depth_height_px=args.camera[1])
     if args.rgb:
         cam = dataclasses.replace(cam, rgb_width_px=args.rgb[0], rgb_height_px=args.rgb[1])
+    if args.depth_unit_mm is not None:
+        try:
+            cam = dataclasses.replace(cam, depth_unit_m=args.depth_unit_mm / 1000.0)
+        except ValueError as exc:
+            raise SystemExit(f"kestrel bridge: --depth-unit-mm {args.depth_unit_mm:g}: {exc}")
     if args.render_threads < 0:
         raise SystemExit(f"kestrel bridge: --render-threads {args.render_threads}: must be >= 0")
     if args.render_threads == 1:

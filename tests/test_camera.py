@@ -273,7 +273,17 @@ def test_render_depth_matches_render():
 @pytest.mark.parametrize("bad", [dict(depth_width_px=0), dict(rgb_height_px=2.5),
                                  dict(hfov_deg=180.0), dict(near_m=0.0),
                                  dict(near_m=30.0, max_depth_m=20.0), dict(fog_distance_m=0.0),
-                                 dict(jpeg_quality=0), dict(rgb_max_distance_m=0.01)])
+                                 dict(jpeg_quality=0), dict(rgb_max_distance_m=0.01),
+                                 dict(depth_unit_m=0.0), dict(depth_unit_m=1e-4)])
 def test_bad_camera_config_is_refused_naming_the_field(bad):
     with pytest.raises(ValueError, match=next(iter(bad))):
         CameraConfig(**bad)
+
+
+def test_depth_png_in_another_unit_round_trips_within_half_a_unit():
+    d = np.random.default_rng(3).uniform(0.0, 19.0, (84, 84)).astype(np.float32)
+    for unit in (0.001, 0.005, 0.01):
+        back = decode_depth_png(encode_depth_png(d, 20.0, unit), unit)
+        assert np.abs(back - d).max() <= unit / 2 + 1e-6
+    coarse = encode_depth_png(d, 20.0, 0.005)
+    assert len(coarse) < len(encode_depth_png(d, 20.0))  # fewer bytes to send

@@ -8,6 +8,7 @@ import threading
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from agent.link import ClockMode, LinkConfig, StartState, Stream, VelocitySetpoint
@@ -18,11 +19,11 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 @contextlib.contextmanager
-def _bridge_and_link(**link_config):
+def _bridge_and_link(bridge_args=(), **link_config):
     """``python -m sim_bridge`` in lockstep sending to a link that listens (udpin), connected."""
     port = free_udp_port()
     proc = subprocess.Popen([sys.executable, "-m", "sim_bridge", "--clock", "lockstep",
-                             "--mavlink", f"udpout:127.0.0.1:{port}"], cwd=ROOT,
+                             "--mavlink", f"udpout:127.0.0.1:{port}", *bridge_args], cwd=ROOT,
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     link = PymavlinkLink(LinkConfig(url=f"udpin:127.0.0.1:{port}", clock=ClockMode.LOCKSTEP,
                                     step_timeout_s=5.0, **link_config))
@@ -73,3 +74,17 @@ def test_lockstep_link_receives_in_the_callers_thread_and_survives_idle_time():
         t_before = r.sim_time_s
         r = link.step(VelocitySetpoint.body(0.5, 0.0, 0.0))  # straight into a step: no LinkLost
         assert r.sim_time_s == pytest.approx(t_before + 0.2, abs=1e-3)
+
+
+@pytest.mark.timeout(120)
+def test_depth_unit_option_reaches_the_link_through_the_frame_scale():
+    """``--depth-unit-mm 5``: the depth PNG carries 5 mm units, the frame's URL says so, and the
+    link's metres are units × 0.005 (sky and far pixels at the 20 m clip read 4000 units)."""
+    with _bridge_and_link(bridge_args=("--depth-unit-mm", "5")) as link:
+        link.sim_reset(seed=3, start_state=StartState.HOVER_OFFBOARD)
+        r = link.step(VelocitySetpoint.body(0.5, 0.0, 0.0))
+        depth = r.frame(Stream.DEPTH)
+        assert depth is not None and depth.raw is not None
+        assert int(depth.raw.max()) == 4000  # 20 m / 5 mm
+        assert np.array_equal(depth.image, depth.raw.astype(np.float32) * np.float32(0.005))
+        assert 0.0 < float(depth.image.min()) < 20.0

@@ -98,7 +98,9 @@ class CameraFrame:
     source_system_id: int
     source_component_id: int
     received_wall_s: float  #: time.monotonic() when it was completed
-    raw: np.ndarray | None = None  #: depth: the PNG's uint16 units (mm) as sent; RGB: None
+    #: depth: the PNG's uint16 units as sent (image = raw × the URL's scale; mm by default);
+    #: RGB: None
+    raw: np.ndarray | None = None
 
     @property
     def capture_time_s(self) -> float:

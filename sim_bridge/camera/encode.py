@@ -1,6 +1,7 @@
 """Frame encoding for the MAVLink image stream (docs/mavlink.md, 'Camera frames').
 
-Depth → 16-bit greyscale PNG in millimetres (``scale`` 0.001 m per unit), clipped to the
+Depth → 16-bit greyscale PNG in millimetres by default (``scale`` 0.001 m per unit; another
+unit with ``CameraConfig.depth_unit_m``), clipped to the
 camera's maximum range (written by :mod:`sim_bridge.camera.png16`); RGB → JPEG (OpenCV
 ``imencode``; input is RGB order, OpenCV's BGR is handled here). Decode helpers return the same layouts (for tests and receivers).
 """
@@ -14,13 +15,14 @@ from numba import njit
 from .png16 import encode_png16
 
 DEPTH_SCALE_M = 0.001
-"""Metres per unit of the encoded 16-bit depth PNG."""
+"""Default metres per unit of the encoded 16-bit depth PNG (millimetres;
+``CameraConfig.depth_unit_m`` chooses another)."""
 
 
 @njit(cache=True)
-def _depth_mm(depth, max_depth, out):
+def _depth_units(depth, max_depth, unit_m, out):
     md = np.float32(max_depth)
-    scale = np.float32(DEPTH_SCALE_M)
+    scale = np.float32(unit_m)
     h, w = depth.shape
     for i in range(h):
         for j in range(w):
@@ -33,27 +35,35 @@ def _depth_mm(depth, max_depth, out):
             out[i, j] = 65535 if v > 65535.0 else np.uint16(v)
 
 
-def depth_to_mm(depth_m: np.ndarray, max_depth_m: float) -> np.ndarray:
-    """Depth (H, W) metres → uint16 millimetres: NaN and +inf read ``max_depth_m``, values are
-    clipped to [0, max_depth_m] and rounded half to even in float32; the 16-bit encoding
-    saturates at 65.535 m."""
+def depth_to_units(depth_m: np.ndarray, max_depth_m: float,
+                   unit_m: float = DEPTH_SCALE_M) -> np.ndarray:
+    """Depth (H, W) metres → uint16 units of ``unit_m`` metres: NaN and +inf read
+    ``max_depth_m``, values are clipped to [0, max_depth_m] and rounded half to even in
+    float32; the 16-bit encoding saturates at 65535 units (65.535 m in millimetres)."""
     d = np.asarray(depth_m, dtype=np.float32)
     out = np.empty(d.shape, np.uint16)
-    _depth_mm(d, float(max_depth_m), out)
+    _depth_units(d, float(max_depth_m), float(unit_m), out)
     return out
 
 
-def encode_depth_png(depth_m: np.ndarray, max_depth_m: float) -> bytes:
-    """Depth (H, W) float metres → 16-bit PNG bytes (millimetres, clipped at max_depth_m)."""
-    return encode_png16(depth_to_mm(depth_m, max_depth_m))
+def depth_to_mm(depth_m: np.ndarray, max_depth_m: float) -> np.ndarray:
+    """:func:`depth_to_units` in millimetres."""
+    return depth_to_units(depth_m, max_depth_m, DEPTH_SCALE_M)
 
 
-def decode_depth_png(data: bytes) -> np.ndarray:
-    """16-bit PNG bytes → depth (H, W) float32 metres."""
+def encode_depth_png(depth_m: np.ndarray, max_depth_m: float,
+                     unit_m: float = DEPTH_SCALE_M) -> bytes:
+    """Depth (H, W) float metres → 16-bit PNG bytes (units of ``unit_m``, clipped at
+    max_depth_m)."""
+    return encode_png16(depth_to_units(depth_m, max_depth_m, unit_m))
+
+
+def decode_depth_png(data: bytes, unit_m: float = DEPTH_SCALE_M) -> np.ndarray:
+    """16-bit PNG bytes (units of ``unit_m`` metres) → depth (H, W) float32 metres."""
     img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
     if img is None or img.dtype != np.uint16 or img.ndim != 2:
         raise ValueError("not a 16-bit greyscale PNG")
-    return img.astype(np.float32) * np.float32(DEPTH_SCALE_M)
+    return img.astype(np.float32) * np.float32(unit_m)
 
 
 def encode_rgb_jpeg(rgb: np.ndarray, quality: int = 90) -> bytes:
