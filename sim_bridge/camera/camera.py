@@ -128,16 +128,20 @@ class CameraFrame:
     """Vehicle attitude at capture (NED → body FRD)."""
 
 
-def quaternion_to_matrix(q_wxyz) -> np.ndarray:
-    """Rotation matrix R (3, 3) of a unit quaternion (w, x, y, z): v_ned = R · v_body."""
+def _rotation(q_wxyz) -> tuple[float, ...]:
+    """Row-major elements (r00, r01, … r22) of the rotation of a quaternion (w, x, y, z),
+    normalised first: v_ned = R · v_body."""
     w, x, y, z = (float(c) for c in q_wxyz)
     n = math.sqrt(w * w + x * x + y * y + z * z) or 1.0
     w, x, y, z = w / n, x / n, y / n, z / n
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-    ])
+    return (1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
+            2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
+            2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y))
+
+
+def quaternion_to_matrix(q_wxyz) -> np.ndarray:
+    """Rotation matrix R (3, 3) of a unit quaternion (w, x, y, z): v_ned = R · v_body."""
+    return np.array(_rotation(q_wxyz)).reshape(3, 3)
 
 
 def euler_to_quaternion(roll_rad: float, pitch_rad: float, yaw_rad: float):
@@ -293,12 +297,7 @@ class Camera:
         """Camera centre and its right/down/forward unit axes in NED, each float64 (3,).
         (Scalar arithmetic: once per frame, numpy's small-array overhead would be most of it.)"""
         c = self.config
-        w, x, y, z = (float(v) for v in quaternion_wxyz)
-        n = math.sqrt(w * w + x * x + y * y + z * z) or 1.0
-        w, x, y, z = w / n, x / n, y / n, z / n
-        r00, r01, r02 = 1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)
-        r10, r11, r12 = 2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)
-        r20, r21, r22 = 2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)
+        r00, r01, r02, r10, r11, r12, r20, r21, r22 = _rotation(quaternion_wxyz)
         th = math.radians(c.mount_pitch_deg)
         ct, st = math.cos(th), math.sin(th)
         fwd = np.array((r00 * ct - r02 * st, r10 * ct - r12 * st, r20 * ct - r22 * st))
