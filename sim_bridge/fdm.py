@@ -348,37 +348,32 @@ class FlightDynamics:
 
     def step(self) -> None:
         """Advance the physics by :data:`DT_S` with the current motor commands."""
-        self._time_s += DT_S
-        self._steps += 1
-        if self._frozen:
-            return
-        self._step_physics()
-        if self._killed and self._g_wow() > 0.5:
-            self._lay_to_rest()
+        self._step(self._g_agl() * FT_M - CG_HEIGHT_ON_GEAR_M, self._g_vd() * FT_M)
 
     def step_from(self, kin: tuple) -> None:
         """As :meth:`step`, for a caller that has just read ``kin`` =
         :meth:`read_kinematics` (and changed nothing but the motors since): its height and
         vertical speed pick the sub-stepping instead of reading JSBSim again (the
         controller's hot path; the same physics bit for bit)."""
+        # -d = h_agl - CG height exactly (IEEE subtraction is sign-symmetric)
+        self._step(-kin[2], kin[5])
+
+    def _step(self, clearance_m: float, vd_m_s: float) -> None:
         self._time_s += DT_S
         self._steps += 1
         if self._frozen:
             return
-        vd = kin[5]
-        # -d = h_agl - CG height exactly (IEEE subtraction is sign-symmetric)
-        if -kin[2] > _SUBSTEP_CLEARANCE_M + (vd * 0.1 if vd > 0.0 else 0.0):
-            if self._dt_now != DT_S:
-                self._set_dt(DT_S)
-            self._run()
-        else:
-            self._step_physics()
+        self._run_substepped(clearance_m, vd_m_s)
         if self._killed and self._g_wow() > 0.5:
             self._lay_to_rest()
 
     def _step_physics(self) -> None:
-        clearance_m = self._g_agl() * FT_M - CG_HEIGHT_ON_GEAR_M
-        vd = self._g_vd() * FT_M
+        """One physics step at the current state (reset and lay-to-rest use it)."""
+        self._run_substepped(self._g_agl() * FT_M - CG_HEIGHT_ON_GEAR_M, self._g_vd() * FT_M)
+
+    def _run_substepped(self, clearance_m: float, vd: float) -> None:
+        """JSBSim for DT_S: one run when the gear is clear of the ground (with a margin for the
+        descent speed), else 2 × DT_S/2 (4 × DT_S/4 when descending faster than 4 m/s)."""
         if clearance_m > _SUBSTEP_CLEARANCE_M + (vd * 0.1 if vd > 0.0 else 0.0):
             if self._dt_now != DT_S:
                 self._set_dt(DT_S)
