@@ -2,9 +2,10 @@
 person's walk step, whether it must be re-placed ahead of the vehicle, and the vehicle
 sphere's deepest contact with the static obstacles and the person.
 
-The same arithmetic as :meth:`World.step` + :meth:`World.collide` done one by one (the world
-runs this at every control update, 40 Hz; one dispatch with the obstacle arrays instead of
-three). NED metres, radians.
+:meth:`World.update` calls it at every control update (40 Hz: one dispatch with the
+obstacle arrays instead of three); :meth:`World.step` is that call without a contact, and
+:meth:`World.collide` uses :func:`person_contact` too, so all three agree bit for bit.
+NED metres, radians.
 """
 
 from __future__ import annotations
