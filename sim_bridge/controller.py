@@ -40,10 +40,6 @@ _NAN = float("nan")
 _TWO_PI = 2.0 * math.pi
 
 
-def _isnan(x: float) -> bool:
-    return x != x
-
-
 class AxisMode:
     """How one NED axis is controlled for the current target (plain int constants)."""
 
