@@ -462,14 +462,6 @@ def finish_depth(t_buf, max_depth, out):
 # Shading
 # --------------------------------------------------------------------------------------------
 @njit(**_JIT_INLINE)
-def _hash01(ix, iy, salt):
-    h = (ix * 374761393 + iy * 668265263 + salt * 2147483647) & 0xFFFFFFFF
-    h = ((h ^ (h >> 13)) * 1274126177) & 0xFFFFFFFF
-    h = h ^ (h >> 16)
-    return (h & 0xFFFF) / 65535.0
-
-
-@njit(**_JIT_INLINE)
 def _fexp_neg(x):
     """≈ exp(-x) for x >= 0 (4th-order Taylor reciprocal; monotone, < 2 % error to x = 2),
     much cheaper than libm exp in scalar loops."""
