@@ -66,8 +66,7 @@ def main() -> None:
             t_both = _median_ms(lambda p, q: cam.render(world, p, q), poses)
 
             def rgb_only(p, q):
-                prims, aabbs = cam._scene(world)
-                cam._rgb(world, prims, aabbs, *cam.pose(p, q))
+                cam.rgb(cam.shoot(world, p, q))
 
             t_rgb = _median_ms(rgb_only, poses)
             np_col = ratio = ""

@@ -199,7 +199,7 @@ def test_screen_culling_is_exact_beside_and_against_rotated_boxes():
         n = len(prims)
         pose = cam.pose(pos, q)
         geo = (F, W / 2, H / 2)
-        rects, hulls, hull_n = cam._screen_buffers(n)
+        rects, hulls, hull_n = cam._screen_buffers(n, True)
         rc.project_rects(prims, aabbs, *pose, *geo, W, H, cfg.near_m, cfg.max_depth_m, rects,
                          hulls, hull_n)
         out = []
@@ -220,12 +220,30 @@ def test_screen_culling_is_exact_beside_and_against_rotated_boxes():
 
 
 def test_serial_and_parallel_agree():
+    """The parallel kernels (rows interleaved over however many threads) draw what the serial
+    ones draw, bit for bit, with 1 and 2 threads and from the split shoot/depth/rgb calls."""
+    import numba
+
     w = World(load_world("complex", 1), seed=3)
     pos, q = w.start.position_ned_m, euler_to_quaternion(0, 0, w.start.yaw_rad)
     a = Camera(CameraConfig(parallel=False)).render(w, pos, q)
-    b = Camera(CameraConfig(parallel=True)).render(w, pos, q)
-    assert np.array_equal(a.depth_m, b.depth_m) and np.array_equal(a.rgb, b.rgb)
-    assert a.person_box_rgb_px == b.person_box_rgb_px
+    threads = numba.get_num_threads()
+    try:
+        for nt in sorted({1, min(2, numba.config.NUMBA_NUM_THREADS)}):
+            numba.set_num_threads(nt)
+            b = Camera(CameraConfig(parallel=True)).render(w, pos, q)
+            assert np.array_equal(a.depth_m, b.depth_m) and np.array_equal(a.rgb, b.rgb)
+            assert np.array_equal(a.instance_ids_rgb, b.instance_ids_rgb)
+            assert a.person_box_rgb_px == b.person_box_rgb_px
+    finally:
+        numba.set_num_threads(threads)
+    cam = Camera(CameraConfig(parallel=True))
+    shot = cam.shoot(w, pos, q)
+    rgb, ids, box, frac, vis = cam.rgb(shot)
+    assert np.array_equal(cam.depth(shot, serial=True), a.depth_m)
+    assert np.array_equal(rgb, a.rgb) and box == a.person_box_rgb_px and vis == a.person_visible_px
+    with pytest.raises(ValueError, match="depth-only"):
+        cam.rgb(cam.shoot(w, pos, q, with_rgb=False))
 
 
 def test_lighting_varies_with_episode_seed():

@@ -15,6 +15,7 @@ import math
 import numbers
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 from numba import njit
 
@@ -63,9 +64,9 @@ class CameraConfig:
     person_box_min_px: int = 4
     """Fewest visible person pixels in RGB for ``person_box_rgb_px`` to be reported."""
     parallel: bool = True
-    """True: distribute image rows over numba threads (prange); on 2 cores this cut the simple
-    world's depth+RGB render from ≈1.2 to ≈0.7 ms (bench/render.py). False: one thread (use
-    it when many simulators share the cores)."""
+    """True: distribute image rows over numba threads (prange, rows interleaved); on 2 cores
+    the simple world's depth + RGB render takes ≈ 0.3 ms instead of ≈ 0.5 ms
+    (bench/render.py). False: one thread (use it when many simulators share the cores)."""
 
     def __post_init__(self) -> None:
         bad = []
@@ -126,6 +127,11 @@ class CameraFrame:
     """Vehicle position at capture, NED metres."""
     quaternion_wxyz: tuple[float, float, float, float]
     """Vehicle attitude at capture (NED → body FRD)."""
+
+
+_ROW_GROUPS = max(1, int(numba.config.NUMBA_NUM_THREADS))
+"""Interleaved row groups of the parallel kernels: numba's most threads. With fewer threads
+set (``numba.set_num_threads``) each thread takes a run of whole groups, still interleaved."""
 
 
 def _rotation(q_wxyz) -> tuple[float, ...]:
@@ -241,6 +247,29 @@ def pack_limbs(limbs: np.ndarray, prims: np.ndarray, aabbs: np.ndarray) -> None:
         aabbs[k, 5] = hi[2]
 
 
+@dataclass(frozen=True)
+class Shot:
+    """One capture's frozen inputs (from :meth:`Camera.shoot`): the packed scene and the
+    camera's pose, all world NED."""
+
+    prims: np.ndarray
+    """Packed primitives (N, PRIM_COLS) float64 (see raycast)."""
+    aabbs: np.ndarray
+    """Their bounding boxes (N, 6) float64, metres."""
+    cam: np.ndarray
+    """Camera centre (3,), NED metres."""
+    right: np.ndarray
+    """Image-right unit axis (3,) in NED."""
+    down: np.ndarray
+    """Image-down unit axis (3,) in NED."""
+    fwd: np.ndarray
+    """Optical axis (3,) in NED, unit."""
+    light: np.ndarray | None
+    """The RGB shader's lighting vector (see raycast._shade_row); None: a depth-only shot."""
+    ground_tex: np.ndarray | None
+    """Ground texture tile, float32 (S, S, 3) RGB; None: a depth-only shot."""
+
+
 class Camera:
     """Renders :class:`CameraFrame` s of a :class:`World` (static geometry packed once per
     world spec, person limbs packed per render)."""
@@ -261,25 +290,22 @@ class Camera:
         self._r_idx = np.empty((c.rgb_height_px, c.rgb_width_px), np.int32)
         self._r_person = np.empty((c.rgb_height_px, c.rgb_width_px), np.uint8)
         self._dummy_person = np.empty((1, 1), np.uint8)
-        self._rects = np.empty((0, 4), np.int32)
-        self._hulls = np.empty((0, rc.HULL_MAX, 2))
-        self._hull_n = np.empty(0, np.int32)
-        self._trace = rc.trace_parallel if c.parallel else rc.trace_serial
-        self._trace_shade = rc.trace_shade_parallel if c.parallel else rc.trace_shade_serial
+        empty = (np.empty((0, 4), np.int32), np.empty((0, rc.HULL_MAX, 2)), np.empty(0, np.int32))
+        self._screen = [empty, empty]  # (rects, hulls, hull_n) for depth, RGB
 
     # ------------------------------------------------------------------ public
     def render(self, world: World, position_ned_m, quaternion_wxyz,
                with_rgb: bool = True) -> CameraFrame:
         """Depth (and RGB unless ``with_rgb`` is False) at a vehicle pose (NED m, w x y z)."""
-        prims, aabbs = self._scene(world)
-        cam, right, down, fwd = self.pose(position_ned_m, quaternion_wxyz)
-        depth = self._depth(prims, aabbs, cam, right, down, fwd)
+        shot = self.shoot(world, position_ned_m, quaternion_wxyz)
+        depth = self.depth(shot)
         rgb = ids = box = None
         frac, vis = 0.0, 0
         if with_rgb:
-            rgb, ids, box, frac, vis = self._rgb(world, prims, aabbs, cam, right, down, fwd)
+            rgb, ids, box, frac, vis = self.rgb(shot)
         dist = None
         if world.person is not None:
+            cam = shot.cam
             p = world.person
             dz = cam[2] - min(max(cam[2], -p.height_m), 0.0)
             dist = float(math.sqrt((cam[0] - p.position_ne_m[0]) ** 2
@@ -290,8 +316,67 @@ class Camera:
 
     def render_depth(self, world: World, position_ned_m, quaternion_wxyz) -> np.ndarray:
         """Only the depth image, float32 (H, W) metres."""
+        return self.depth(self.shoot(world, position_ned_m, quaternion_wxyz, with_rgb=False))
+
+    def shoot(self, world: World, position_ned_m, quaternion_wxyz,
+              with_rgb: bool = True) -> Shot:
+        """Freeze the scene and the camera pose for one capture (the person's limbs packed
+        now): what :meth:`depth` and (unless ``with_rgb`` is False) :meth:`rgb` draw. Valid
+        until the next ``shoot``."""
         prims, aabbs = self._scene(world)
-        return self._depth(prims, aabbs, *self.pose(position_ned_m, quaternion_wxyz))
+        cam, right, down, fwd = self.pose(position_ned_m, quaternion_wxyz)
+        if not with_rgb:
+            return Shot(prims, aabbs, cam, right, down, fwd, None, None)
+        return Shot(prims, aabbs, cam, right, down, fwd, self._light(world),
+                    self._ground_tex(world))
+
+    def depth(self, shot: Shot, serial: bool = False) -> np.ndarray:
+        """The depth image of ``shot``: z-depth, float32 (H, W) metres, clipped to
+        max_depth_m. ``serial``: one thread whatever ``config.parallel`` says."""
+        c = self.config
+        w, h, f = self._intr(False)
+        rects, hulls, hull_n = self._screen_buffers(len(shot.prims), False)
+        rc.project_rects(shot.prims, shot.aabbs, shot.cam, shot.right, shot.down, shot.fwd, f,
+                         w / 2, h / 2, w, h, c.near_m, c.max_depth_m, rects, hulls, hull_n)
+        args = (shot.prims, rects, hulls, hull_n, shot.cam, shot.right, shot.down, shot.fwd, f,
+                w / 2, h / 2, c.near_m, c.max_depth_m, self._d_t, self._d_idx,
+                self._dummy_person, False)
+        if serial or not c.parallel:
+            rc.trace_serial(*args)
+        else:
+            rc.trace_parallel(*args, _ROW_GROUPS)
+        out = np.empty((h, w), np.float32)
+        rc.finish_depth(self._d_t, c.max_depth_m, out)
+        return out
+
+    def rgb(self, shot: Shot, serial: bool = False):
+        """The RGB image of ``shot`` and its ground truth: (rgb uint8 (H, W, 3), instance ids
+        int32 (H, W), person box or None, person visible fraction, visible person px).
+        ``serial``: one thread whatever ``config.parallel`` says.
+
+        Touches only its own scratch buffers and reads ``shot``: it may run on another thread
+        while :meth:`depth` of the same shot runs on this one (the kernels release the GIL)."""
+        if shot.light is None:
+            raise ValueError("Camera.rgb: a depth-only shot (shoot(..., with_rgb=False))")
+        c = self.config
+        w, h, f = self._intr(True)
+        far = c.rgb_max_distance_m
+        rects, hulls, hull_n = self._screen_buffers(len(shot.prims), True)
+        rc.project_rects(shot.prims, shot.aabbs, shot.cam, shot.right, shot.down, shot.fwd, f,
+                         w / 2, h / 2, w, h, c.near_m, far, rects, hulls, hull_n)
+        rgb = np.empty((h, w, 3), np.uint8)
+        ids = np.empty((h, w), np.int32)
+        args = (shot.prims, rects, hulls, hull_n, shot.cam, shot.right, shot.down, shot.fwd, f,
+                w / 2, h / 2, c.near_m, far, self._r_t, self._r_idx, self._r_person, shot.light,
+                shot.ground_tex, rgb, ids)
+        if serial or not c.parallel:
+            rc.trace_shade_serial(*args)
+        else:
+            rc.trace_shade_parallel(*args, _ROW_GROUPS)
+        x0, y0, x1, y1, vis, tot = rc.person_stats(ids, self._r_person, c.person_box_min_px)
+        box = None if x0 < 0 else (int(x0), int(y0), int(x1), int(y1))
+        frac = float(vis) / tot if tot > 0 else 0.0
+        return rgb, ids, box, frac, int(vis)
 
     def pose(self, position_ned_m, quaternion_wxyz):
         """Camera centre and its right/down/forward unit axes in NED, each float64 (3,).
@@ -355,25 +440,17 @@ class Camera:
         self._n_limbs_end = m
         return self._prims[:m], self._aabbs[:m]
 
-    def _screen_buffers(self, n: int):
-        """Scratch (rects, hulls, hull_n) for n primitives (re-used; grown when needed)."""
-        if self._rects.shape[0] < n:
-            self._rects = np.empty((n, 4), np.int32)
-            self._hulls = np.empty((n, rc.HULL_MAX, 2))
-            self._hull_n = np.empty(n, np.int32)
-        return self._rects[:n], self._hulls[:n], self._hull_n[:n]
-
-    def _depth(self, prims, aabbs, cam, right, down, fwd) -> np.ndarray:
-        c = self.config
-        w, h, f = self._intr(False)
-        rects, hulls, hull_n = self._screen_buffers(len(prims))
-        rc.project_rects(prims, aabbs, cam, right, down, fwd, f, w / 2, h / 2, w, h, c.near_m,
-                         c.max_depth_m, rects, hulls, hull_n)
-        self._trace(prims, rects, hulls, hull_n, cam, right, down, fwd, f, w / 2, h / 2,
-                    c.near_m, c.max_depth_m, self._d_t, self._d_idx, self._dummy_person, False)
-        out = np.empty((h, w), np.float32)
-        rc.finish_depth(self._d_t, c.max_depth_m, out)
-        return out
+    def _screen_buffers(self, n: int, rgb: bool):
+        """Scratch (rects, hulls, hull_n) of one stream for n primitives (re-used; grown when
+        needed; one set per stream so that the two can be drawn at once)."""
+        k = 1 if rgb else 0
+        rects, hulls, hull_n = self._screen[k]
+        if rects.shape[0] < n:
+            rects = np.empty((n, 4), np.int32)
+            hulls = np.empty((n, rc.HULL_MAX, 2))
+            hull_n = np.empty(n, np.int32)
+            self._screen[k] = (rects, hulls, hull_n)
+        return rects[:n], hulls[:n], hull_n[:n]
 
     def _light(self, world: World) -> np.ndarray:
         li = world.lighting
@@ -391,21 +468,3 @@ class Camera:
             self._tex = rc.ground_texture(g.color_a_rgb, g.color_b_rgb)
             self._tex_key = key
         return self._tex
-
-    def _rgb(self, world, prims, aabbs, cam, right, down, fwd):
-        c = self.config
-        w, h, f = self._intr(True)
-        far = c.rgb_max_distance_m
-        rects, hulls, hull_n = self._screen_buffers(len(prims))
-        rc.project_rects(prims, aabbs, cam, right, down, fwd, f, w / 2, h / 2, w, h, c.near_m,
-                         far, rects, hulls, hull_n)
-        rgb = np.empty((h, w, 3), np.uint8)
-        ids = np.empty((h, w), np.int32)
-        self._trace_shade(prims, rects, hulls, hull_n, cam, right, down, fwd, f, w / 2, h / 2,
-                          c.near_m, far,
-                          self._r_t, self._r_idx, self._r_person, self._light(world),
-                          self._ground_tex(world), rgb, ids)
-        x0, y0, x1, y1, vis, tot = rc.person_stats(ids, self._r_person, c.person_box_min_px)
-        box = None if x0 < 0 else (int(x0), int(y0), int(x1), int(y1))
-        frac = float(vis) / tot if tot > 0 else 0.0
-        return rgb, ids, box, frac, int(vis)

@@ -441,11 +441,14 @@ def trace_serial(prims, rects, hulls, hull_n, cam, right, down, fwd, f, cx, cy, 
 
 @njit(parallel=True, **_JIT)
 def trace_parallel(prims, rects, hulls, hull_n, cam, right, down, fwd, f, cx, cy, near,
-                   far, t_buf, idx_buf, person_buf, want_person):
-    """As :func:`trace_serial`, rows distributed over numba threads (prange)."""
-    for v in prange(t_buf.shape[0]):
-        _trace_row(v, prims, rects, hulls, hull_n, cam, right, down, fwd, f, cx, cy, near,
-                   far, t_buf, idx_buf, person_buf, want_person)
+                   far, t_buf, idx_buf, person_buf, want_person, nt):
+    """As :func:`trace_serial`, rows over numba threads in ``nt`` interleaved groups (group j:
+    rows j, j + nt, …): sky rows are cheap and ground rows are not, so contiguous halves
+    leave one thread waiting for the other in level flight."""
+    for j in prange(nt):
+        for v in range(j, t_buf.shape[0], nt):
+            _trace_row(v, prims, rects, hulls, hull_n, cam, right, down, fwd, f, cx, cy, near,
+                       far, t_buf, idx_buf, person_buf, want_person)
 
 
 @njit(**_JIT)
@@ -637,12 +640,13 @@ def trace_shade_serial(prims, rects, hulls, hull_n, cam, right, down, fwd, f, cx
 
 @njit(parallel=True, **_JIT)
 def trace_shade_parallel(prims, rects, hulls, hull_n, cam, right, down, fwd, f, cx, cy, near, far,
-                         t_buf, idx_buf, person_buf, light, tex, out, ids):
-    """As :func:`trace_shade_serial`, rows over numba threads: one parallel region per RGB
-    frame instead of two."""
-    for v in prange(t_buf.shape[0]):
-        _trace_shade_row(v, prims, rects, hulls, hull_n, cam, right, down, fwd, f, cx, cy,
-                         near, far, t_buf, idx_buf, person_buf, light, tex, out, ids)
+                         t_buf, idx_buf, person_buf, light, tex, out, ids, nt):
+    """As :func:`trace_shade_serial`, rows over numba threads in ``nt`` interleaved groups as
+    in :func:`trace_parallel`: one parallel region per RGB frame instead of two."""
+    for j in prange(nt):
+        for v in range(j, t_buf.shape[0], nt):
+            _trace_shade_row(v, prims, rects, hulls, hull_n, cam, right, down, fwd, f, cx, cy,
+                             near, far, t_buf, idx_buf, person_buf, light, tex, out, ids)
 
 
 @njit(**_JIT)
