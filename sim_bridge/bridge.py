@@ -616,7 +616,9 @@ class Bridge:
     def _send_step_reply(self) -> None:
         """The lockstep reply: events, telemetry, frames, then SYSTEM_TIME (end of step)."""
         self._flush_events()
-        msgs = [self._build(mid) for mid in STEP_REPLY_IDS]
+        # a stream turned off (SET_MESSAGE_INTERVAL −1) is off in the step reply too
+        intervals = self.intervals_s
+        msgs = [self._build(mid) for mid in STEP_REPLY_IDS if intervals[mid] != math.inf]
         if self.commander.crashed and self._collision_id is not None:
             msgs.insert(0, tm.collision(self._collision_id))
         out = [b"".join(self.codec.pack(m) for m in msgs)]

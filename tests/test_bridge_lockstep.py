@@ -29,6 +29,31 @@ def test_step_reply_contents_and_sim_time(lockstep_bridge):
         assert len(reply["CAMERA_IMAGE_CAPTURED"]) == 2  # depth and RGB
 
 
+def test_streams_turned_off_leave_the_step_reply(lockstep_bridge):
+    """SET_MESSAGE_INTERVAL −1 turns a telemetry message out of the step reply (the frames and
+    the end-of-step marker stay); interval 0 brings it back."""
+    _, gcs = lockstep_bridge
+    gcs.reset(seed=2, start=2)
+    off = (mavlink.MAVLINK_MSG_ID_ALTITUDE, mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION)
+    try:
+        for mid in off:
+            assert gcs.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mid, -1).result == \
+                mavlink.MAV_RESULT_ACCEPTED
+        for _ in range(2):
+            reply = gcs.step(0.0, 0.0, 0.0)
+            assert "ALTITUDE" not in reply and "ATTITUDE_QUATERNION" not in reply
+            for name in ("ATTITUDE", "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT",
+                         "EXTENDED_SYS_STATE", "ENCAPSULATED_DATA", "SYSTEM_TIME"):
+                assert name in reply, name
+            assert len(reply["CAMERA_IMAGE_CAPTURED"]) == 2
+    finally:
+        for mid in off:
+            assert gcs.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mid, 0).result == \
+                mavlink.MAV_RESULT_ACCEPTED
+    reply = gcs.step(0.0, 0.0, 0.0)
+    assert "ALTITUDE" in reply and "ATTITUDE_QUATERNION" in reply
+
+
 def test_time_stands_still_without_setpoints(lockstep_bridge):
     _, gcs = lockstep_bridge
     _, first = gcs.reset(seed=1, start=1)
