@@ -290,6 +290,9 @@ class Camera:
         self._r_idx = np.empty((c.rgb_height_px, c.rgb_width_px), np.int32)
         self._r_person = np.empty((c.rgb_height_px, c.rgb_width_px), np.uint8)
         self._dummy_person = np.empty((1, 1), np.uint8)
+        self._r_norm, self._r_inv_norm = rc.ray_norms(c.rgb_width_px, c.rgb_height_px,
+                                                      c.focal_rgb_px, c.rgb_width_px / 2,
+                                                      c.rgb_height_px / 2)
         empty = (np.empty((0, 4), np.int32), np.empty((0, rc.HULL_MAX, 2)), np.empty(0, np.int32))
         self._screen = [empty, empty]  # (rects, hulls, hull_n) for depth, RGB
 
@@ -368,7 +371,7 @@ class Camera:
         ids = np.empty((h, w), np.int32)
         args = (shot.prims, rects, hulls, hull_n, shot.cam, shot.right, shot.down, shot.fwd, f,
                 w / 2, h / 2, c.near_m, far, self._r_t, self._r_idx, self._r_person, shot.light,
-                shot.ground_tex, rgb, ids)
+                shot.ground_tex, rgb, ids, self._r_norm, self._r_inv_norm)
         if serial or not c.parallel:
             rc.trace_shade_serial(*args)
         else:

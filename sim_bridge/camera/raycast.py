@@ -439,16 +439,23 @@ def trace_serial(prims, rects, hulls, hull_n, cam, right, down, fwd, f, cx, cy, 
                    far, t_buf, idx_buf, person_buf, want_person)
 
 
+ROW_BLOCK = 4
+"""Rows per block in the parallel kernels' interleaving."""
+
+
 @njit(parallel=True, **_JIT)
 def trace_parallel(prims, rects, hulls, hull_n, cam, right, down, fwd, f, cx, cy, near,
                    far, t_buf, idx_buf, person_buf, want_person, nt):
-    """As :func:`trace_serial`, rows over numba threads in ``nt`` interleaved groups (group j:
-    rows j, j + nt, …): sky rows are cheap and ground rows are not, so contiguous halves
-    leave one thread waiting for the other in level flight."""
+    """As :func:`trace_serial`, rows over numba threads in ``nt`` interleaved groups of
+    blocks of ROW_BLOCK rows (group j: blocks j, j + nt, …): sky rows are cheap and ground
+    rows are not, so contiguous halves leave one thread waiting for the other in level
+    flight; blocks rather than single rows keep two threads off the same cache lines."""
+    h = t_buf.shape[0]
     for j in prange(nt):
-        for v in range(j, t_buf.shape[0], nt):
-            _trace_row(v, prims, rects, hulls, hull_n, cam, right, down, fwd, f, cx, cy, near,
-                       far, t_buf, idx_buf, person_buf, want_person)
+        for b0 in range(j * ROW_BLOCK, h, nt * ROW_BLOCK):
+            for v in range(b0, min(b0 + ROW_BLOCK, h)):
+                _trace_row(v, prims, rects, hulls, hull_n, cam, right, down, fwd, f, cx, cy,
+                           near, far, t_buf, idx_buf, person_buf, want_person)
 
 
 @njit(**_JIT)
@@ -481,12 +488,17 @@ def _normal(prims, i, hx, hy, hz):
         s = prims[i, 12]
         rx = hx - prims[i, 5]
         ry = hy - prims[i, 6]
-        lx = (c * rx + s * ry) / prims[i, 8]
-        ly = (-s * rx + c * ry) / prims[i, 9]
-        lz = (hz - prims[i, 7]) / prims[i, 10]
-        ax = abs(lx)
-        ay = abs(ly)
-        az = abs(lz)
+        lx = c * rx + s * ry
+        ly = -s * rx + c * ry
+        lz = hz - prims[i, 7]
+        # the face is the largest of |l| / half extent; compared multiplied through by the
+        # product of the three extents (no divisions)
+        ex = prims[i, 8]
+        ey = prims[i, 9]
+        ez = prims[i, 10]
+        ax = abs(lx) * (ey * ez)
+        ay = abs(ly) * (ex * ez)
+        az = abs(lz) * (ex * ey)
         if ax >= ay and ax >= az:
             sg = 1.0 if lx > 0 else -1.0
             return sg * c, sg * s, 0.0
@@ -529,8 +541,9 @@ def _normal(prims, i, hx, hy, hz):
 
 @njit(**_JIT)
 def _shade_row(v, prims, cam, right, down, fwd, f, cx, cy, t_buf, idx_buf, light, tex, out,
-               ids):
-    """light: float64 array
+               ids, ray_norm, ray_inv_norm):
+    """ray_norm, ray_inv_norm: per-pixel |d| and 1/|d| of the unnormalised ray (see
+    :func:`ray_norms`). light: float64 array
     [sun_x, sun_y, sun_z (unit, NED, pointing to the sun), brightness, ambient,
      zenith r,g,b, horizon r,g,b, ground A r,g,b, ground B r,g,b, checker_m, fog_m]."""
     width = t_buf.shape[1]
@@ -557,15 +570,29 @@ def _shade_row(v, prims, cam, right, down, fwd, f, cx, cy, t_buf, idx_buf, light
     by = fwd[1] + yc * down[1]
     bz = fwd[2] + yc * down[2]
     inv_f = 1.0 / f
+    # every array element the loop reads, as a local: numba gives LLVM no aliasing facts,
+    # so an element read inside the loop is re-loaded after each store to ``out``/``ids``
+    zr = light[5]
+    zg = light[6]
+    zb = light[7]
+    hzr = light[8]
+    hzg = light[9]
+    hzb = light[10]
+    rx = right[0]
+    ry = right[1]
+    rz = right[2]
+    ox = cam[0]
+    oy = cam[1]
+    oz = cam[2]
     for u in range(width):
         xc = (u + 0.5 - cx) * inv_f
-        dx = bx + xc * right[0]
-        dy = by + xc * right[1]
-        dz = bz + xc * right[2]
-        dn = math.sqrt(dx * dx + dy * dy + dz * dz)
+        dx = bx + xc * rx
+        dy = by + xc * ry
+        dz = bz + xc * rz
+        dn = ray_norm[v, u]
         idx = idx_buf[v, u]
         if idx == IDX_SKY:
-            inv = 1.0 / dn
+            inv = ray_inv_norm[v, u]
             el = -dz * inv
             if el < 0.0:
                 el = 0.0
@@ -580,25 +607,33 @@ def _shade_row(v, prims, cam, right, down, fwd, f, cx, cy, t_buf, idx_buf, light
                 glow = 0.25 * c16 * c16
                 if cs > 0.9995:
                     glow = 1.0
-            r = (light[8] + (light[5] - light[8]) * w + glow) * sky_b
-            g = (light[9] + (light[6] - light[9]) * w + glow * 0.95) * sky_b
-            b = (light[10] + (light[7] - light[10]) * w + glow * 0.85) * sky_b
+            r = (hzr + (zr - hzr) * w + glow) * sky_b
+            g = (hzg + (zg - hzg) * w + glow * 0.95) * sky_b
+            b = (hzb + (zb - hzb) * w + glow * 0.85) * sky_b
             ids[v, u] = -1
         else:
             t = t_buf[v, u]
-            hx = cam[0] + t * dx
-            hy = cam[1] + t * dy
+            hx = ox + t * dx
+            hy = oy + t * dy
             dist = t * dn
             if idx == IDX_GROUND:
                 ids[v, u] = 0
-                fade = _fexp_neg(dist * 0.0285714)
+                # texture fade and fog from one division: 1/P(a) = P(b) / (P(a)·P(b)) and the
+                # other way round, P the polynomial of _fexp_neg
+                xa = dist * 0.0285714
+                xb = dist * inv_fog
+                pa = 1.0 + xa * (1.0 + xa * (0.5 + xa * (0.16666667 + xa * 0.041666667)))
+                pb = 1.0 + xb * (1.0 + xb * (0.5 + xb * (0.16666667 + xb * 0.041666667)))
+                rab = 1.0 / (pa * pb)
+                fade = pb * rab
+                fo = 1.0 - pa * rab
                 tx = int(hx * tex_scale + 1048576.0) & tmask
                 ty = int(hy * tex_scale + 1048576.0) & tmask
                 r = (g_mr + (tex[tx, ty, 0] - g_mr) * fade) * sh_g
                 g = (g_mg + (tex[tx, ty, 1] - g_mg) * fade) * sh_g
                 b = (g_mb + (tex[tx, ty, 2] - g_mb) * fade) * sh_g
             else:
-                hz = cam[2] + t * dz
+                hz = oz + t * dz
                 ids[v, u] = int(prims[idx, 1])
                 nx, ny, nz = _normal(prims, idx, hx, hy, hz)
                 lam = nx * sx + ny * sy + nz * sz
@@ -609,8 +644,8 @@ def _shade_row(v, prims, cam, right, down, fwd, f, cx, cy, t_buf, idx_buf, light
                 r = prims[idx, 2] * sh
                 g = prims[idx, 3] * sh
                 b = prims[idx, 4] * sh
+                fo = 1.0 - _fexp_neg(dist * inv_fog)
             # aerial perspective towards the horizon colour
-            fo = 1.0 - _fexp_neg(dist * inv_fog)
             r = r + (hr - r) * fo
             g = g + (hg - g) * fo
             b = b + (hb - b) * fo
@@ -621,32 +656,40 @@ def _shade_row(v, prims, cam, right, down, fwd, f, cx, cy, t_buf, idx_buf, light
 
 @njit(**_JIT_INLINE)
 def _trace_shade_row(v, prims, rects, hulls, hull_n, cam, right, down, fwd, f, cx, cy, near,
-                     far, t_buf, idx_buf, person_buf, light, tex, out, ids):
+                     far, t_buf, idx_buf, person_buf, light, tex, out, ids, ray_norm,
+                     ray_inv_norm):
     _trace_row(v, prims, rects, hulls, hull_n, cam, right, down, fwd, f, cx, cy, near, far,
                t_buf, idx_buf, person_buf, True)
-    _shade_row(v, prims, cam, right, down, fwd, f, cx, cy, t_buf, idx_buf, light, tex, out, ids)
+    _shade_row(v, prims, cam, right, down, fwd, f, cx, cy, t_buf, idx_buf, light, tex, out, ids,
+               ray_norm, ray_inv_norm)
 
 
 @njit(**_JIT)
 def trace_shade_serial(prims, rects, hulls, hull_n, cam, right, down, fwd, f, cx, cy, near, far,
-                       t_buf, idx_buf, person_buf, light, tex, out, ids):
+                       t_buf, idx_buf, person_buf, light, tex, out, ids, ray_norm, ray_inv_norm):
     """The RGB capture: trace each row (with person coverage, as :func:`trace_serial`) and
     shade it while its hits are in cache into out (H, W, 3) uint8 RGB and ids (H, W) int32
-    obstacle ids (-1 sky, 0 ground, 1… obstacles, 1000 person)."""
+    obstacle ids (-1 sky, 0 ground, 1… obstacles, 1000 person). ``ray_norm`` and
+    ``ray_inv_norm``: :func:`ray_norms` of the same intrinsics."""
     for v in range(t_buf.shape[0]):
         _trace_shade_row(v, prims, rects, hulls, hull_n, cam, right, down, fwd, f, cx, cy,
-                         near, far, t_buf, idx_buf, person_buf, light, tex, out, ids)
+                         near, far, t_buf, idx_buf, person_buf, light, tex, out, ids, ray_norm,
+                         ray_inv_norm)
 
 
 @njit(parallel=True, **_JIT)
 def trace_shade_parallel(prims, rects, hulls, hull_n, cam, right, down, fwd, f, cx, cy, near, far,
-                         t_buf, idx_buf, person_buf, light, tex, out, ids, nt):
+                         t_buf, idx_buf, person_buf, light, tex, out, ids, ray_norm,
+                         ray_inv_norm, nt):
     """As :func:`trace_shade_serial`, rows over numba threads in ``nt`` interleaved groups as
     in :func:`trace_parallel`: one parallel region per RGB frame instead of two."""
+    h = t_buf.shape[0]
     for j in prange(nt):
-        for v in range(j, t_buf.shape[0], nt):
-            _trace_shade_row(v, prims, rects, hulls, hull_n, cam, right, down, fwd, f, cx, cy,
-                             near, far, t_buf, idx_buf, person_buf, light, tex, out, ids)
+        for b0 in range(j * ROW_BLOCK, h, nt * ROW_BLOCK):
+            for v in range(b0, min(b0 + ROW_BLOCK, h)):
+                _trace_shade_row(v, prims, rects, hulls, hull_n, cam, right, down, fwd, f, cx,
+                                 cy, near, far, t_buf, idx_buf, person_buf, light, tex, out, ids,
+                                 ray_norm, ray_inv_norm)
 
 
 @njit(**_JIT)
@@ -678,6 +721,17 @@ def person_stats(ids, person_buf, min_px):
     if vis < min_px or vis == 0:
         return -1, -1, -1, -1, vis, tot
     return x0, y0, x1 + 1, y1 + 1, vis, tot
+
+
+def ray_norms(width: int, height: int, f: float, cx: float, cy: float):
+    """Per-pixel length |d| and 1/|d| of the unnormalised ray ``fwd + xc·right + yc·down``,
+    float64 (H, W) each: |d|² = 1 + xc² + yc² for orthonormal camera axes, whatever the pose,
+    so the shader looks them up instead of a square root (and, for sky, a division) per
+    pixel."""
+    xc = (np.arange(width) + 0.5 - cx) / f
+    yc = (np.arange(height) + 0.5 - cy) / f
+    norm = np.sqrt(1.0 + yc[:, None] ** 2 + xc[None, :] ** 2)
+    return norm, 1.0 / norm
 
 
 TEX_CHECKERS = 32
