@@ -22,19 +22,24 @@ def link():
 
 
 def send_seqs(link, seqs, sysid=1, compid=1):
+    """Send one packet per sequence number and wait until the link has parsed all of them
+    (counted from what it had parsed before: the counters are cumulative)."""
+    seqs = list(seqs)
+    ok_before = link.health().parser.packets_ok
     peer = UdpPeer(link.local_address)
     enc = Encoder(sysid, compid)
     for s in seqs:
         enc.mav.seq = s
         peer.send(enc.pack(mavlink2.MAVLink_system_time_message(0, 0)))
     peer.close()
-    deadline = time.monotonic() + 2.0
+    deadline = time.monotonic() + 5.0
     while time.monotonic() < deadline:
-        st = link.health().sequence.get((sysid, compid))
-        if st is not None and st.received + st.duplicates >= len(set(seqs)) and \
-                link.health().parser.packets_ok >= len(seqs):
+        if link.health().parser.packets_ok >= ok_before + len(seqs):
             break
         time.sleep(0.01)
+    else:
+        raise AssertionError(f"only {link.health().parser.packets_ok - ok_before} of "
+                             f"{len(seqs)} packets parsed")
     return link.health().sequence[(sysid, compid)]
 
 
