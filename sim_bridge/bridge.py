@@ -112,6 +112,15 @@ def _discard_partial(parser) -> bool:
     return True
 
 
+def reply_datagrams(parts: list[bytes]) -> list[bytes]:
+    """The UDP datagrams of a step reply whose parts (events and telemetry, each frame's
+    datagram, SYSTEM_TIME) are ``parts``: all in one when they fit 65,507 bytes, else each
+    part on its own (a frame never spans datagrams; each part fits by construction)."""
+    if sum(len(p) for p in parts) <= UdpEndpoint.MAX_DATAGRAM:
+        return [b"".join(parts)]
+    return list(parts)
+
+
 def episode_seed(base_seed: int, episode: int) -> int:
     """World seed of episode ``episode`` in the sequence that starts at ``base_seed``."""
     return (base_seed * 1_000_003 + episode * 7_919 + 1) & 0x7FFFFFFF
@@ -626,10 +635,12 @@ class Bridge:
             out.extend(self.frames())
         out.append(self.codec.pack(tm.system_time(self.time_s, SIM_EPOCH_US)))
         self._reply_ready_t = time.perf_counter()
-        # Sent back to back once the whole reply is built: a datagram sent earlier wakes the
-        # client, which then competes for the cores with the rest of this step (measured:
-        # 72.6× incremental vs 74.8× real time batched, bench/bridge.py-style loop).
-        for datagram in out:
+        # Sent once the whole reply is built (a datagram sent earlier wakes the client, which
+        # then competes for the cores with the rest of this step: 72.6× incremental vs 74.8×
+        # batched), and as one datagram when it fits: each datagram is a wake-up of the client
+        # and two context switches (18 interleaved pairs: one datagram faster in 12, median
+        # step 1.91 vs 1.96 ms). Frames never span datagrams either way.
+        for datagram in reply_datagrams(out):
             self._send(datagram)
 
     def _stream_telemetry(self) -> None:

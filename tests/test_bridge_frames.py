@@ -4,6 +4,7 @@ every frame verifies (index, size, packets, CRC-32) and decodes to the right dep
 from __future__ import annotations
 
 import socket
+import time
 import urllib.parse
 import zlib
 
@@ -11,7 +12,7 @@ import cv2
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
-from sim_bridge.bridge import Bridge
+from sim_bridge.bridge import Bridge, reply_datagrams
 from sim_bridge.config import BridgeConfig, ClockMode
 from sim_bridge.mavlink_io.frames import FrameEncoding, FrameStream
 from tests.gcs import BridgeProcess, Gcs
@@ -92,3 +93,64 @@ def test_a_frame_too_large_for_one_datagram_is_dropped_and_said():
     finally:
         bridge.close()
         rx.close()
+
+
+def test_a_lockstep_reply_is_one_datagram_and_falls_back_to_parts():
+    """Through a real UDP socket, a bridge process's step reply (telemetry, both frames,
+    SYSTEM_TIME) arrives as a single datagram holding every packet in order; a reply too big
+    for one datagram goes out part by part, each part whole."""
+    bridge = BridgeProcess("--world", "simple", "--clock", "lockstep", "--seed", "4")
+    rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        rx.bind(("127.0.0.1", 0))
+        rx.settimeout(5.0)
+        mav = mavlink.MAVLink(None, 255, 190)
+        hello = mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3)
+        deadline = time.monotonic() + 60
+        rx.settimeout(0.5)
+        while True:  # until the bridge is up and has learnt this socket as its peer
+            rx.sendto(hello.pack(mav), ("127.0.0.1", bridge.port))
+            try:
+                rx.recvfrom(65535)
+                break
+            except socket.timeout:
+                assert time.monotonic() < deadline, "bridge did not answer"
+        rx.settimeout(5.0)
+        reset = mavlink.MAVLink_command_long_message(1, 1, 31010, 0, 0, 2, float("nan"), 0, 0,
+                                                     0, 0)
+        rx.sendto(reset.pack(mav), ("127.0.0.1", bridge.port))
+        parser = mavlink.MAVLink(None, 255, 190)
+
+        def until_system_time():
+            datagrams = []
+            while True:
+                data, _ = rx.recvfrom(65535)
+                msgs = parser.parse_buffer(data) or []
+                datagrams.append([m.get_type() for m in msgs])
+                if "SYSTEM_TIME" in datagrams[-1]:
+                    return datagrams
+
+        until_system_time()  # the reset's step reply (after its COMMAND_ACK)
+        for k in range(3):
+            sp = mavlink.MAVLink_set_position_target_local_ned_message(
+                0, 1, 1, mavlink.MAV_FRAME_BODY_OFFSET_NED, 0x05C7, 0, 0, 0, 1.0, 0, 0, 0, 0,
+                0, 0, 0.3)
+            rx.sendto(sp.pack(mav), ("127.0.0.1", bridge.port))
+            datagrams = [d for d in until_system_time()
+                         if set(d) != {"HEARTBEAT"}]  # the 1 Hz wall-clock heartbeats
+            assert len(datagrams) == 1, datagrams
+            types = datagrams[0]
+            assert types[-1] == "SYSTEM_TIME" and types.count("CAMERA_IMAGE_CAPTURED") == 2
+            first = types.index("CAMERA_IMAGE_CAPTURED")
+            assert {"ATTITUDE", "LOCAL_POSITION_NED"} <= set(types[:first])
+            assert types[first + 1] == "DATA_TRANSMISSION_HANDSHAKE"
+    finally:
+        rx.close()
+        bridge.stop()
+    small = [b"t" * 100, b"d" * 4000, b"r" * 5000, b"s" * 20]
+    assert reply_datagrams(small) == [b"".join(small)]
+    big = [b"t" * 100, b"d" * 30_000, b"r" * 40_000, b"s" * 20]
+    assert reply_datagrams(big) == big
+    edge = [b"x" * 65_000, b"y" * 507]  # exactly 65,507 bytes: still one datagram
+    assert reply_datagrams(edge) == [b"".join(edge)]
+    assert reply_datagrams(edge + [b"z"]) == edge + [b"z"]
