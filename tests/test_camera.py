@@ -199,7 +199,7 @@ def test_screen_culling_is_exact_beside_and_against_rotated_boxes():
         n = len(prims)
         pose = cam.pose(pos, q)
         geo = (F, W / 2, H / 2)
-        rects, hulls, hull_n = cam._screen_buffers(n, True)
+        rects, hulls, hull_n = cam._screen_buffers(n)
         rc.project_rects(prims, aabbs, *pose, *geo, W, H, cfg.near_m, cfg.max_depth_m, rects,
                          hulls, hull_n)
         out = []
@@ -240,7 +240,7 @@ def test_serial_and_parallel_agree():
     cam = Camera(CameraConfig(parallel=True))
     shot = cam.shoot(w, pos, q)
     rgb, ids, box, frac, vis = cam.rgb(shot)
-    assert np.array_equal(cam.depth(shot, serial=True), a.depth_m)
+    assert np.array_equal(cam.depth(shot), a.depth_m)
     assert np.array_equal(rgb, a.rgb) and box == a.person_box_rgb_px and vis == a.person_visible_px
     with pytest.raises(ValueError, match="depth-only"):
         cam.rgb(cam.shoot(w, pos, q, with_rgb=False))

@@ -293,8 +293,9 @@ class Camera:
         self._r_norm, self._r_inv_norm = rc.ray_norms(c.rgb_width_px, c.rgb_height_px,
                                                       c.focal_rgb_px, c.rgb_width_px / 2,
                                                       c.rgb_height_px / 2)
-        empty = (np.empty((0, 4), np.int32), np.empty((0, rc.HULL_MAX, 2)), np.empty(0, np.int32))
-        self._screen = [empty, empty]  # (rects, hulls, hull_n) for depth, RGB
+        self._rects = np.empty((0, 4), np.int32)
+        self._hulls = np.empty((0, rc.HULL_MAX, 2))
+        self._hull_n = np.empty(0, np.int32)
 
     # ------------------------------------------------------------------ public
     def render(self, world: World, position_ned_m, quaternion_wxyz,
@@ -333,18 +334,18 @@ class Camera:
         return Shot(prims, aabbs, cam, right, down, fwd, self._light(world),
                     self._ground_tex(world))
 
-    def depth(self, shot: Shot, serial: bool = False) -> np.ndarray:
+    def depth(self, shot: Shot) -> np.ndarray:
         """The depth image of ``shot``: z-depth, float32 (H, W) metres, clipped to
-        max_depth_m. ``serial``: one thread whatever ``config.parallel`` says."""
+        max_depth_m."""
         c = self.config
         w, h, f = self._intr(False)
-        rects, hulls, hull_n = self._screen_buffers(len(shot.prims), False)
+        rects, hulls, hull_n = self._screen_buffers(len(shot.prims))
         rc.project_rects(shot.prims, shot.aabbs, shot.cam, shot.right, shot.down, shot.fwd, f,
                          w / 2, h / 2, w, h, c.near_m, c.max_depth_m, rects, hulls, hull_n)
         args = (shot.prims, rects, hulls, hull_n, shot.cam, shot.right, shot.down, shot.fwd, f,
                 w / 2, h / 2, c.near_m, c.max_depth_m, self._d_t, self._d_idx,
                 self._dummy_person, False)
-        if serial or not c.parallel:
+        if not c.parallel:
             rc.trace_serial(*args)
         else:
             rc.trace_parallel(*args, _ROW_GROUPS)
@@ -352,19 +353,15 @@ class Camera:
         rc.finish_depth(self._d_t, c.max_depth_m, out)
         return out
 
-    def rgb(self, shot: Shot, serial: bool = False):
+    def rgb(self, shot: Shot):
         """The RGB image of ``shot`` and its ground truth: (rgb uint8 (H, W, 3), instance ids
-        int32 (H, W), person box or None, person visible fraction, visible person px).
-        ``serial``: one thread whatever ``config.parallel`` says.
-
-        Touches only its own scratch buffers and reads ``shot``: it may run on another thread
-        while :meth:`depth` of the same shot runs on this one (the kernels release the GIL)."""
+        int32 (H, W), person box or None, person visible fraction, visible person px)."""
         if shot.light is None:
             raise ValueError("Camera.rgb: a depth-only shot (shoot(..., with_rgb=False))")
         c = self.config
         w, h, f = self._intr(True)
         far = c.rgb_max_distance_m
-        rects, hulls, hull_n = self._screen_buffers(len(shot.prims), True)
+        rects, hulls, hull_n = self._screen_buffers(len(shot.prims))
         rc.project_rects(shot.prims, shot.aabbs, shot.cam, shot.right, shot.down, shot.fwd, f,
                          w / 2, h / 2, w, h, c.near_m, far, rects, hulls, hull_n)
         rgb = np.empty((h, w, 3), np.uint8)
@@ -372,7 +369,7 @@ class Camera:
         args = (shot.prims, rects, hulls, hull_n, shot.cam, shot.right, shot.down, shot.fwd, f,
                 w / 2, h / 2, c.near_m, far, self._r_t, self._r_idx, self._r_person, shot.light,
                 shot.ground_tex, rgb, ids, self._r_norm, self._r_inv_norm)
-        if serial or not c.parallel:
+        if not c.parallel:
             rc.trace_shade_serial(*args)
         else:
             rc.trace_shade_parallel(*args, _ROW_GROUPS)
@@ -443,17 +440,13 @@ class Camera:
         self._n_limbs_end = m
         return self._prims[:m], self._aabbs[:m]
 
-    def _screen_buffers(self, n: int, rgb: bool):
-        """Scratch (rects, hulls, hull_n) of one stream for n primitives (re-used; grown when
-        needed; one set per stream so that the two can be drawn at once)."""
-        k = 1 if rgb else 0
-        rects, hulls, hull_n = self._screen[k]
-        if rects.shape[0] < n:
-            rects = np.empty((n, 4), np.int32)
-            hulls = np.empty((n, rc.HULL_MAX, 2))
-            hull_n = np.empty(n, np.int32)
-            self._screen[k] = (rects, hulls, hull_n)
-        return rects[:n], hulls[:n], hull_n[:n]
+    def _screen_buffers(self, n: int):
+        """Scratch (rects, hulls, hull_n) for n primitives (re-used; grown when needed)."""
+        if self._rects.shape[0] < n:
+            self._rects = np.empty((n, 4), np.int32)
+            self._hulls = np.empty((n, rc.HULL_MAX, 2))
+            self._hull_n = np.empty(n, np.int32)
+        return self._rects[:n], self._hulls[:n], self._hull_n[:n]
 
     def _light(self, world: World) -> np.ndarray:
         li = world.lighting
