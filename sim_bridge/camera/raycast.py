@@ -472,10 +472,16 @@ def finish_depth(t_buf, max_depth, out):
 # Shading
 # --------------------------------------------------------------------------------------------
 @njit(**_JIT_INLINE)
+def _fexp_den(x):
+    """P(x), the 4th-order Taylor polynomial of exp(x): exp(-x) ≈ 1 / P(x)."""
+    return 1.0 + x * (1.0 + x * (0.5 + x * (0.16666667 + x * 0.041666667)))
+
+
+@njit(**_JIT_INLINE)
 def _fexp_neg(x):
     """≈ exp(-x) for x >= 0 (4th-order Taylor reciprocal; monotone, < 2 % error to x = 2),
     much cheaper than libm exp in scalar loops."""
-    return 1.0 / (1.0 + x * (1.0 + x * (0.5 + x * (0.16666667 + x * 0.041666667))))
+    return 1.0 / _fexp_den(x)
 
 
 @njit(**_JIT_INLINE)
@@ -619,11 +625,9 @@ def _shade_row(v, prims, cam, right, down, fwd, f, cx, cy, t_buf, idx_buf, light
             if idx == IDX_GROUND:
                 ids[v, u] = 0
                 # texture fade and fog from one division: 1/P(a) = P(b) / (P(a)·P(b)) and the
-                # other way round, P the polynomial of _fexp_neg
-                xa = dist * 0.0285714
-                xb = dist * inv_fog
-                pa = 1.0 + xa * (1.0 + xa * (0.5 + xa * (0.16666667 + xa * 0.041666667)))
-                pb = 1.0 + xb * (1.0 + xb * (0.5 + xb * (0.16666667 + xb * 0.041666667)))
+                # other way round (P: _fexp_den)
+                pa = _fexp_den(dist * 0.0285714)
+                pb = _fexp_den(dist * inv_fog)
                 rab = 1.0 / (pa * pb)
                 fade = pb * rab
                 fo = 1.0 - pa * rab
