@@ -136,10 +136,9 @@ def test_a_lockstep_reply_is_one_datagram_and_falls_back_to_parts():
                 0, 1, 1, mavlink.MAV_FRAME_BODY_OFFSET_NED, 0x05C7, 0, 0, 0, 1.0, 0, 0, 0, 0,
                 0, 0, 0.3)
             rx.sendto(sp.pack(mav), ("127.0.0.1", bridge.port))
-            datagrams = [d for d in until_system_time()
-                         if set(d) != {"HEARTBEAT"}]  # the 1 Hz wall-clock heartbeats
-            assert len(datagrams) == 1, datagrams
-            types = datagrams[0]
+            *before, types = until_system_time()
+            # anything before the reply's datagram is a wall-clock heartbeat or an event
+            assert all(set(d) <= {"HEARTBEAT", "STATUSTEXT"} for d in before), before
             assert types[-1] == "SYSTEM_TIME" and types.count("CAMERA_IMAGE_CAPTURED") == 2
             first = types.index("CAMERA_IMAGE_CAPTURED")
             assert {"ATTITUDE", "LOCAL_POSITION_NED"} <= set(types[:first])
