@@ -68,6 +68,9 @@ STEP_REPLY_IDS = (
     mavlink.MAVLINK_MSG_ID_ALTITUDE,
     mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE,
 )
+SPARE_LOAD_WALL_S = 0.006
+"""Real time: the JSBSim instance for the next reset is loaded (≈ 2.7 ms) only when at least
+this much wall time is left before the next control update."""
 REQUESTABLE_ONCE = (mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION, mavlink.MAVLINK_MSG_ID_HOME_POSITION)
 
 
@@ -681,7 +684,7 @@ class Bridge:
     def _run_lockstep(self) -> None:
         self._wall_heartbeat()
         while not self._stop.is_set():
-            self.poll(0.1)
+            self.poll(0.0 if self._steps_requested else 0.1)
             self._flush_events()
             while self._steps_requested > 0:
                 t0 = time.perf_counter()
@@ -691,6 +694,12 @@ class Bridge:
                 self._send_step_reply()
                 self.stats.step_busy_s += self._reply_ready_t - t0
             self._wall_heartbeat()
+            if not self.vehicle.fdm.has_spare:
+                # The client is busy with a reply: load the JSBSim instance the next reset
+                # takes (≈ 2.7 ms out of every reset), unless input is already waiting.
+                self.poll(0.0)
+                if self._steps_requested == 0:
+                    self.vehicle.fdm.prepare_spare()
 
     def _run_realtime(self) -> None:
         dt = 1.0 / self.config.control_rate_hz
@@ -713,6 +722,9 @@ class Bridge:
             self._wall_heartbeat()
             next_sim = self.time_s + dt
             wait = (next_sim - t0_sim) / speed - (time.monotonic() - t0_wall)
+            if wait > SPARE_LOAD_WALL_S and not self.vehicle.fdm.has_spare:
+                self.vehicle.fdm.prepare_spare()  # idle time: the next reset's JSBSim load
+                continue
             self.poll(min(max(wait, 0.0), 0.05))
             self._flush_events()
 

@@ -205,6 +205,7 @@ class FlightDynamics:
         self._lon0 = math.radians(self.home.lon_deg)
 
         self._fdm = None
+        self._spare = None
         self._time_s = 0.0
         self._killed = False
         self._frozen = False
@@ -214,18 +215,38 @@ class FlightDynamics:
         self.reset((0.0, 0.0, 0.0), 0.0, airborne=False)
 
     # ------------------------------------------------------------------ reset / kill
-    def _build(self) -> None:
-        """Load a fresh JSBSim instance and cache its property nodes.
-
-        Done on every :meth:`reset`: JSBSim's initial-condition setters convert from the
-        previous state, so re-using one instance makes resets differ in the last bits
-        depending on what was flown before. A fresh load (~4 ms) makes every reset — and so
-        every lockstep episode — bit-for-bit repeatable.
-        """
+    @staticmethod
+    def _load() -> "jsbsim.FGFDMExec":
+        """A freshly loaded F450 (≈ 2.7 ms here, holding the GIL), not yet touched."""
         with _Silenced():
             fdm = jsbsim.FGFDMExec(None)
             fdm.set_debug_level(0)
             fdm.load_model("F450")
+        return fdm
+
+    @property
+    def has_spare(self) -> bool:
+        """A fresh JSBSim instance is loaded and waiting for the next :meth:`reset`."""
+        return self._spare is not None
+
+    def prepare_spare(self) -> None:
+        """Load the JSBSim instance the next :meth:`reset` will use, now (≈ 2.7 ms): a caller
+        with idle time (the bridge between lockstep steps, while the agent thinks) takes the
+        model load out of the reset. The instance is as fresh as one loaded at the reset, so
+        the reset is bit-for-bit the same."""
+        if self._spare is None:
+            self._spare = self._load()
+
+    def _build(self) -> None:
+        """Take a fresh JSBSim instance (the spare when there is one, else load it now) and
+        cache its property nodes.
+
+        Done on every :meth:`reset`: JSBSim's initial-condition setters convert from the
+        previous state, so re-using one instance makes resets differ in the last bits
+        depending on what was flown before. A fresh load (~3 ms) makes every reset — and so
+        every lockstep episode — bit-for-bit repeatable.
+        """
+        fdm, self._spare = (self._spare or self._load()), None
         self._fdm = fdm
         fdm.set_dt(DT_S)
         fdm["fcs/ScasEngage"] = 0.0

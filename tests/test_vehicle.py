@@ -165,3 +165,20 @@ def test_determinism_bit_identical(vehicle):
     b = _fly_sequence(vehicle)  # a used vehicle, reset: same result
     c = _fly_sequence(vehicle)
     assert np.array_equal(a, b) and np.array_equal(b, c)
+
+
+def test_reset_from_a_spare_instance_is_bit_identical(vehicle):
+    """A JSBSim instance loaded ahead of time (prepare_spare, as the bridge does when idle)
+    gives the reset exactly what a load at the reset gives; the spare is used once."""
+    fresh = _fly_sequence(vehicle)
+    fdm = vehicle.fdm
+    fdm.prepare_spare()
+    assert fdm.has_spare
+    spare = fdm._spare
+    prepared = _fly_sequence(vehicle)  # its reset takes the spare
+    assert not fdm.has_spare and fdm._fdm is spare
+    assert np.array_equal(fresh, prepared)
+    fdm.prepare_spare()
+    fdm.prepare_spare()  # idempotent: one spare at most
+    assert fdm._spare is not None and fdm._spare is not spare
+    assert np.array_equal(_fly_sequence(vehicle), fresh)
