@@ -246,7 +246,8 @@ class FlightDynamics:
         depending on what was flown before. A fresh load (~3 ms) makes every reset — and so
         every lockstep episode — bit-for-bit repeatable.
         """
-        fdm, self._spare = (self._spare or self._load()), None
+        fdm = self._spare if self._spare is not None else self._load()
+        self._spare = None
         self._fdm = fdm
         fdm.set_dt(DT_S)
         fdm["fcs/ScasEngage"] = 0.0
