@@ -694,12 +694,12 @@ class Bridge:
                 self._send_step_reply()
                 self.stats.step_busy_s += self._reply_ready_t - t0
             self._wall_heartbeat()
-            if not self.vehicle.fdm.has_spare:
-                # The client is busy with a reply: load the JSBSim instance the next reset
-                # takes (≈ 2.7 ms out of every reset), unless input is already waiting.
+            if not self.vehicle.reset_prepared:
+                # The client is busy with a reply: load what the next reset needs (≈ 2.7 ms
+                # out of every reset), unless input is already waiting.
                 self.poll(0.0)
                 if self._steps_requested == 0:
-                    self.vehicle.fdm.prepare_spare()
+                    self.vehicle.prepare_reset()
 
     def _run_realtime(self) -> None:
         dt = 1.0 / self.config.control_rate_hz
@@ -722,9 +722,8 @@ class Bridge:
             self._wall_heartbeat()
             next_sim = self.time_s + dt
             wait = (next_sim - t0_sim) / speed - (time.monotonic() - t0_wall)
-            if wait > SPARE_LOAD_WALL_S and not self.vehicle.fdm.has_spare:
-                self.vehicle.fdm.prepare_spare()  # idle time: the next reset's JSBSim load
-                continue
+            if wait > SPARE_LOAD_WALL_S and self.vehicle.prepare_reset():
+                continue  # idle time went to the next reset's JSBSim load
             self.poll(min(max(wait, 0.0), 0.05))
             self._flush_events()
 

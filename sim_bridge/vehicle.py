@@ -84,6 +84,20 @@ class Vehicle:
         self._state = self.fdm.state
         return self._state
 
+    @property
+    def reset_prepared(self) -> bool:
+        """What the next :meth:`reset` needs is already loaded (see :meth:`prepare_reset`)."""
+        return self.fdm.has_spare
+
+    def prepare_reset(self) -> bool:
+        """Load ahead of time what the next :meth:`reset` needs — a fresh JSBSim instance,
+        ≈ 2.7 ms — for a caller with idle time; the reset is bit-for-bit the same. True if it
+        loaded something, False if it was already prepared."""
+        if self.fdm.has_spare:
+            return False
+        self.fdm.prepare_spare()
+        return True
+
     def kill(self) -> None:
         """Crash: motors off for good and disarmed; it falls and stays on the ground."""
         self.fdm.kill()

@@ -172,13 +172,12 @@ def test_reset_from_a_spare_instance_is_bit_identical(vehicle):
     gives the reset exactly what a load at the reset gives; the spare is used once."""
     fresh = _fly_sequence(vehicle)
     fdm = vehicle.fdm
-    fdm.prepare_spare()
-    assert fdm.has_spare
+    assert vehicle.prepare_reset() and vehicle.reset_prepared and fdm.has_spare
     spare = fdm._spare
     prepared = _fly_sequence(vehicle)  # its reset takes the spare
     assert not fdm.has_spare and fdm._fdm is spare
     assert np.array_equal(fresh, prepared)
-    fdm.prepare_spare()
-    fdm.prepare_spare()  # idempotent: one spare at most
+    assert vehicle.prepare_reset()
+    assert not vehicle.prepare_reset()  # idempotent: one spare at most
     assert fdm._spare is not None and fdm._spare is not spare
     assert np.array_equal(_fly_sequence(vehicle), fresh)
