@@ -2,6 +2,7 @@
 
 - ``kestrel bridge`` — run the simulated PX4 vehicle behind MAVLink (see ``docs/mavlink.md``).
 - ``kestrel fly`` — fly a policy against a bridge it starts itself (or ``--connect URL``).
+- ``kestrel train`` — train D3QN with ε-greedy, convergence or guidance exploration.
 """
 
 from __future__ import annotations
@@ -25,6 +26,12 @@ def main(argv: list[str] | None = None) -> int:
     p_fly = sub.add_parser("fly", help="fly a policy (random, reactive or a checkpoint) and write episodes.csv")
     fly.add_arguments(p_fly)
     p_fly.set_defaults(func=fly.run)
+
+    from mission import train
+
+    p_train = sub.add_parser("train", help="train D3QN (epsilon | convergence | guidance exploration)")
+    train.add_arguments(p_train)
+    p_train.set_defaults(func=train.run)
 
     args = parser.parse_args(argv)
     if not getattr(args, "func", None):

@@ -1,0 +1,387 @@
+"""Configuration of the learner and the trainer: dataclasses, TOML in and out.
+
+One ``TrainConfig`` holds everything a run needs; ``config.toml`` in a run directory is its
+fully resolved form and can be fed back with ``kestrel train --config``. Every field has a
+docstring with its unit; the defaults and why they were chosen are in ``docs/learning.md``.
+"""
+from __future__ import annotations
+
+import dataclasses
+import enum
+import math
+import tomllib
+import types
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from agent.env.config import EnvConfig
+
+from .domain import DomainConfig
+from .familiarity import FamiliarityConfig
+from .replay import ReplayConfig
+
+
+class ConfigError(ValueError):
+    """A config value or key that is not allowed; the message names the field."""
+
+
+class ExploreKind(enum.Enum):
+    """Which exploration strategy picks the actions while training."""
+
+    EPSILON = "epsilon"  #: ε-greedy (the D3QN baseline of Xie et al.)
+    CONVERGENCE = "convergence"  #: Algorithm 1 (Masadeh et al.): τ and ζ
+    GUIDANCE = "guidance"  #: Algorithm 2: domain network + Bayesian Gaussian mixture
+
+
+class EpsilonSchedule(enum.Enum):
+    """How ε falls from ``epsilon_start`` to ``epsilon_end``."""
+
+    LINEAR = "linear"
+    """Linear in training steps over ``epsilon_decay_steps``, then constant (default)."""
+    INVERSE_EPISODE = "inverse_episode"
+    """The paper's literal line ε = (ε₀ − ε_goal)/episode, read as
+    ε = ε_goal + (ε₀ − ε_goal)/episode (episode counted from 1), so it ends at ε_goal."""
+
+
+class TargetUpdate(enum.Enum):
+    """How the target network follows the online network."""
+
+    SOFT = "soft"  #: Polyak θ_tar ← τ·θ + (1 − τ)·θ_tar after every gradient update
+    HARD = "hard"  #: θ_tar ← θ every ``target_period_steps`` env steps (the paper's "Set Q_tar = Q")
+
+
+class Device(enum.Enum):
+    """Where the networks live."""
+
+    AUTO = "auto"  #: CUDA when available, else CPU
+    CPU = "cpu"
+    CUDA = "cuda"
+
+
+@dataclass
+class D3QNConfig:
+    """The dueling double DQN update."""
+
+    learning_rate: float = 1e-4
+    """Adam step size (Xie et al.'s D3QN: 1e-4)."""
+    gamma: float = 0.99
+    """Discount factor per step."""
+    batch_size: int = 32
+    """Transitions per gradient update."""
+    train_every_steps: int = 4
+    """One gradient update every this many env steps (SB3/CleanRL ``train_frequency``)."""
+    learning_starts_steps: int = 500
+    """Env steps before the first update (the replay fills with exploration first)."""
+    target_update: TargetUpdate = TargetUpdate.SOFT
+    """Soft (Polyak, default) or hard copies (the paper's literal reading)."""
+    tau_target: float = 0.005
+    """Polyak factor per gradient update for SOFT (Xie et al.: 0.001 per env step with an
+    update every step; 0.005 per update at one update per 4 steps is about the same time
+    constant in env steps: ~800)."""
+    target_period_steps: int = 1000
+    """Env steps between hard copies for HARD."""
+    double_q: bool = True
+    """Double-DQN target: the online network picks argmax at s', the target network values it."""
+    dueling: bool = True
+    """Dueling heads: Q = V + A − mean over actions of A."""
+    huber_delta: float = 1.0
+    """Huber (smooth L1) loss threshold; 0 → plain squared error (the paper's literal loss)."""
+    max_grad_norm: float = 10.0
+    """Gradient-norm clip (0: none)."""
+    hidden: int = 512
+    """Units of the value and advantage heads (Xie et al.: 512)."""
+    mlp_hidden: int = 128
+    """Units of the two torso layers for vector observations."""
+    prioritized_replay: bool | None = None
+    """Rank-based prioritized replay; None: on for guidance (Algorithm 2), off otherwise."""
+    beta_anneal_steps: int = 20000
+    """Env steps over which the importance-sampling exponent β rises from beta0 to 1."""
+
+
+@dataclass
+class ExploreConfig:
+    """Exploration: the strategy and the parameters of each."""
+
+    kind: ExploreKind = ExploreKind.GUIDANCE
+    """epsilon | convergence | guidance."""
+    epsilon_start: float = 1.0
+    """ε₀: exploration probability at the start (ε-greedy and guidance)."""
+    epsilon_end: float = 0.05
+    """ε_goal: exploration probability at the end of the decay."""
+    epsilon_decay_steps: int = 10000
+    """Env steps of the LINEAR decay."""
+    epsilon_schedule: EpsilonSchedule = EpsilonSchedule.LINEAR
+    """LINEAR (default) or the paper's INVERSE_EPISODE."""
+    tau_explore_steps: int = 5000
+    """τ of Algorithm 1: convergence exploration explores while the step < τ, then exploits."""
+    zeta: float = 0.01
+    """ζ of Algorithm 1: an action whose convergence error (y − Q(s, a))² is below ζ counts
+    as converged and is re-picked (at most |A| re-picks); y = Q_tar(s, a), see docs."""
+    domain_train_every_updates: int = 1
+    """Guidance: one domain-network update every this many Q updates, on the same replay
+    batch (Algorithm 2 optimises D beside Q on each batch)."""
+    domain: DomainConfig = field(default_factory=DomainConfig)
+    """Guidance: the domain network D(s, a) → predicted features of s'."""
+    familiarity: FamiliarityConfig = field(default_factory=FamiliarityConfig)
+    """Guidance: the Bayesian Gaussian mixture over S_V."""
+
+
+@dataclass
+class KestrelEnvSpec:
+    """Which world the Kestrel env flies and how the bridge is started."""
+
+    world: str = "simple"
+    """empty | simple | complex | a world file (own bridge only)."""
+    connect: str | None = None
+    """URL of a running lockstep bridge; None: start and supervise one."""
+    detector: bool = True
+    """Use the person detector (False: fly without, no box shaping)."""
+    bridge_render_threads: int = 1
+    """Render threads of the bridge the trainer starts."""
+
+
+@dataclass
+class TrainConfig:
+    """A whole training run."""
+
+    env_id: str | None = None
+    """A registered gymnasium id (e.g. CartPole-v1) instead of the Kestrel env."""
+    kestrel: KestrelEnvSpec = field(default_factory=KestrelEnvSpec)
+    """The Kestrel env's world and bridge (ignored with env_id)."""
+    env: EnvConfig = field(default_factory=EnvConfig)
+    """The Kestrel env's config (reward weights, state size, frame_stack, max_steps…)."""
+    seed: int = 0
+    """Seed of everything: networks, replay, exploration, world seeds (episode i flies world
+    seed ``seed * 1_000_003 + i``; evaluation uses seeds training never uses)."""
+    episodes: int | None = 100
+    """Training episodes (None: bounded by total_steps only)."""
+    total_steps: int | None = None
+    """Training env steps (None: bounded by episodes only). The run ends at whichever comes first."""
+    d3qn: D3QNConfig = field(default_factory=D3QNConfig)
+    """The D3QN update."""
+    replay: ReplayConfig = field(default_factory=ReplayConfig)
+    """Replay memory (``prioritized`` is set from d3qn.prioritized_replay / the strategy)."""
+    explore: ExploreConfig = field(default_factory=ExploreConfig)
+    """Exploration strategy."""
+    eval_every_episodes: int = 25
+    """Greedy evaluation every this many training episodes (0: never)."""
+    eval_episodes: int = 3
+    """Episodes per evaluation."""
+    checkpoint_every_episodes: int = 5
+    """Checkpoint every this many episodes (and at the end and on a clean stop)."""
+    keep_checkpoints: int = 3
+    """How many periodic checkpoints are kept (plus best.pt)."""
+    checkpoint_replay: bool = True
+    """Save the replay memory in checkpoints (needed for an exact resume)."""
+    device: Device = Device.AUTO
+    """cpu | cuda | auto (nothing needs a GPU)."""
+    torch_threads: int = 1
+    """torch intra-op threads of the learner (the bridge renders on the other core)."""
+    block_episodes: int = 100
+    """Block size of the paper's curves (reward and steps per block) in reports."""
+
+    def __post_init__(self) -> None:
+        for name in ("eval_every_episodes", "checkpoint_every_episodes"):
+            _check(self, name, getattr(self, name) >= 0, ">= 0")
+        _check(self, "eval_episodes", self.eval_episodes >= 1, ">= 1")
+        _check(self, "keep_checkpoints", self.keep_checkpoints >= 1, ">= 1")
+        _check(self, "torch_threads", self.torch_threads >= 1, ">= 1")
+        _check(self, "block_episodes", self.block_episodes >= 1, ">= 1")
+        if self.episodes is None and self.total_steps is None:
+            raise ConfigError("episodes and total_steps: give at least one")
+        if self.episodes is not None:
+            _check(self, "episodes", self.episodes >= 1, ">= 1")
+        if self.total_steps is not None:
+            _check(self, "total_steps", self.total_steps >= 1, ">= 1")
+        d, e = self.d3qn, self.explore
+        _check(d, "learning_rate", d.learning_rate > 0, "> 0", "d3qn")
+        _check(d, "gamma", 0 <= d.gamma <= 1, "in [0, 1]", "d3qn")
+        for name in ("batch_size", "train_every_steps", "target_period_steps"):
+            _check(d, name, getattr(d, name) >= 1, ">= 1", "d3qn")
+        _check(d, "learning_starts_steps", d.learning_starts_steps >= 0, ">= 0", "d3qn")
+        _check(d, "tau_target", 0 < d.tau_target <= 1, "in (0, 1]", "d3qn")
+        _check(d, "huber_delta", d.huber_delta >= 0, ">= 0", "d3qn")
+        _check(d, "max_grad_norm", d.max_grad_norm >= 0, ">= 0", "d3qn")
+        _check(d, "hidden", d.hidden >= 1, ">= 1", "d3qn")
+        _check(d, "mlp_hidden", d.mlp_hidden >= 1, ">= 1", "d3qn")
+        _check(d, "beta_anneal_steps", d.beta_anneal_steps >= 1, ">= 1", "d3qn")
+        for name in ("epsilon_start", "epsilon_end"):
+            _check(e, name, 0 <= getattr(e, name) <= 1, "in [0, 1]", "explore")
+        _check(e, "epsilon_decay_steps", e.epsilon_decay_steps >= 1, ">= 1", "explore")
+        _check(e, "tau_explore_steps", e.tau_explore_steps >= 0, ">= 0", "explore")
+        _check(e, "zeta", e.zeta >= 0 and math.isfinite(e.zeta), ">= 0", "explore")
+        _check(e, "domain_train_every_updates", e.domain_train_every_updates >= 1, ">= 1",
+               "explore")
+        prioritized = (e.kind is ExploreKind.GUIDANCE if d.prioritized_replay is None
+                       else bool(d.prioritized_replay))
+        self.replay.prioritized = prioritized
+
+
+def _check(obj, name: str, ok: bool, rule: str, section: str = "") -> None:
+    if not ok:
+        where = f"{section}.{name}" if section else name
+        raise ConfigError(f"{where} = {getattr(obj, name)!r}: must be {rule}")
+
+
+# ---------------------------------------------------------------- TOML in
+def _hints(cls) -> dict[str, Any]:
+    return typing.get_type_hints(cls)
+
+
+def _coerce(value: Any, hint: Any, where: str) -> Any:
+    """A TOML value → the field's type (enums by value, tuples, Optionals, nested configs)."""
+    origin = typing.get_origin(hint)
+    if origin in (typing.Union, types.UnionType):
+        args = [a for a in typing.get_args(hint) if a is not type(None)]
+        if value is None or (isinstance(value, str) and value.lower() == "none"):
+            return None
+        errors = []
+        for a in args:
+            try:
+                return _coerce(value, a, where)
+            except ConfigError as exc:
+                errors.append(str(exc))
+        raise ConfigError(errors[0] if errors else f"{where}: bad value {value!r}")
+    if dataclasses.is_dataclass(hint):
+        if not isinstance(value, dict):
+            raise ConfigError(f"{where}: expected a table, got {value!r}")
+        return _from_dict(hint, value, where)
+    if isinstance(hint, type) and issubclass(hint, enum.Enum):
+        if isinstance(value, hint):
+            return value
+        try:
+            return hint(value)
+        except ValueError:
+            allowed = ", ".join(repr(m.value) for m in hint)
+            raise ConfigError(f"{where} = {value!r}: allowed values are {allowed}") from None
+    if hint is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"{where} = {value!r}: expected true or false")
+        return value
+    if hint is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"{where} = {value!r}: expected an integer")
+        return value
+    if hint is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(f"{where} = {value!r}: expected a number")
+        return float(value)
+    if hint is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"{where} = {value!r}: expected a string")
+        return value
+    if origin is tuple:
+        if not isinstance(value, (list, tuple)):
+            raise ConfigError(f"{where} = {value!r}: expected an array")
+        args = typing.get_args(hint)
+        if len(args) == 2 and args[1] is Ellipsis:
+            return tuple(_coerce(v, args[0], where) for v in value)
+        if len(args) != len(value):
+            raise ConfigError(f"{where} = {value!r}: expected {len(args)} values")
+        return tuple(_coerce(v, a, where) for v, a in zip(value, args))
+    return value
+
+
+def _from_dict(cls, data: dict, where: str = ""):
+    hints = _hints(cls)
+    names = [f.name for f in dataclasses.fields(cls)]
+    kwargs = {}
+    for key, value in data.items():
+        path = f"{where}.{key}" if where else key
+        if key not in hints or key not in names:
+            raise ConfigError(f"unknown key {path!r}; allowed keys here: {', '.join(names)}")
+        kwargs[key] = _coerce(value, hints[key], path)
+    try:
+        return cls(**kwargs)
+    except ConfigError as exc:
+        raise ConfigError(f"{where + ': ' if where else ''}{exc}") from None
+    except (ValueError, TypeError) as exc:
+        raise ConfigError(f"{where or cls.__name__}: {exc}") from None
+
+
+def config_from_dict(data: dict) -> TrainConfig:
+    """A nested dict (parsed TOML) → TrainConfig; ConfigError names a bad key or value."""
+    return _from_dict(TrainConfig, data)
+
+
+def load_config(path: str | Path) -> TrainConfig:
+    """Read a TOML file into a TrainConfig (ConfigError on a bad file, key or value)."""
+    p = Path(path)
+    try:
+        data = tomllib.loads(p.read_text())
+    except OSError as exc:
+        raise ConfigError(f"{p}: cannot read ({exc.strerror or exc})") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{p}: not valid TOML ({exc})") from None
+    try:
+        return config_from_dict(data)
+    except ConfigError as exc:
+        raise ConfigError(f"{p}: {exc}") from None
+
+
+def apply_overrides(cfg: TrainConfig, overrides: dict[str, Any]) -> TrainConfig:
+    """A copy of ``cfg`` with dotted keys (``"explore.kind"``) set, validated again."""
+    data = config_to_dict(cfg)
+    for dotted, value in overrides.items():
+        node = data
+        *parents, leaf = dotted.split(".")
+        for p in parents:
+            node = node.setdefault(p, {})
+        node[leaf] = value.value if isinstance(value, enum.Enum) else value
+    return config_from_dict(data)
+
+
+# ---------------------------------------------------------------- TOML out
+def _plain(value: Any) -> Any:
+    if isinstance(value, enum.Enum):
+        return value.value
+    if dataclasses.is_dataclass(value):
+        return {f.name: _plain(getattr(value, f.name)) for f in dataclasses.fields(value)}
+    if isinstance(value, tuple):
+        return [_plain(v) for v in value]
+    return value
+
+
+def config_to_dict(cfg) -> dict:
+    """A dataclass config → nested plain dict (enums by value); None stays None."""
+    return _plain(cfg)
+
+
+def _toml_value(v: Any) -> str:
+    if v is None:
+        return '"none"'
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, int):
+        return str(v)
+    if isinstance(v, float):
+        if math.isnan(v):
+            return "nan"
+        if math.isinf(v):
+            return "inf" if v > 0 else "-inf"
+        return repr(v)
+    if isinstance(v, str):
+        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(v, list):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    raise TypeError(f"cannot write {v!r} as TOML")
+
+
+def to_toml(cfg) -> str:
+    """The config as TOML (tables for nested configs; None written as "none")."""
+    lines: list[str] = []
+
+    def emit(table: dict, prefix: str) -> None:
+        scalars = {k: v for k, v in table.items() if not isinstance(v, dict)}
+        subs = {k: v for k, v in table.items() if isinstance(v, dict)}
+        if prefix:
+            lines.append(f"\n[{prefix}]")
+        for k, v in scalars.items():
+            lines.append(f"{k} = {_toml_value(v)}")
+        for k, v in subs.items():
+            emit(v, f"{prefix}.{k}" if prefix else k)
+
+    emit(config_to_dict(cfg), "")
+    return "\n".join(lines).lstrip("\n") + "\n"

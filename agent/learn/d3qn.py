@@ -1,0 +1,153 @@
+"""D3QN: the dueling double DQN update, top to bottom.
+
+One ``update(batch)``:
+
+1. y = r + γ · (1 − terminated) · Q_tar(s', argmax_a Q(s', a))   (double DQN; plain DQN
+   takes max_a Q_tar(s', a)). Truncated transitions bootstrap: only a true terminal (a
+   collision, leaving the geofence) masks the future.
+2. loss = mean_i w_i · huber(y_i − Q(s_i, a_i)) (w: importance-sampling weights, 1 for
+   uniform replay).
+3. Adam step with gradient-norm clipping; soft (Polyak) or hard target update.
+
+Every value that could go bad (Q, loss, gradient norm) is checked: a non-finite one raises
+``Diverged`` *before* the optimiser steps, so the weights stay as they were.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from .config import D3QNConfig, TargetUpdate
+from .networks import QNetwork
+from .replay import Batch
+
+
+class Diverged(FloatingPointError):
+    """A NaN or Inf in an observation, reward, Q-value, loss or gradient."""
+
+
+@dataclass
+class UpdateStats:
+    """What one gradient update measured."""
+
+    td_loss: float  #: weighted Huber loss
+    q_mean: float  #: mean Q(s, a) of the batch's actions
+    grad_norm: float  #: gradient norm before clipping
+    td_errors: np.ndarray  #: float64 (B,) y − Q(s, a), for the priorities
+
+
+def td_targets(q_online_next: torch.Tensor, q_target_next: torch.Tensor, rewards: torch.Tensor,
+               terminated: torch.Tensor, gamma: float, double_q: bool = True) -> torch.Tensor:
+    """y (B,) from Q(s', ·) of both networks (B, n), rewards (B,), terminated (B,) ∈ {0, 1}."""
+    if double_q:
+        best = q_online_next.argmax(dim=1, keepdim=True)
+        next_v = q_target_next.gather(1, best).squeeze(1)
+    else:
+        next_v = q_target_next.max(dim=1).values
+    return rewards + gamma * (1.0 - terminated) * next_v
+
+
+class D3QN:
+    """Online and target ``QNetwork``, their Adam optimiser and the update rule."""
+
+    def __init__(self, obs_shape: tuple[int, ...], n_actions: int, config: D3QNConfig,
+                 device: torch.device | str = "cpu") -> None:
+        self.config = config
+        self.device = torch.device(device)
+        kw = dict(hidden=config.hidden, mlp_hidden=config.mlp_hidden, dueling=config.dueling)
+        self.online = QNetwork(obs_shape, n_actions, **kw).to(self.device)
+        self.target = QNetwork(obs_shape, n_actions, **kw).to(self.device)
+        self.target.load_state_dict(self.online.state_dict())
+        self.target.requires_grad_(False)
+        self.optimizer = torch.optim.Adam(self.online.parameters(), lr=config.learning_rate)
+        self.n_actions = int(n_actions)
+        self.updates = 0
+
+    # ------------------------------------------------------------------ acting
+    def q_values(self, obs: np.ndarray, target: bool = False) -> np.ndarray:
+        """Q(s, ·) float64 (n_actions,) for one observation (*obs_shape)."""
+        net = self.target if target else self.online
+        with torch.no_grad():
+            q = net(torch.as_tensor(obs, dtype=torch.float32, device=self.device).unsqueeze(0))
+        q = q[0].double().cpu().numpy()
+        if not np.isfinite(q).all():
+            raise Diverged(f"non-finite Q-values {q}")
+        return q
+
+    def both_q_values(self, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(Q(s, ·), Q_tar(s, ·)) for one observation, each float64 (n_actions,)."""
+        return self.q_values(obs), self.q_values(obs, target=True)
+
+    def greedy(self, obs: np.ndarray) -> int:
+        return int(np.argmax(self.q_values(obs)))
+
+    # ------------------------------------------------------------------ learning
+    def tensors(self, batch: Batch) -> dict[str, torch.Tensor]:
+        dev = self.device
+        return {"obs": torch.as_tensor(batch.obs, device=dev),
+                "actions": torch.as_tensor(batch.actions, dtype=torch.int64, device=dev),
+                "rewards": torch.as_tensor(batch.rewards, dtype=torch.float32, device=dev),
+                "next_obs": torch.as_tensor(batch.next_obs, device=dev),
+                "terminated": torch.as_tensor(batch.terminated, dtype=torch.float32, device=dev),
+                "weights": torch.as_tensor(batch.weights, dtype=torch.float32, device=dev)}
+
+    def update(self, batch: Batch, t: dict[str, torch.Tensor] | None = None) -> UpdateStats:
+        """One gradient step on ``batch``; raises Diverged on a non-finite value."""
+        c = self.config
+        t = t or self.tensors(batch)
+        with torch.no_grad():
+            q_tar_next = self.target(t["next_obs"])
+            q_on_next = self.online(t["next_obs"]) if c.double_q else q_tar_next
+            y = td_targets(q_on_next, q_tar_next, t["rewards"], t["terminated"], c.gamma,
+                           c.double_q)
+        q_all = self.online(t["obs"])
+        q = q_all.gather(1, t["actions"].unsqueeze(1)).squeeze(1)
+        td = y - q
+        if c.huber_delta > 0:
+            per = F.huber_loss(q, y, reduction="none", delta=c.huber_delta)
+        else:
+            per = td.pow(2)
+        loss = (t["weights"] * per).mean()
+        if not torch.isfinite(loss):
+            raise Diverged(f"non-finite TD loss {loss.item()} (Q mean {q.mean().item()})")
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        max_norm = c.max_grad_norm if c.max_grad_norm > 0 else float("inf")
+        grad_norm = torch.nn.utils.clip_grad_norm_(self.online.parameters(), max_norm)
+        if not torch.isfinite(grad_norm):
+            self.optimizer.zero_grad(set_to_none=True)
+            raise Diverged(f"non-finite gradient norm {grad_norm.item()}")
+        self.optimizer.step()
+        self.updates += 1
+        if c.target_update is TargetUpdate.SOFT:
+            self.soft_update(c.tau_target)
+        return UpdateStats(float(loss.item()), float(q.mean().item()), float(grad_norm.item()),
+                           td.detach().double().cpu().numpy())
+
+    def soft_update(self, tau: float) -> None:
+        """θ_tar ← τ·θ + (1 − τ)·θ_tar."""
+        with torch.no_grad():
+            for p_t, p in zip(self.target.parameters(), self.online.parameters()):
+                p_t.lerp_(p, tau)
+
+    def hard_update(self) -> None:
+        """θ_tar ← θ."""
+        self.target.load_state_dict(self.online.state_dict())
+
+    # ------------------------------------------------------------------ state
+    def state_dict(self) -> dict:
+        return {"online": self.online.state_dict(), "target": self.target.state_dict(),
+                "optimizer": self.optimizer.state_dict(), "updates": self.updates,
+                "spec": self.online.spec()}
+
+    def load_state_dict(self, d: dict) -> None:
+        spec = self.online.spec()
+        if dict(d["spec"]) != spec:
+            raise ValueError(f"checkpoint network {d['spec']} does not match this run's {spec}")
+        self.online.load_state_dict(d["online"])
+        self.target.load_state_dict(d["target"])
+        self.optimizer.load_state_dict(d["optimizer"])
+        self.updates = int(d["updates"])

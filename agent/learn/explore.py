@@ -1,0 +1,209 @@
+"""Exploration strategies behind one small interface.
+
+Each strategy answers ``act(obs, step, episode) → Choice(action, explored)`` for the current
+training step (global env steps so far, from 0) and episode (from 1), may learn from replay
+batches (``learn``), and can save and restore its whole state (``state_dict``).
+
+- ``EpsilonGreedy`` — the D3QN baseline: a uniform random action with probability ε.
+- ``ConvergenceExploration`` — Algorithm 1: explore while step < τ; an explored action whose
+  value has converged, (y − Q(s, a))² < ζ, is re-picked (at most |A| times: a random order of
+  the actions is walked and the first unconverged one taken; if all have converged, the one
+  with the largest error). y is not known before acting, so y = Q_tar(s, a), the target
+  network's value of the same pair: the error is how far the online network has moved from
+  the slowly following target for this state and action. After τ: greedy.
+- ``GuidanceExploration`` — Algorithm 2: explore with probability ε; then V states are drawn
+  from the prioritized replay into the sliding window S_V, the Bayesian Gaussian mixture is
+  refitted on its schedule, and the action whose predicted next state D(s, a) is least likely
+  under the mixture is taken (a random action until the mixture has its first fit). The
+  domain network learns from the same replay batches as the Q network.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+import torch
+
+from .config import EpsilonSchedule, ExploreConfig, ExploreKind
+from .d3qn import D3QN
+from .domain import DomainLearner, state_features
+from .familiarity import Familiarity
+from .replay import FrameReplay
+
+
+@dataclass
+class Choice:
+    """The action to take and whether exploration (not the greedy policy) chose it."""
+
+    action: int
+    explored: bool
+
+
+def epsilon_at(cfg: ExploreConfig, step: int, episode: int) -> float:
+    """ε after ``step`` env steps in ``episode`` (from 1), for either schedule."""
+    e0, e1 = cfg.epsilon_start, cfg.epsilon_end
+    if cfg.epsilon_schedule is EpsilonSchedule.INVERSE_EPISODE:
+        return e1 + (e0 - e1) / max(int(episode), 1)
+    frac = min(max(step, 0) / cfg.epsilon_decay_steps, 1.0)
+    return e0 + frac * (e1 - e0)
+
+
+class Explorer(Protocol):
+    """What the trainer needs of a strategy."""
+
+    kind: ExploreKind
+    stats: dict[str, float]
+
+    def act(self, obs: np.ndarray, step: int, episode: int) -> Choice: ...
+
+    def rate(self, step: int, episode: int) -> float: ...
+
+    def learn(self, step: int, tensors: dict[str, torch.Tensor]) -> dict[str, float]: ...
+
+    def state_dict(self) -> dict: ...
+
+    def load_state_dict(self, d: dict) -> None: ...
+
+
+class _Base:
+    kind: ExploreKind
+
+    def __init__(self, cfg: ExploreConfig, agent: D3QN, seed: int) -> None:
+        self.cfg = cfg
+        self.agent = agent
+        self.n_actions = agent.n_actions
+        self.rng = np.random.Generator(np.random.PCG64(seed))
+        self.stats: dict[str, float] = {}
+
+    def rate(self, step: int, episode: int) -> float:
+        """The current exploration probability (ε; 1 or 0 for convergence)."""
+        return epsilon_at(self.cfg, step, episode)
+
+    def learn(self, step: int, tensors: dict[str, torch.Tensor]) -> dict[str, float]:
+        return {}
+
+    def random_action(self) -> int:
+        return int(self.rng.integers(self.n_actions))
+
+    def state_dict(self) -> dict:
+        return {"kind": self.kind.value, "rng": self.rng.bit_generator.state}
+
+    def load_state_dict(self, d: dict) -> None:
+        if d["kind"] != self.kind.value:
+            raise ValueError(f"checkpoint exploration {d['kind']!r} is not this run's "
+                             f"{self.kind.value!r}")
+        self.rng.bit_generator.state = d["rng"]
+
+
+class EpsilonGreedy(_Base):
+    """Uniform random action with probability ε, else argmax Q."""
+
+    kind = ExploreKind.EPSILON
+
+    def act(self, obs: np.ndarray, step: int, episode: int) -> Choice:
+        if self.rng.random() < self.rate(step, episode):
+            return Choice(self.random_action(), True)
+        return Choice(self.agent.greedy(obs), False)
+
+
+class ConvergenceExploration(_Base):
+    """Algorithm 1: explore (skipping converged actions) while step < τ, then exploit."""
+
+    kind = ExploreKind.CONVERGENCE
+
+    def __init__(self, cfg: ExploreConfig, agent: D3QN, seed: int) -> None:
+        super().__init__(cfg, agent, seed)
+        self.stats = {"repicks": 0.0}
+
+    def rate(self, step: int, episode: int) -> float:
+        return 1.0 if step < self.cfg.tau_explore_steps else 0.0
+
+    def act(self, obs: np.ndarray, step: int, episode: int) -> Choice:
+        if step >= self.cfg.tau_explore_steps:
+            return Choice(self.agent.greedy(obs), False)
+        q, q_tar = self.agent.both_q_values(obs)
+        return Choice(self.pick(q, q_tar), True)
+
+    def pick(self, q: np.ndarray, q_tar: np.ndarray) -> int:
+        """The first action of a random order whose error (Q_tar − Q)² is ≥ ζ; if every
+        action has converged, the one with the largest error."""
+        err = (q_tar - q) ** 2
+        order = self.rng.permutation(self.n_actions)
+        for i, a in enumerate(order):
+            if err[a] >= self.cfg.zeta:
+                self.stats["repicks"] += i
+                return int(a)
+        self.stats["repicks"] += self.n_actions
+        return int(np.argmax(err))
+
+
+class GuidanceExploration(_Base):
+    """Algorithm 2: with probability ε the least familiar predicted next state's action."""
+
+    kind = ExploreKind.GUIDANCE
+
+    def __init__(self, cfg: ExploreConfig, agent: D3QN, seed: int, replay: FrameReplay,
+                 obs_shape: tuple[int, ...]) -> None:
+        super().__init__(cfg, agent, seed)
+        self.replay = replay
+        self.obs_shape = tuple(obs_shape)
+        self.domain = DomainLearner(self.obs_shape, self.n_actions, cfg.domain, agent.device)
+        self.familiarity = Familiarity(cfg.familiarity, self.domain.net.feature_dim)
+        self.stats = {"bgmm_fit_ms": float("nan"), "guided": 0.0, "random_fallback": 0.0}
+        self.learn_calls = 0
+
+    def features(self, obs: np.ndarray) -> np.ndarray:
+        """Feature vectors (n, F) float64 of states (n, *obs_shape) (the mixture's space)."""
+        f = state_features(torch.as_tensor(obs, dtype=torch.float32),
+                           self.cfg.domain.feature_hw)
+        return f.double().cpu().numpy()
+
+    def act(self, obs: np.ndarray, step: int, episode: int) -> Choice:
+        if not self.rng.random() < self.rate(step, episode):
+            return Choice(self.agent.greedy(obs), False)
+        if len(self.replay) > 0:
+            idx = self.replay.sample_indices(self.cfg.familiarity.samples_per_explore)
+            self.familiarity.add(self.features(self.replay.obs_at(idx)))
+        t0 = time.perf_counter()
+        fit_ms = self.familiarity.step()
+        if fit_ms is not None:
+            self.stats["bgmm_fit_ms"] = fit_ms
+        if not self.familiarity.ready:
+            self.stats["random_fallback"] += 1
+            return Choice(self.random_action(), True)
+        candidates = self.domain.predict_all_actions(obs)
+        self.stats["guided"] += 1
+        self.stats["guide_ms"] = (time.perf_counter() - t0) * 1e3
+        return Choice(int(self.familiarity.least_familiar(candidates)), True)
+
+    def learn(self, step: int, tensors: dict[str, torch.Tensor]) -> dict[str, float]:
+        self.learn_calls += 1
+        if (self.learn_calls - 1) % self.cfg.domain_train_every_updates:
+            return {}
+        loss = self.domain.update(tensors["obs"], tensors["actions"], tensors["next_obs"])
+        return {"domain": loss}
+
+    def state_dict(self) -> dict:
+        return super().state_dict() | {"domain": self.domain.state_dict(),
+                                       "familiarity": self.familiarity.state_dict(),
+                                       "stats": dict(self.stats),
+                                       "learn_calls": self.learn_calls}
+
+    def load_state_dict(self, d: dict) -> None:
+        super().load_state_dict(d)
+        self.domain.load_state_dict(d["domain"])
+        self.familiarity.load_state_dict(d["familiarity"])
+        self.stats.update(d.get("stats", {}))
+        self.learn_calls = int(d.get("learn_calls", 0))
+
+
+def make_explorer(cfg: ExploreConfig, agent: D3QN, seed: int, replay: FrameReplay,
+                  obs_shape: tuple[int, ...]) -> Explorer:
+    """The strategy named by ``cfg.kind``."""
+    if cfg.kind is ExploreKind.EPSILON:
+        return EpsilonGreedy(cfg, agent, seed)
+    if cfg.kind is ExploreKind.CONVERGENCE:
+        return ConvergenceExploration(cfg, agent, seed)
+    return GuidanceExploration(cfg, agent, seed, replay, obs_shape)

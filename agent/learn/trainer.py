@@ -1,0 +1,569 @@
+"""The training loop: act, store, learn, evaluate, checkpoint — resumable after any crash.
+
+``Trainer(config, run_dir, envs).run()`` trains on whatever gymnasium env ``envs.make()``
+builds (the Kestrel avoidance env through its link, or any registered id with a ``Discrete``
+action space). Per env step: the exploration strategy picks the action, the transition goes
+into the replay (only the newest frame is stored), and every ``train_every_steps`` steps one
+D3QN update (and, for guidance, one domain-network update on the same batch) runs.
+
+Writes in ``run_dir``: ``config.toml`` (the resolved config), ``episodes.csv`` and
+``eval.csv`` (one row per episode, flushed as it ends), TensorBoard events (CleanRL's keys)
+and ``checkpoints/``. World seeds: training episode i flies ``train_world_seed(seed, i)``,
+evaluation episode j ``eval_world_seed(seed, j)``; the two ranges never meet.
+
+Resume: the newest readable checkpoint is loaded (every counter, network, optimiser, replay,
+exploration state and RNG); rows of the CSVs after it are dropped and TensorBoard purges the
+events after its step, so no episode is lost or counted twice and the step axis stays one line.
+"""
+from __future__ import annotations
+
+import csv
+import enum
+import logging
+import math
+import statistics
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Protocol
+
+import gymnasium as gym
+import numpy as np
+import torch
+
+from .checkpoint import CheckpointManager
+from .config import Device, TargetUpdate, TrainConfig, to_toml
+from .d3qn import D3QN, Diverged
+from .explore import make_explorer
+from .replay import FrameReplay, ReplayConfig, StorageDtype
+
+log = logging.getLogger(__name__)
+
+SEED_SPACE = 8_000_000
+"""World seeds go through a float32 MAVLink param: keep them below 2**24 (exact)."""
+
+EPISODE_FIELDS = ("episode", "global_step", "steps", "reward", "status", "explore_share",
+                  "epsilon", "wall_s", "sim_s", "world_seed")
+EVAL_FIELDS = ("after_episode", "global_step", "eval_episode", "steps", "reward", "status",
+               "world_seed")
+
+
+def train_world_seed(seed: int, episode: int) -> int:
+    """World seed of training episode ``episode`` (from 0) in [0, SEED_SPACE)."""
+    return (int(seed) * 100_003 + int(episode)) % SEED_SPACE
+
+
+def eval_world_seed(seed: int, j: int) -> int:
+    """World seed of evaluation episode ``j`` in [SEED_SPACE, 2·SEED_SPACE): never trained on."""
+    return SEED_SPACE + (int(seed) * 1_009 + int(j)) % SEED_SPACE
+
+
+class RunStatus(enum.Enum):
+    """How a training run ended."""
+
+    COMPLETED = "completed"  #: the episode / step budget was reached
+    STOPPED = "stopped"  #: a clean stop was asked (SIGINT/SIGTERM); checkpoint written
+    DIVERGED = "diverged"  #: a NaN/Inf appeared; the last good checkpoint is kept
+
+
+class EnvSource(Protocol):
+    """Builds the env the trainer flies and brings it back after a lost link."""
+
+    frame_stack: int
+    """Frames the env's observation stacks (newest last); 1: the obs is one frame."""
+
+    def make(self) -> gym.Env: ...
+
+    def recover(self) -> bool:
+        """After a lost link: make the vehicle reachable again; True if it was restarted."""
+        ...
+
+    def close(self) -> None: ...
+
+
+class GymEnvSource:
+    """A registered gymnasium id (vector or single-frame observations; no frame stack)."""
+
+    frame_stack = 1
+
+    def __init__(self, env_id: str, max_episode_steps: int | None = None) -> None:
+        self.env_id = env_id
+        self.max_episode_steps = max_episode_steps
+        try:
+            gym.spec(env_id)
+        except gym.error.Error as exc:
+            raise ValueError(f"--env-id {env_id!r}: not a registered gymnasium id ({exc})") from None
+
+    def make(self) -> gym.Env:
+        kw = {"max_episode_steps": self.max_episode_steps} if self.max_episode_steps else {}
+        return gym.make(self.env_id, **kw)
+
+    def recover(self) -> bool:
+        return False
+
+    def close(self) -> None:
+        pass
+
+
+@dataclass
+class EpisodeRow:
+    """One row of episodes.csv."""
+
+    episode: int
+    global_step: int
+    steps: int
+    reward: float
+    status: str
+    explore_share: float
+    epsilon: float
+    wall_s: float
+    sim_s: float
+    world_seed: int
+
+    def as_dict(self) -> dict:
+        d = dict(self.__dict__)
+        for k in ("reward", "explore_share", "epsilon", "wall_s", "sim_s"):
+            d[k] = round(float(d[k]), 5)
+        return d
+
+
+@dataclass
+class TrainResult:
+    """What ``Trainer.run`` returns."""
+
+    status: RunStatus
+    episodes: int
+    global_step: int
+    rows: list[EpisodeRow] = field(default_factory=list)
+    message: str = ""
+    best_eval_return: float | None = None
+
+
+def _status_name(info: dict, terminated: bool, truncated: bool) -> str:
+    s = info.get("status")
+    if isinstance(s, enum.Enum):
+        return str(s.value)
+    if isinstance(s, str):
+        return s
+    return "terminated" if terminated else ("truncated" if truncated else "running")
+
+
+def _resolve_device(d: Device) -> torch.device:
+    if d is Device.CUDA:
+        if not torch.cuda.is_available():
+            raise ValueError("device = 'cuda' but no CUDA device is available (use auto or cpu)")
+        return torch.device("cuda")
+    if d is Device.AUTO and torch.cuda.is_available():
+        return torch.device("cuda")
+    return torch.device("cpu")
+
+
+def _check_finite(what: str, value) -> None:
+    arr = np.asarray(value)
+    if arr.dtype.kind == "f" and not np.isfinite(arr).all():
+        raise Diverged(f"non-finite {what}")
+
+
+class _Timers:
+    """Wall seconds per stage, summed (bench/train.py reads them)."""
+
+    def __init__(self) -> None:
+        self.s: dict[str, float] = {}
+
+    def add(self, name: str, dt: float) -> None:
+        self.s[name] = self.s.get(name, 0.0) + dt
+
+
+class Trainer:
+    """One training run in ``run_dir`` (see module docstring)."""
+
+    def __init__(self, config: TrainConfig, run_dir: str | Path, envs: EnvSource, *,
+                 resume: bool = False, progress: bool = True,
+                 should_stop: Callable[[], bool] | None = None,
+                 tensorboard: bool = True) -> None:
+        self.cfg = config
+        self.run_dir = Path(run_dir)
+        self.envs = envs
+        self.resume = resume
+        self.progress = progress
+        self.should_stop = should_stop or (lambda: False)
+        self.tensorboard = tensorboard
+        self.ckpts = CheckpointManager(self.run_dir, config.keep_checkpoints)
+        self.device = _resolve_device(config.device)
+        self.timers = _Timers()
+        self.env: gym.Env | None = None
+        self.episode = 0  # completed training episodes
+        self.global_step = 0
+        self.best_eval: float | None = None
+        self.rows: list[EpisodeRow] = []
+        self._last_stats: dict[str, float] = {}
+        self.steps_per_s = 0.0
+
+    # ------------------------------------------------------------------ setup
+    def _setup(self) -> None:
+        cfg = self.cfg
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        torch.manual_seed(cfg.seed)
+        self.env = self.envs.make()
+        torch.set_num_threads(cfg.torch_threads)  # after the env: the detector sets its own
+        space = self.env.action_space
+        if not isinstance(space, gym.spaces.Discrete):
+            raise ValueError(f"the env's action space is {space}: the learner needs Discrete")
+        obs_space = self.env.observation_space
+        if not isinstance(obs_space, gym.spaces.Box):
+            raise ValueError(f"the env's observation space is {obs_space}: expected a Box")
+        self.obs_shape = tuple(obs_space.shape)
+        stack = int(self.envs.frame_stack)
+        frame_shape = self.obs_shape[1:] if stack > 1 else self.obs_shape
+        rcfg = self._replay_config(obs_space)
+        self.replay = FrameReplay(rcfg, frame_shape, stack, seed=cfg.seed + 1)
+        if self.replay.obs_shape != self.obs_shape:
+            raise ValueError(f"replay rebuilds {self.replay.obs_shape}, env gives {self.obs_shape}")
+        self.agent = D3QN(self.obs_shape, int(space.n), cfg.d3qn, self.device)
+        self.explorer = make_explorer(cfg.explore, self.agent, cfg.seed + 2, self.replay,
+                                      self.obs_shape)
+        self.stack = stack
+
+    def _replay_config(self, obs_space: gym.spaces.Box) -> ReplayConfig:
+        rc = self.cfg.replay
+        unit = bool(np.all(obs_space.low >= 0) and np.all(obs_space.high <= 1))
+        if rc.storage is StorageDtype.UINT8 and not unit:
+            log.info("observations are not in [0, 1]: replay stores float32 frames")
+            return ReplayConfig(**{**rc.__dict__, "storage": StorageDtype.FLOAT32})
+        return rc
+
+    def _frame(self, obs: np.ndarray) -> np.ndarray:
+        return obs[-1] if self.stack > 1 else obs
+
+    # ------------------------------------------------------------------ state
+    def state_dict(self) -> dict:
+        return {"agent": self.agent.state_dict(),
+                "replay": self.replay.state_dict() if self.cfg.checkpoint_replay else None,
+                "explore": self.explorer.state_dict(),
+                "counters": {"episode": self.episode, "global_step": self.global_step,
+                             "best_eval": self.best_eval},
+                "rng": {"torch": torch.get_rng_state()},
+                "config": to_toml(self.cfg)}
+
+    def load_state_dict(self, d: dict) -> None:
+        self.agent.load_state_dict(d["agent"])
+        if d.get("replay") is not None:
+            self.replay.load_state_dict(d["replay"])
+        else:
+            log.warning("checkpoint has no replay memory: resuming with an empty one")
+        self.explorer.load_state_dict(d["explore"])
+        c = d["counters"]
+        self.episode, self.global_step = int(c["episode"]), int(c["global_step"])
+        self.best_eval = None if c.get("best_eval") is None else float(c["best_eval"])
+        torch.set_rng_state(d["rng"]["torch"])
+
+    def checkpoint(self) -> Path:
+        t0 = time.perf_counter()
+        path = self.ckpts.save(self.state_dict(), self.episode)
+        self.ckpts.save_policy("policy.pt", self.agent.online.state_dict(),
+                               self.agent.online.spec(), episode=self.episode,
+                               global_step=self.global_step)
+        self.timers.add("checkpoint", time.perf_counter() - t0)
+        return path
+
+    # ------------------------------------------------------------------ files
+    def _open_outputs(self) -> None:
+        self._csv = self._open_csv("episodes.csv", EPISODE_FIELDS, "episode", self.episode)
+        self._eval_csv = self._open_csv("eval.csv", EVAL_FIELDS, "after_episode", self.episode,
+                                        inclusive=True)
+        self.writer = None
+        if self.tensorboard:
+            from torch.utils.tensorboard import SummaryWriter
+            kw = {"purge_step": self.global_step} if self.resume else {}
+            self.writer = SummaryWriter(str(self.run_dir / "tb"), **kw)
+
+    def _open_csv(self, name: str, fields: tuple[str, ...], key: str, upto: int,
+                  inclusive: bool = False):
+        """Open ``name`` for appending; on resume first keep only rows with key < upto (≤)."""
+        path = self.run_dir / name
+        kept: list[dict] = []
+        if self.resume and path.exists():
+            with open(path, newline="") as f:
+                for row in csv.DictReader(f):
+                    try:
+                        k = int(row[key])
+                    except (KeyError, TypeError, ValueError):
+                        continue
+                    if k < upto or (inclusive and k == upto):
+                        kept.append(row)
+        f = open(path, "w", newline="")
+        w = csv.DictWriter(f, fieldnames=fields)
+        w.writeheader()
+        for row in kept:
+            w.writerow({k: row.get(k, "") for k in fields})
+        f.flush()
+        if name == "episodes.csv":
+            self.rows = [EpisodeRow(**{k: _parse(k, row[k]) for k in fields}) for row in kept]
+        return f, w
+
+    def _scalar(self, key: str, value: float, step: int | None = None) -> None:
+        if self.writer is not None and value is not None and math.isfinite(value):
+            self.writer.add_scalar(key, value, self.global_step if step is None else step)
+
+    # ------------------------------------------------------------------ run
+    def run(self) -> TrainResult:
+        cfg = self.cfg
+        self._setup()
+        if self.resume:
+            found = self.ckpts.load_latest()
+            if found is None:
+                log.warning("--resume: no checkpoint in %s; starting from scratch", self.run_dir)
+                self.resume = False
+            else:
+                path, state = found
+                self.load_state_dict(state)
+                log.info("resumed from %s (episode %d, step %d)", path.name, self.episode,
+                         self.global_step)
+        (self.run_dir / "config.toml").write_text(to_toml(cfg))
+        self._open_outputs()
+        bar = self._progress_bar()
+        status, message = RunStatus.COMPLETED, ""
+        t_start = time.perf_counter()
+        self._sps_t0, self._sps_step0 = t_start, self.global_step
+        try:
+            while not self._budget_done():
+                row = self._train_episode()
+                self._record(row)
+                if bar is not None:
+                    bar.update(1 if cfg.episodes else row.steps)
+                    bar.set_postfix(self._postfix(), refresh=False)
+                if row.status == "interrupted":
+                    status, message = RunStatus.STOPPED, "stopped on request"
+                    self.checkpoint()
+                    break
+                if cfg.eval_every_episodes and self.episode % cfg.eval_every_episodes == 0:
+                    self._evaluate()
+                if cfg.checkpoint_every_episodes and \
+                        self.episode % cfg.checkpoint_every_episodes == 0:
+                    self.checkpoint()
+            else:
+                if cfg.eval_every_episodes and self.episode % cfg.eval_every_episodes:
+                    self._evaluate()
+                self.checkpoint()
+        except Diverged as exc:
+            status, message = RunStatus.DIVERGED, str(exc)
+            log.error("training stopped: %s (last good checkpoint kept)", exc)
+        finally:
+            if bar is not None:
+                bar.close()
+            self._close()
+        self.timers.add("total", time.perf_counter() - t_start)
+        dt = time.perf_counter() - t_start
+        self.steps_per_s = (self.global_step - self._sps_step0) / dt if dt > 0 else 0.0
+        return TrainResult(status, self.episode, self.global_step, list(self.rows), message,
+                           self.best_eval)
+
+    def _budget_done(self) -> bool:
+        c = self.cfg
+        return ((c.episodes is not None and self.episode >= c.episodes)
+                or (c.total_steps is not None and self.global_step >= c.total_steps))
+
+    def _progress_bar(self):
+        if not self.progress:
+            return None
+        from tqdm import tqdm
+        c = self.cfg
+        if c.episodes is not None:
+            return tqdm(total=c.episodes, initial=self.episode, unit="ep", desc="train",
+                        dynamic_ncols=True)
+        return tqdm(total=c.total_steps, initial=self.global_step, unit="step", desc="train",
+                    dynamic_ncols=True)
+
+    def _postfix(self) -> dict:
+        block = self.rows[-self.cfg.block_episodes:]
+        return {"block_R": f"{statistics.fmean(r.reward for r in block):.2f}" if block else "-",
+                "SPS": f"{self._sps():.0f}",
+                "explore": f"{self.rows[-1].explore_share:.2f}" if self.rows else "-"}
+
+    def _sps(self) -> float:
+        dt = time.perf_counter() - self._sps_t0
+        return (self.global_step - self._sps_step0) / dt if dt > 0 else 0.0
+
+    def _close(self) -> None:
+        for f, _ in (getattr(self, "_csv", (None, None)), getattr(self, "_eval_csv", (None, None))):
+            if f is not None:
+                f.close()
+        if getattr(self, "writer", None) is not None:
+            self.writer.close()
+        if self.env is not None:
+            self.env.close()
+            self.env = None
+        self.envs.close()
+
+    # ------------------------------------------------------------------ episodes
+    def _reset(self, world_seed: int, episode: int | None):
+        """Reset to ``world_seed``; a lost link is recovered (up to 3 tries)."""
+        from agent.link import LinkError
+        options = {"episode": episode} if episode is not None else None
+        for _ in range(3):
+            if self.env is None:
+                self.env = self.envs.make()
+            try:
+                return self.env.reset(seed=world_seed, options=options)
+            except LinkError as exc:
+                log.warning("reset failed (%s): recovering the vehicle", exc)
+                self._recover()
+        raise RuntimeError("the vehicle did not come back after 3 resets")
+
+    def _recover(self) -> bool:
+        if self.env is not None:
+            self.env.close()
+            self.env = None
+        restarted = self.envs.recover()
+        self.env = self.envs.make()
+        torch.set_num_threads(self.cfg.torch_threads)
+        return restarted
+
+    def _train_episode(self) -> EpisodeRow:
+        cfg, d = self.cfg, self.cfg.d3qn
+        t0 = time.perf_counter()
+        ep_index = self.episode
+        world_seed = train_world_seed(cfg.seed, ep_index)
+        obs, info = self._reset(world_seed, ep_index)
+        _check_finite("observation at reset", obs)
+        self.replay.start_episode(self._frame(obs))
+        steps, total, explored, sim_s = 0, 0.0, 0, 0.0
+        status = "running"
+        tm = self.timers
+        while True:
+            ta = time.perf_counter()
+            choice = self.explorer.act(obs, self.global_step, ep_index + 1)
+            tb = time.perf_counter()
+            obs, reward, terminated, truncated, info = self.env.step(choice.action)
+            tc = time.perf_counter()
+            tm.add("act", tb - ta)
+            tm.add("env", tc - tb)
+            _check_finite("observation", obs)
+            _check_finite("reward", reward)
+            steps += 1
+            total += float(reward)
+            explored += int(choice.explored)
+            sim_s = float(info.get("sim_time_s", sim_s))
+            self.global_step += 1
+            self.replay.add(choice.action, float(reward), self._frame(obs), bool(terminated),
+                            bool(truncated))
+            tm.add("replay_add", time.perf_counter() - tc)
+            if self.global_step > d.learning_starts_steps and \
+                    self.global_step % d.train_every_steps == 0 and len(self.replay) >= d.batch_size:
+                self._learn()
+            if d.target_update is TargetUpdate.HARD and self.global_step % d.target_period_steps == 0:
+                self.agent.hard_update()
+            if terminated or truncated:
+                status = _status_name(info, terminated, truncated)
+                break
+            if self.should_stop():
+                status = "interrupted"
+                break
+            if cfg.total_steps is not None and self.global_step >= cfg.total_steps:
+                status = "step_budget"
+                break
+        if status == "link_lost" and self._recover():
+            status = "bridge_restarted"
+        self._log_link(info)
+        return EpisodeRow(ep_index, self.global_step, steps, total, status,
+                          explored / max(steps, 1),
+                          self.explorer.rate(self.global_step, ep_index + 1),
+                          time.perf_counter() - t0, sim_s, world_seed)
+
+    def _learn(self) -> None:
+        tm = self.timers
+        beta0 = self.cfg.replay.beta0
+        frac = min(self.global_step / self.cfg.d3qn.beta_anneal_steps, 1.0)
+        t0 = time.perf_counter()
+        batch = self.replay.sample(self.cfg.d3qn.batch_size, beta=beta0 + frac * (1 - beta0))
+        t1 = time.perf_counter()
+        tensors = self.agent.tensors(batch)
+        stats = self.agent.update(batch, tensors)
+        t2 = time.perf_counter()
+        if self.replay.config.prioritized:
+            self.replay.update_priorities(batch.indices, stats.td_errors)
+        t3 = time.perf_counter()
+        extra = self.explorer.learn(self.global_step, tensors)
+        t4 = time.perf_counter()
+        tm.add("replay_sample", (t1 - t0) + (t3 - t2))
+        tm.add("update", t2 - t1)
+        if extra:
+            tm.add("domain", t4 - t3)
+        self._last_stats = {"td_loss": stats.td_loss, "q_values": stats.q_mean,
+                            "grad_norm": stats.grad_norm, **extra}
+        if self.agent.updates % 25 == 0:
+            self._scalar("losses/td_loss", stats.td_loss)
+            self._scalar("losses/q_values", stats.q_mean)
+            self._scalar("losses/grad_norm", stats.grad_norm)
+            if "domain" in extra:
+                self._scalar("losses/domain", extra["domain"])
+
+    def _record(self, row: EpisodeRow) -> None:
+        self.episode += 1
+        self.rows.append(row)
+        f, w = self._csv
+        w.writerow(row.as_dict())
+        f.flush()
+        s = self.global_step
+        self._scalar("charts/episodic_return", row.reward, s)
+        self._scalar("charts/episodic_length", row.steps, s)
+        self._scalar("charts/epsilon", row.epsilon, s)
+        self._scalar("charts/explore_share", row.explore_share, s)
+        self._scalar("charts/SPS", self._sps(), s)
+        for k, v in self.explorer.stats.items():
+            self._scalar(f"explore/{k}", v, s)
+
+    def _log_link(self, info: dict) -> None:
+        link = info.get("link")
+        if not link:
+            return
+        for k in ("frame_drops", "packets_lost", "heartbeat_losses", "frames_ok"):
+            if k in link:
+                self._scalar(f"link/{k}", float(link[k]))
+
+    # ------------------------------------------------------------------ evaluation
+    def _evaluate(self) -> float:
+        """``eval_episodes`` greedy episodes on evaluation seeds; keeps best.pt."""
+        cfg = self.cfg
+        t0 = time.perf_counter()
+        rets, lens = [], []
+        f, w = self._eval_csv
+        for j in range(cfg.eval_episodes):
+            ws = eval_world_seed(cfg.seed, j)
+            obs, info = self._reset(ws, None)
+            _check_finite("observation at reset", obs)
+            total, steps = 0.0, 0
+            while True:
+                obs, r, term, trunc, info = self.env.step(self.agent.greedy(obs))
+                _check_finite("observation", obs)
+                total += float(r)
+                steps += 1
+                if term or trunc:
+                    break
+            status = _status_name(info, term, trunc)
+            if status == "link_lost":
+                self._recover()
+            rets.append(total)
+            lens.append(steps)
+            w.writerow({"after_episode": self.episode, "global_step": self.global_step,
+                        "eval_episode": j, "steps": steps, "reward": round(total, 5),
+                        "status": status, "world_seed": ws})
+        f.flush()
+        mean_ret = statistics.fmean(rets)
+        self._scalar("eval/episodic_return", mean_ret)
+        self._scalar("eval/episodic_length", statistics.fmean(lens))
+        if self.best_eval is None or mean_ret > self.best_eval:
+            self.best_eval = mean_ret
+            self.ckpts.save_policy("best.pt", self.agent.online.state_dict(),
+                                   self.agent.online.spec(), episode=self.episode,
+                                   global_step=self.global_step, eval_return=mean_ret)
+        self.timers.add("eval", time.perf_counter() - t0)
+        return mean_ret
+
+
+def _parse(key: str, value: str) -> Any:
+    if key in ("episode", "global_step", "steps", "world_seed"):
+        return int(float(value))
+    if key == "status":
+        return value
+    return float(value)

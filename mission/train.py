@@ -1,0 +1,316 @@
+"""``kestrel train``: train D3QN with ε-greedy, convergence or guidance exploration.
+
+Without ``--connect`` (and without ``--env-id``) it starts and supervises its own lockstep
+bridge on a free loopback port, as ``kestrel fly`` does: a crashed bridge is restarted and the
+episode marked ``bridge_restarted``. ``--env-id ID`` trains on any registered gymnasium env
+with a Discrete action space instead. SIGINT/SIGTERM stop cleanly with a checkpoint;
+``--resume`` goes on from the newest readable checkpoint of ``--run-dir``.
+
+Exit codes: 0 done, 2 bad config/flag, 3 diverged (NaN/Inf; last good checkpoint kept),
+130 stopped on request.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import signal
+import statistics
+import sys
+import tomllib
+from datetime import datetime
+from pathlib import Path
+
+from rich.console import Console
+from rich.table import Table
+
+log = logging.getLogger("kestrel.train")
+
+EXIT_CODES = {"completed": 0, "stopped": 130, "diverged": 3}
+
+
+class TrainCliError(RuntimeError):
+    """A user-facing error: printed without a traceback, exit code 2."""
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--config", metavar="FILE", help="TOML config (a run's config.toml works)")
+    p.add_argument("--world", help="empty | simple | complex | world file (default simple)")
+    p.add_argument("--env-id", metavar="ID", help="a registered gymnasium id, e.g. CartPole-v1")
+    p.add_argument("--explore", choices=["epsilon", "convergence", "guidance"],
+                   help="exploration strategy (default guidance)")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--episodes", type=int, metavar="N", help="training episodes (default 100)")
+    g.add_argument("--total-steps", type=int, metavar="N", help="training env steps instead")
+    p.add_argument("--seed", type=int, help="seed of everything (default 0)")
+    p.add_argument("--run-dir", metavar="DIR", help="run directory (default runs/train-…)")
+    p.add_argument("--resume", action="store_true",
+                   help="go on from the newest readable checkpoint in --run-dir")
+    p.add_argument("--connect", metavar="URL", help="a running lockstep bridge instead of our own")
+    p.add_argument("--device", choices=["cpu", "cuda", "auto"], help="default auto")
+    p.add_argument("--no-detector", action="store_true", help="train without the person detector")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override any config field, e.g. --set d3qn.learning_rate=3e-4 (repeatable)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def _literal(text: str):
+    try:
+        return tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        return text
+
+
+def resolve_config(args: argparse.Namespace):
+    """Config file (or the run's config.toml on --resume) → flags → --set overrides."""
+    from agent.learn.config import ConfigError, TrainConfig, apply_overrides, load_config
+    base_file = args.config
+    if args.resume and not base_file:
+        if not args.run_dir:
+            raise TrainCliError("--resume needs --run-dir (the run to go on with)")
+        cand = Path(args.run_dir) / "config.toml"
+        if not cand.exists():
+            raise TrainCliError(f"--resume: {cand} does not exist")
+        base_file = str(cand)
+    try:
+        cfg = load_config(base_file) if base_file else TrainConfig()
+        overrides: dict = {}
+        if args.world is not None:
+            overrides["kestrel.world"] = args.world
+        if args.env_id is not None:
+            overrides["env_id"] = args.env_id
+        if args.explore is not None:
+            overrides["explore.kind"] = args.explore
+        if args.episodes is not None:
+            overrides["episodes"] = args.episodes
+            overrides["total_steps"] = None
+        if args.total_steps is not None:
+            overrides["total_steps"] = args.total_steps
+            overrides["episodes"] = None
+        if args.seed is not None:
+            overrides["seed"] = args.seed
+        if args.connect is not None:
+            overrides["kestrel.connect"] = args.connect
+        if args.device is not None:
+            overrides["device"] = args.device
+        if args.no_detector:
+            overrides["kestrel.detector"] = False
+        for item in args.set:
+            if "=" not in item:
+                raise TrainCliError(f"--set {item!r}: expected KEY=VALUE")
+            k, v = item.split("=", 1)
+            overrides[k.strip()] = _literal(v.strip())
+        if overrides:
+            cfg = apply_overrides(cfg, overrides)
+    except ConfigError as exc:
+        raise TrainCliError(f"config: {exc}") from None
+    return cfg
+
+
+class KestrelEnvSource:
+    """The avoidance env over a lockstep bridge this process starts and supervises (or
+    ``connect``); the frame stack is the env's FrameStackObservation wrapper."""
+
+    def __init__(self, cfg, run_dir: Path) -> None:
+        self.cfg = cfg
+        self.spec = cfg.kestrel
+        self.frame_stack = int(cfg.env.frame_stack)
+        self.runner = None
+        self.run_dir = run_dir
+
+    @property
+    def url(self) -> str:
+        return self.spec.connect or self.runner.url
+
+    def _ensure_bridge(self) -> None:
+        from mission.runner import BridgeRunner, BridgeStartError
+        if self.spec.connect or self.runner is not None:
+            return
+        self.runner = BridgeRunner(
+            self.spec.world, seed=self.cfg.seed, log_path=self.run_dir / "bridge.log",
+            extra_args=("--render-threads", str(self.spec.bridge_render_threads)))
+        try:
+            self.runner.start()
+        except BridgeStartError as exc:
+            self.runner = None
+            raise TrainCliError(str(exc)) from None
+
+    def make(self):
+        from agent.env import make_avoid_env
+        self._ensure_bridge()
+        return make_avoid_env(url=self.url, config=self.cfg.env,
+                              detector="auto" if self.spec.detector else False,
+                              frame_stack=self.frame_stack)
+
+    def recover(self) -> bool:
+        if self.runner is None:
+            return False
+        return self.runner.ensure_running()
+
+    def close(self) -> None:
+        if self.runner is not None:
+            self.runner.stop()
+            self.runner = None
+
+
+class _StopFlag:
+    """SIGINT/SIGTERM → a clean stop after the current step (a second SIGINT aborts)."""
+
+    def __init__(self) -> None:
+        self.requested = False
+        self._old = {}
+
+    def __enter__(self):
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            self._old[sig] = signal.signal(sig, self._handle)
+        return self
+
+    def _handle(self, signum, frame) -> None:
+        if self.requested and signum == signal.SIGINT:
+            raise KeyboardInterrupt
+        self.requested = True
+
+    def __call__(self) -> bool:
+        return self.requested
+
+    def __exit__(self, *exc) -> None:
+        for sig, old in self._old.items():
+            signal.signal(sig, old)
+
+
+def default_run_dir(cfg) -> Path:
+    what = cfg.env_id or Path(cfg.kestrel.world).stem
+    return Path("runs") / (f"train-{cfg.explore.kind.value}-{what}-s{cfg.seed}-"
+                           f"{datetime.now():%Y%m%d-%H%M%S}")
+
+
+def summarise(result, cfg, timers: dict, steps_per_s: float) -> dict:
+    """The numbers a reader wants from a run (also written to summary.json)."""
+    rows = result.rows
+    n = min(20, len(rows))
+
+    def mean(xs):
+        xs = list(xs)
+        return statistics.fmean(xs) if xs else float("nan")
+
+    b = cfg.block_episodes
+    blocks = [rows[i:i + b] for i in range(0, len(rows), b)]
+    return {
+        "status": result.status.value, "message": result.message,
+        "explore": cfg.explore.kind.value, "env": cfg.env_id or cfg.kestrel.world,
+        "seed": cfg.seed, "episodes": result.episodes, "global_step": result.global_step,
+        "first20_reward": mean(r.reward for r in rows[:n]),
+        "last20_reward": mean(r.reward for r in rows[-n:]),
+        "first20_steps": mean(r.steps for r in rows[:n]),
+        "last20_steps": mean(r.steps for r in rows[-n:]),
+        "block_episodes": b,
+        "block_reward": [mean(r.reward for r in blk) for blk in blocks],
+        "block_steps": [mean(r.steps for r in blk) for blk in blocks],
+        "best_eval_return": result.best_eval_return,
+        "steps_per_s": steps_per_s,
+        "stage_s": {k: round(v, 3) for k, v in timers.items()},
+    }
+
+
+def plot_curve(rows, path: Path, title: str, window: int = 20) -> Path | None:
+    """Episode return and steps with a rolling mean → PNG."""
+    if not rows:
+        return None
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+    ep = np.array([r.episode for r in rows])
+    fig, axes = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
+    for ax, key, label in ((axes[0], "reward", "episode return"), (axes[1], "steps", "steps")):
+        y = np.array([getattr(r, key) for r in rows], float)
+        ax.plot(ep, y, alpha=0.3, lw=0.8, label=label)
+        w = min(window, len(y))
+        roll = np.convolve(y, np.ones(w) / w, mode="valid")
+        ax.plot(ep[w - 1:], roll, lw=2, label=f"mean of {w}")
+        ax.set_ylabel(label)
+        ax.grid(alpha=0.3)
+        ax.legend(loc="best")
+    axes[1].set_xlabel("episode")
+    axes[0].set_title(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def run(args: argparse.Namespace) -> int:
+    console = Console()
+    try:
+        return _run(args, console)
+    except TrainCliError as exc:
+        console.print(f"[red]kestrel train: {exc}[/]")
+        return 2
+
+
+def _run(args, console: Console) -> int:
+    from agent.learn.checkpoint import CheckpointError
+    from agent.learn.trainer import GymEnvSource, Trainer
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    cfg = resolve_config(args)
+    run_dir = Path(args.run_dir) if args.run_dir else default_run_dir(cfg)
+    if args.resume and not run_dir.is_dir():
+        raise TrainCliError(f"--resume: {run_dir} is not a run directory")
+    if not args.resume and (run_dir / "episodes.csv").exists():
+        raise TrainCliError(f"{run_dir} already holds a run: pass --resume to go on with it, "
+                            "or another --run-dir")
+    try:
+        run_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise TrainCliError(f"--run-dir {run_dir}: {exc.strerror or exc}") from None
+    if cfg.env_id:
+        try:
+            envs = GymEnvSource(cfg.env_id)
+        except ValueError as exc:
+            raise TrainCliError(str(exc)) from None
+    else:
+        envs = KestrelEnvSource(cfg, run_dir)
+    with _StopFlag() as stop:
+        trainer = Trainer(cfg, run_dir, envs, resume=args.resume, progress=not args.quiet,
+                          should_stop=stop)
+        try:
+            result = trainer.run()
+        except CheckpointError as exc:
+            raise TrainCliError(f"resume: {exc}") from None
+        except (ValueError, RuntimeError) as exc:
+            if isinstance(exc, TrainCliError):
+                raise
+            raise TrainCliError(str(exc)) from None
+    summary = summarise(result, cfg, trainer.timers.s, trainer.steps_per_s)
+    (run_dir / "summary.json").write_text(json.dumps(summary, indent=2))
+    png = plot_curve(result.rows, run_dir / "curve.png",
+                     f"{cfg.explore.kind.value} on {cfg.env_id or cfg.kestrel.world}, seed {cfg.seed}")
+    _print_summary(console, summary, run_dir, png)
+    return EXIT_CODES[result.status.value]
+
+
+def _print_summary(console: Console, s: dict, run_dir: Path, png: Path | None) -> None:
+    t = Table(title=f"kestrel train — {s['explore']} on {s['env']} (seed {s['seed']}): {s['status']}")
+    t.add_column("metric")
+    t.add_column("value", justify="right")
+    for k in ("episodes", "global_step", "steps_per_s", "first20_reward", "last20_reward", "first20_steps",
+              "last20_steps", "best_eval_return"):
+        v = s[k]
+        t.add_row(k, f"{v:.3f}" if isinstance(v, float) else str(v))
+    console.print(t)
+    if s["message"]:
+        console.print(f"[yellow]{s['message']}[/]")
+    console.print(f"run directory: {run_dir}  (episodes.csv, eval.csv, summary.json, "
+                  f"config.toml, checkpoints/{', curve.png' if png else ''})")
+    console.print(f"  tensorboard --logdir {run_dir / 'tb'}")
+    console.print(f"  kestrel fly --policy {run_dir}")
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="kestrel train", description=__doc__.splitlines()[0])
+    add_arguments(p)
+    return run(p.parse_args(argv))
+
+
+if __name__ == "__main__":
+    sys.exit(main())

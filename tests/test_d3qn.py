@@ -1,0 +1,130 @@
+"""D3QN: dueling aggregation, double-DQN targets, the update and its NaN guard."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from agent.learn.config import D3QNConfig, TargetUpdate
+from agent.learn.d3qn import D3QN, Diverged, td_targets
+from agent.learn.networks import QNetwork, dueling_combine
+from agent.learn.replay import Batch
+
+
+def test_dueling_subtracts_the_mean_over_actions_per_sample():
+    v = torch.tensor([[1.0], [10.0]])
+    a = torch.tensor([[1.0, 2.0, 3.0], [0.0, 0.0, 6.0]])
+    q = dueling_combine(v, a)
+    # sample 0: mean A = 2 → 1 + (−1, 0, 1); sample 1: mean A = 2 → 10 + (−2, −2, 4)
+    assert torch.allclose(q, torch.tensor([[0.0, 1.0, 2.0], [8.0, 8.0, 14.0]]))
+    # a batch-mean implementation would give sample 0 the mean of all six A values (2.0)
+    # and sample 1 the same: here the per-sample means are equal by construction, so check
+    # one where they differ
+    a2 = torch.tensor([[0.0, 0.0], [4.0, 8.0]])
+    q2 = dueling_combine(torch.zeros(2, 1), a2)
+    assert torch.allclose(q2, torch.tensor([[0.0, 0.0], [-2.0, 2.0]]))
+
+
+def test_network_forward_is_per_sample():
+    torch.manual_seed(0)
+    net = QNetwork((4, 84, 84), 10)
+    x = torch.rand(3, 4, 84, 84)
+    q_batch = net(x)
+    q_one = torch.cat([net(x[i:i + 1]) for i in range(3)])
+    assert q_batch.shape == (3, 10)
+    assert torch.allclose(q_batch, q_one, atol=1e-5)
+    # the mean over actions of Q equals V for each sample (dueling identity)
+    h = net.torso(x)
+    assert torch.allclose(q_batch.mean(dim=1), net.value(h).squeeze(1), atol=1e-5)
+
+
+def test_vector_and_frame_torsos():
+    assert QNetwork((4,), 2)(torch.zeros(5, 4)).shape == (5, 2)
+    assert QNetwork((84, 84), 3)(torch.zeros(2, 84, 84)).shape == (2, 3)
+    with pytest.raises(ValueError):
+        QNetwork((2, 3, 4, 5), 2)
+
+
+def test_double_dqn_target_with_terminal_masking():
+    q_online_next = torch.tensor([[1.0, 5.0, 2.0], [9.0, 0.0, 1.0], [0.0, 3.0, 4.0]])
+    q_target_next = torch.tensor([[10.0, 20.0, 30.0], [7.0, 8.0, 9.0], [1.0, 2.0, 3.0]])
+    rewards = torch.tensor([1.0, -10.0, 0.5])
+    terminated = torch.tensor([0.0, 1.0, 0.0])
+    y = td_targets(q_online_next, q_target_next, rewards, terminated, gamma=0.9, double_q=True)
+    # online argmax: 1, 0, 2 → target values 20, (masked), 3
+    assert torch.allclose(y, torch.tensor([1.0 + 0.9 * 20.0, -10.0, 0.5 + 0.9 * 3.0]))
+    y_dqn = td_targets(q_online_next, q_target_next, rewards, terminated, 0.9, double_q=False)
+    assert torch.allclose(y_dqn, torch.tensor([1.0 + 0.9 * 30.0, -10.0, 0.5 + 0.9 * 3.0]))
+
+
+def _batch(n=8, obs_shape=(4,), seed=0) -> Batch:
+    rng = np.random.default_rng(seed)
+    return Batch(obs=rng.standard_normal((n, *obs_shape)).astype(np.float32),
+                 actions=rng.integers(0, 2, n).astype(np.int64),
+                 rewards=rng.standard_normal(n).astype(np.float32),
+                 next_obs=rng.standard_normal((n, *obs_shape)).astype(np.float32),
+                 terminated=(rng.random(n) < 0.3).astype(np.float32),
+                 weights=np.ones(n, np.float32), indices=np.arange(n))
+
+
+def test_update_moves_q_toward_the_target_and_soft_updates_the_target():
+    torch.manual_seed(0)
+    # γ = 0: the target is the reward alone, so Q must regress onto it
+    cfg = D3QNConfig(learning_rate=1e-2, tau_target=0.5, huber_delta=0.0, gamma=0.0)
+    agent = D3QN((4,), 2, cfg)
+    b = _batch()
+    t0 = [p.clone() for p in agent.target.parameters()]
+    first = agent.update(b).td_loss
+    for _ in range(200):
+        last = agent.update(b).td_loss
+    assert last < first * 0.05
+    assert any(not torch.equal(a, p) for a, p in zip(t0, agent.target.parameters()))
+    st = agent.update(b)
+    assert st.td_errors.shape == (8,) and np.isfinite(st.td_errors).all()
+
+
+def test_hard_target_mode_leaves_target_until_copied():
+    torch.manual_seed(0)
+    agent = D3QN((4,), 2, D3QNConfig(target_update=TargetUpdate.HARD))
+    before = [p.clone() for p in agent.target.parameters()]
+    agent.update(_batch())
+    assert all(torch.equal(a, p) for a, p in zip(before, agent.target.parameters()))
+    agent.hard_update()
+    assert all(torch.equal(a, p) for a, p in zip(agent.online.parameters(),
+                                                 agent.target.parameters()))
+
+
+def test_importance_weights_scale_the_loss():
+    torch.manual_seed(0)
+    agent = D3QN((4,), 2, D3QNConfig())
+    b = _batch()
+    full = agent.update(b, agent.tensors(b)).td_loss
+    torch.manual_seed(0)
+    agent3 = D3QN((4,), 2, D3QNConfig())
+    b.weights[:] = 0.5
+    half = agent3.update(b).td_loss
+    assert half == pytest.approx(full * 0.5, rel=1e-5)
+
+
+def test_nan_in_batch_raises_before_the_step():
+    torch.manual_seed(0)
+    agent = D3QN((4,), 2, D3QNConfig())
+    b = _batch()
+    b.rewards[3] = np.nan
+    before = [p.clone() for p in agent.online.parameters()]
+    with pytest.raises(Diverged):
+        agent.update(b)
+    assert all(torch.equal(a, p) for a, p in zip(before, agent.online.parameters()))
+
+
+def test_state_dict_round_trip():
+    torch.manual_seed(0)
+    a = D3QN((4,), 2, D3QNConfig())
+    a.update(_batch())
+    b = D3QN((4,), 2, D3QNConfig())
+    b.load_state_dict(a.state_dict())
+    x = np.ones(4, np.float32)
+    assert np.array_equal(a.q_values(x), b.q_values(x))
+    assert b.updates == 1
+    with pytest.raises(ValueError):
+        D3QN((5,), 2, D3QNConfig()).load_state_dict(a.state_dict())

@@ -1,0 +1,59 @@
+"""TrainConfig: TOML out and back in, and errors that name the field."""
+from __future__ import annotations
+
+import pytest
+
+from agent.learn.config import (ConfigError, ExploreKind, TargetUpdate, TrainConfig,
+                                apply_overrides, config_from_dict, load_config, to_toml)
+
+
+def test_toml_round_trip_is_exact(tmp_path):
+    cfg = apply_overrides(TrainConfig(), {"explore.kind": "convergence", "d3qn.gamma": 0.95,
+                                          "d3qn.target_update": "hard", "seed": 7,
+                                          "env.geofence_radius_m": 12.5, "total_steps": 900})
+    path = tmp_path / "config.toml"
+    path.write_text(to_toml(cfg))
+    back = load_config(path)
+    assert back == cfg
+    assert back.explore.kind is ExploreKind.CONVERGENCE
+    assert back.d3qn.target_update is TargetUpdate.HARD
+    assert back.env.geofence_radius_m == 12.5
+    assert to_toml(back) == to_toml(cfg)
+
+
+def test_none_values_survive(tmp_path):
+    cfg = apply_overrides(TrainConfig(), {"episodes": None, "total_steps": 100})
+    path = tmp_path / "c.toml"
+    path.write_text(to_toml(cfg))
+    assert load_config(path).episodes is None
+
+
+def test_prioritized_replay_follows_the_strategy():
+    assert TrainConfig().replay.prioritized  # guidance: rank-based PER (Algorithm 2)
+    assert not apply_overrides(TrainConfig(), {"explore.kind": "epsilon"}).replay.prioritized
+    assert apply_overrides(TrainConfig(), {"explore.kind": "epsilon",
+                                           "d3qn.prioritized_replay": True}).replay.prioritized
+
+
+@pytest.mark.parametrize("data, needle", [
+    ({"explore": {"kind": "greedy"}}, "explore.kind = 'greedy': allowed values are 'epsilon', "
+                                      "'convergence', 'guidance'"),
+    ({"d3qn": {"learning_rat": 1e-3}}, "unknown key 'd3qn.learning_rat'"),
+    ({"d3qn": {"gamma": 1.5}}, "d3qn.gamma = 1.5: must be in [0, 1]"),
+    ({"d3qn": {"batch_size": "big"}}, "d3qn.batch_size = 'big': expected an integer"),
+    ({"episodes": 0}, "episodes = 0: must be >= 1"),
+    ({"env": {"max_steps": 0}}, "max_steps"),
+])
+def test_errors_name_the_field(data, needle):
+    with pytest.raises(ConfigError) as exc:
+        config_from_dict(data)
+    assert needle in str(exc.value)
+
+
+def test_bad_toml_file(tmp_path):
+    p = tmp_path / "bad.toml"
+    p.write_text("[d3qn\nlearning_rate = ")
+    with pytest.raises(ConfigError, match="not valid TOML"):
+        load_config(p)
+    with pytest.raises(ConfigError, match="cannot read"):
+        load_config(tmp_path / "missing.toml")
