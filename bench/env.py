@@ -1,10 +1,13 @@
-"""Env throughput: steps/s of ``KestrelAvoidEnv`` with random actions, the full perception
+"""Env throughput: steps/s of the avoidance env as ``make_avoid_env`` builds it (one
+``KestrelAvoidEnv`` inside the frame-stack wrapper) with random actions, the full perception
 pipeline and the bridge in its own process (lockstep), with the median time of each stage.
 
 Stages per step (medians, ms): link (send setpoint → end-of-step marker, includes the
 bridge's physics, render and encoding and the link's reassembly/decoding), detector
-(PersonDetector.detect_best on the RGB frame; NoDetector when its weights are absent),
-shaping (box → depth shaping, normalisation, stacking), reward/other (status, reward, info).
+(PersonDetector.detect_best on the RGB frame; the default needs its trained weights, else
+DetectorUnavailable: pass --no-detector or --untrained-detector), shaping (box → depth
+shaping, normalisation), reward/other (status, reward, info). Frame stacking is the wrapper's
+and counts in the whole step only.
 
     python -m bench.env [--steps 1000] [--world simple] [--no-detector | --untrained-detector]
 """
@@ -21,13 +24,13 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from rich.console import Console  # noqa: E402
 from rich.table import Table  # noqa: E402
 
-from agent.env import EnvConfig, KestrelAvoidEnv, NoDetector  # noqa: E402
+from agent.env import DetectorUnavailable, EnvConfig, NoDetector, make_avoid_env  # noqa: E402
 from agent.policies import RandomPolicy  # noqa: E402
 from mission.runner import BridgeRunner  # noqa: E402
 
 STAGES = ("link_s", "detect_s", "shape_s", "other_s")
 LABELS = {"link_s": "link step wait (incl. bridge)", "detect_s": "detector",
-          "shape_s": "shaping + stacking", "other_s": "reward / status / info"}
+          "shape_s": "shaping", "other_s": "reward / status / info"}
 
 
 def untrained_detector(tmpdir: Path):
@@ -47,8 +50,8 @@ def bench(steps: int, world: str, detector, seed: int = 0) -> dict:
     samples = {k: [] for k in STAGES}
     totals = []
     with BridgeRunner(world, seed=seed) as br:
-        env = KestrelAvoidEnv(url=br.url, config=EnvConfig(), detector=detector)
-        det_name = type(env.detector).__name__
+        env = make_avoid_env(br.url, config=EnvConfig(), detector=detector)
+        det_name = type(env.unwrapped.detector).__name__
         try:
             pol = RandomPolicy(seed=seed)
             obs, info = env.reset(seed=seed)
@@ -88,10 +91,14 @@ def main(argv=None) -> int:
         det = untrained_detector(Path(tempfile.mkdtemp()))
     else:
         det = "auto"
-    res = bench(a.steps, a.world, det)
+    try:
+        res = bench(a.steps, a.world, det)
+    except DetectorUnavailable as exc:
+        print(f"bench.env: {exc}", file=sys.stderr)
+        return 2
     med = res["median_s"]
     total = sum(med.values()) or 1.0
-    t = Table(title=f"KestrelAvoidEnv, {a.world}, random actions, lockstep, "
+    t = Table(title=f"make_avoid_env, {a.world}, random actions, lockstep, "
                     f"detector={res['detector']}: {res['steps_per_s']:.1f} steps/s "
                     f"({res['steps']} steps, {res['episodes']} episodes)")
     t.add_column("stage")

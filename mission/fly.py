@@ -115,11 +115,31 @@ def mp4_available() -> bool:
 
 
 # ------------------------------------------------------------------ flying
+def _env_config(args):
+    from agent.env import EnvConfig
+    return EnvConfig(max_steps=args.max_steps)
+
+
+def _load_detector(args):
+    """The detector every env of the run shares: NoDetector for --no-detector, else the
+    trained PersonDetector (FlyError when it cannot load: no silent flying without it)."""
+    from agent.env import DetectorUnavailable, resolve_detector
+    try:
+        return resolve_detector(False if args.no_detector else "auto",
+                                _env_config(args).detector_threads)
+    except DetectorUnavailable as exc:
+        raise FlyError(str(exc)) from None
+
+
 def _make_env(url: str, args, detector):
-    from agent.env import EnvConfig, KestrelAvoidEnv
-    cfg = EnvConfig(max_steps=args.max_steps)
-    return KestrelAvoidEnv(url=url, config=cfg, detector=detector,
-                           render_mode="rgb_array" if args.video else None)
+    """The frame-stacked env (obs (4, 84, 84), newest last) on ``url``; a config the vehicle
+    refuses (EnvConfigMismatch) is a FlyError."""
+    from agent.env import EnvConfigMismatch, make_avoid_env
+    try:
+        return make_avoid_env(url, config=_env_config(args), detector=detector,
+                              render_mode="rgb_array" if args.video else None)
+    except EnvConfigMismatch as exc:
+        raise FlyError(f"{url}: {exc}") from None
 
 
 def fly_episode(env, policy, seed: int, episode: int, video=None, pbar=None) -> dict:
@@ -201,7 +221,7 @@ def _run(args, console: Console) -> int:
     out = Path(args.out or f"runs/fly-{datetime.now():%Y%m%d-%H%M%S}")
     out.mkdir(parents=True, exist_ok=True)
     policy = make_policy(args.policy, args.seed, 10)
-    detector = False if args.no_detector else "auto"
+    detector = _load_detector(args)  # before the bridge starts: a missing detector fails fast
     runner = None
     if args.connect is None:
         runner = BridgeRunner(args.world, seed=args.seed, log_path=out / "bridge.log")

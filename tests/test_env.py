@@ -1,5 +1,7 @@
-"""KestrelAvoidEnv through the real bridge (``python -m sim_bridge`` via BridgeRunner) and
-the real link, plus unit tests of the shaping / reward / action functions."""
+"""KestrelAvoidEnv (one state per step) and make_avoid_env (the frame-stacked env) through
+the real bridge (``python -m sim_bridge`` via BridgeRunner) and the real link, plus unit
+tests of the shaping / reward / action functions. The stack wrapper, the config checks
+against the vehicle and the detector errors: tests/test_env_stack.py."""
 from __future__ import annotations
 
 import math
@@ -12,10 +14,11 @@ from gymnasium.utils.env_checker import check_env
 
 from agent.env import (ActionTable, EnvConfig, EpisodeStatus, KestrelAvoidEnv, ShapingRule,
                        action_index, action_table, box_features, forward_speed,
-                       normalise_depth, scale_box, shape_depth, step_reward)
+                       make_avoid_env, normalise_depth, scale_box, shape_depth, step_reward)
 from agent.env.shaping import NO_BOX
 from agent.policies import RandomPolicy, ReactivePolicy
 from mission.runner import BridgeRunner
+from sim_bridge.camera.camera import Camera, CameraConfig, euler_to_quaternion
 
 WALL_WORLD = """
 name = "wall_ahead"
@@ -30,6 +33,24 @@ from_ne_m = [4.0, -6.0]
 to_ne_m = [4.0, 6.0]
 height_m = 4.0
 thickness_m = 0.3
+"""
+
+PERSON_NE_M = (7.0, 2.0)
+"""Where PERSON_WORLD's person stands (north, east m): 7 m ahead, 2 m right of the start."""
+PERSON_HEIGHT_M = 1.75
+PERSON_WORLD = f"""
+name = "person_ahead"
+[start]
+position_ned_m = [0.0, 0.0, -1.5]
+yaw_deg = 0.0
+randomize = false
+[lighting]
+vary = false
+[person]
+behaviour = "path"
+speed_mps = 0.0
+height_m = {PERSON_HEIGHT_M}
+waypoints_ne_m = [[{PERSON_NE_M[0]}, {PERSON_NE_M[1]}], [{PERSON_NE_M[0]}, {PERSON_NE_M[1] + 0.5}]]
 """
 
 
@@ -52,6 +73,15 @@ class FixedDetector:
 @pytest.fixture(scope="module")
 def simple_bridge(tmp_path_factory):
     with BridgeRunner("simple", log_path=tmp_path_factory.mktemp("b") / "bridge.log") as br:
+        yield br
+
+
+@pytest.fixture(scope="module")
+def person_bridge(tmp_path_factory):
+    """A world with nothing but a person standing still at PERSON_NE_M."""
+    d = tmp_path_factory.mktemp("person")
+    (d / "person.toml").write_text(PERSON_WORLD)
+    with BridgeRunner(str(d / "person.toml"), log_path=d / "bridge.log") as br:
         yield br
 
 
@@ -124,6 +154,10 @@ def test_reactive_policy_turns_toward_the_open_side():
     blocked = clear.copy()
     blocked[-1, :, 28:84] = 0.05  # centre and right blocked at 1 m, left open
     assert p.act(blocked, {}) == action_index("yaw_left")
+    assert p.act(blocked[-1], {}) == action_index("yaw_left")  # one state (H, W) works too
+    stale = blocked.copy()
+    stale[-1] = 1.0  # only the newest state counts
+    assert p.act(stale, {}) == action_index("forward_fast")
     assert 0 <= RandomPolicy(seed=1).act(clear, {}) < 10
 
 
@@ -132,8 +166,9 @@ def test_check_env_passes(simple_bridge):
     env = KestrelAvoidEnv(url=simple_bridge.url, config=EnvConfig(max_steps=50), detector=False)
     try:
         check_env(env, skip_render_check=True)
+        assert env.observation_space.shape == (84, 84)
         obs, info = env.reset(seed=2)
-        assert obs.shape == (4, 84, 84) and obs.dtype == np.float32
+        assert obs.shape == (84, 84) and obs.dtype == np.float32
         assert 0.0 <= obs.min() and obs.max() <= 1.0
         assert info["status"] is EpisodeStatus.RUNNING
     finally:
@@ -141,7 +176,7 @@ def test_check_env_passes(simple_bridge):
 
 
 def test_same_seed_same_observations_and_time_limit(simple_bridge):
-    env = KestrelAvoidEnv(url=simple_bridge.url, config=EnvConfig(max_steps=6), detector=False)
+    env = make_avoid_env(simple_bridge.url, config=EnvConfig(max_steps=6), detector=False)
     try:
         runs = []
         for _ in range(2):
@@ -150,6 +185,7 @@ def test_same_seed_same_observations_and_time_limit(simple_bridge):
             pol = RandomPolicy(seed=3)
             for k in range(6):
                 obs, r, term, trunc, info = env.step(pol.act(obs, info))
+                assert obs.shape == (4, 84, 84)
                 seq.append(obs)
                 assert not term
                 assert trunc == (k == 5)
@@ -181,7 +217,7 @@ def test_injected_detector_shapes_depth_and_feeds_the_reward(simple_bridge):
         assert info["bb_penalty"] > 0.5 and info["detection_box_px"] == box
         assert r == pytest.approx(r_p - cfg.rho_bb * info["bb_penalty"]
                                   + cfg.lambda_bb * info["bb_distance"], abs=1e-6)
-        assert obs[-1, 20:60, 35:50].mean() < obs_p[-1, 20:60, 35:50].mean()
+        assert obs[20:60, 35:50].mean() < obs_p[20:60, 35:50].mean()
     finally:
         env.close()
         plain.close()
@@ -220,30 +256,60 @@ def test_geofence_out_of_bounds(wall_bridge):
 def test_link_lost_ends_the_episode_without_hanging(tmp_path):
     cfg = EnvConfig(max_steps=100, step_timeout_s=1.5)
     with BridgeRunner("empty", log_path=tmp_path / "bridge.log") as br:
-        env = KestrelAvoidEnv(url=br.url, config=cfg, detector=False)
+        env = make_avoid_env(br.url, config=cfg, detector=False)
         try:
-            env.reset(seed=0)
+            obs, _ = env.reset(seed=0)
             for _ in range(3):
-                env.step(0)
+                obs, *_ = env.step(0)
             br.kill()
             t0 = time.monotonic()
-            obs, r, term, trunc, info = env.step(0)
+            lost, r, term, trunc, info = env.step(0)
             assert time.monotonic() - t0 < 5.0
             assert info["status"] is EpisodeStatus.LINK_LOST
-            assert trunc and not term and r == 0.0 and obs.shape == (4, 84, 84)
+            assert trunc and not term and r == 0.0 and lost.shape == (4, 84, 84)
+            # no new frame: the newest state is repeated, like a dropped depth frame
+            assert np.array_equal(lost[:3], obs[1:]) and np.array_equal(lost[3], obs[3])
             assert br.ensure_running() and br.restarts == 1
         finally:
             env.close()
 
 
-def test_real_detector_in_the_loop(simple_bridge):
-    env = KestrelAvoidEnv(url=simple_bridge.url, config=EnvConfig(max_steps=10))
+def _person_pixels(info) -> tuple[float, float, float]:
+    """Ground truth from the simulator's camera model: (u of the person's axis, v of its
+    head, v of its feet) in RGB pixels, for the vehicle pose in ``info`` (level attitude:
+    roll and pitch are not in info; they are ~0 hovering and small while turning)."""
+    cam = Camera(CameraConfig())  # the bridge's default camera: 160x160 RGB, 90° HFOV
+    q = euler_to_quaternion(0.0, 0.0, info["yaw_rad"])
+    n, e = PERSON_NE_M
+    u, v_feet, _ = cam.project((n, e, 0.0), info["position_ned_m"], q)
+    _, v_head, _ = cam.project((n, e, -PERSON_HEIGHT_M), info["position_ned_m"], q)
+    return u, v_head, v_feet
+
+
+def test_real_detector_finds_the_person_where_the_world_put_them(person_bridge):
+    """The trained detector in the loop: at reset (hovering level) its box is on the person's
+    projected pixels; yawing right sweeps the person from the right of the image to the
+    left, and the box follows the projection (horizontal only: a turn rolls and pitches the
+    vehicle, which moves the image vertically)."""
+    env = KestrelAvoidEnv(url=person_bridge.url, config=EnvConfig(max_steps=20))
     try:
         obs, info = env.reset(seed=1)
-        for _ in range(10):
-            obs, r, term, trunc, info = env.step(1)
-            assert 0.0 <= info["bb_distance"] <= 1.0 and 0.0 <= info["bb_penalty"] <= 1.0
-            if term or trunc:
-                break
+        u, v_head, v_feet = _person_pixels(info)
+        assert u > 95  # the world put the person right of the image centre (80)
+        x0, y0, x1, y1 = info["detection_box_px"]
+        assert abs(0.5 * (x0 + x1) - u) < 3.0
+        assert abs(y0 - v_head) < 5.0 and abs(y1 - v_feet) < 5.0
+        assert info["bb_penalty"] > 0 and info["bb_distance"] > 0
+        found, sides = 0, set()
+        for _ in range(9):  # 9 × 0.2 s × 30°/s: the person ends up ~40° left of the heading
+            obs, r, term, trunc, info = env.step(action_index("yaw_right"))
+            assert not (term or trunc)
+            u, _, _ = _person_pixels(info)
+            if info["detection_box_px"] is not None:
+                x0, _, x1, _ = info["detection_box_px"]
+                assert abs(0.5 * (x0 + x1) - u) < 6.0, (info["detection_box_px"], u)
+                found += 1
+                sides.add("right" if u > 80 else "left")
+        assert found >= 7 and sides == {"left", "right"}
     finally:
         env.close()

@@ -36,3 +36,30 @@ def test_fly_bad_checkpoint_is_a_clear_error(tmp_path):
     assert p.returncode == 2
     assert "checkpoint policies arrive with the trainer" in p.stdout
     assert "Traceback" not in p.stdout + p.stderr
+
+
+def test_fly_without_detector_weights_is_a_clear_error(tmp_path, monkeypatch, capsys):
+    """The default flies the trained detector: missing weights stop the run before a bridge
+    starts (exit 2, the path and --no-detector named), never a silent run without it."""
+    from agent.env import detectors
+    from mission import fly
+    missing = tmp_path / "missing_person_detector.pt"
+    monkeypatch.setattr(detectors, "WEIGHTS_PATH", missing)
+    out = tmp_path / "o"
+    assert fly.main(["--quiet", "--episodes", "1", "--out", str(out)]) == 2
+    text = " ".join(capsys.readouterr().out.split())  # rich wraps long lines
+    assert "person detector unavailable" in text and "--no-detector" in text
+    assert str(missing) in "".join(text.split()) and "Traceback" not in text
+    assert not (out / "bridge.log").exists()  # refused before starting a bridge
+
+
+def test_fly_refuses_a_bridge_whose_step_differs(tmp_path, capsys):
+    from mission import fly
+    from mission.runner import BridgeRunner
+    with BridgeRunner("empty", extra_args=("--param", "KS_STEP_S=0.1"),
+                      log_path=tmp_path / "bridge.log") as br:
+        code = fly.main(["--quiet", "--episodes", "1", "--no-detector", "--connect", br.url,
+                         "--out", str(tmp_path / "o")])
+    text = " ".join(capsys.readouterr().out.split())
+    assert code == 2
+    assert "KS_STEP_S" in text and "step_s" in text and "Traceback" not in text

@@ -29,7 +29,8 @@ class EnvConfig:
     """Everything the env needs besides the link and the detector."""
 
     step_s: float = 0.2
-    """δt of the reward (s). Must equal the bridge's KS_STEP_S (sim time per lockstep step)."""
+    """δt of the reward (s). Must equal the vehicle's KS_STEP_S (sim time per lockstep step,
+    relative tolerance 1e-6): checked at env construction, EnvConfigMismatch if not."""
 
     lambda_bb: float = 0.1
     """λ: reward weight (per step) of BB_distance (0..1, how far the person's box is from the
@@ -48,7 +49,9 @@ class EnvConfig:
     """Steps per episode before truncation (TIME_LIMIT)."""
 
     frame_stack: int = 4
-    """Number of consecutive depth states in one observation (newest last)."""
+    """Size of the frame-stack wrapper ``make_avoid_env`` puts around the env: consecutive
+    depth states per observation, (frame_stack, H, W), newest last. ``KestrelAvoidEnv``
+    itself emits one state (H, W) and does not use it."""
 
     state_height_px: int = 84
     """Height of one depth state (pixels)."""
@@ -57,7 +60,9 @@ class EnvConfig:
     """Width of one depth state (pixels)."""
 
     max_depth_m: float = 20.0
-    """Depth (m) that maps to 1.0; farther (and invalid) pixels are clipped to it."""
+    """Depth (m) that maps to 1.0; farther (and invalid) pixels are clipped to it. At most the
+    depth camera's range KS_CAM_MAX_M (checked at env construction, EnvConfigMismatch if
+    larger: the camera never sees beyond it); smaller clips the depth."""
 
     person_depth_factor: float = 0.5
     """Shaping factor (0 < f ≤ 1): the person appears at f × its distance."""

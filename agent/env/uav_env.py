@@ -4,20 +4,20 @@ One ``step(a)`` = one lockstep step of the vehicle: action ``a``'s body-frame se
 through ``link.step`` (the bridge advances ``KS_STEP_S`` = δt of sim time and answers with
 telemetry, COLLISION if any, a depth and an RGB frame). The agent-side pipeline then runs:
 person detection on RGB → box scaled to depth pixels → depth shaping → normalised 84×84
-state → stack of ``frame_stack`` states (newest last) → reward (equation 2) and status.
+state → reward (equation 2) and status.
 
-Observation: float32 (frame_stack, H, W) in [0, 1] (depth / max_depth_m after shaping).
-Action: Discrete(10), see ``agent.env.actions``. Never imports ``sim_bridge``.
+Observation: ONE state, float32 (H, W) = (state_height_px, state_width_px) in [0, 1]
+(depth / max_depth_m after shaping; 0 = at the camera, 1 = far). Stacking the last
+``frame_stack`` states is a wrapper's job (``agent.env.make.make_avoid_env``), so a learner
+can store single frames. Action: Discrete(10), see ``agent.env.actions``. Never imports
+``sim_bridge``.
 """
 from __future__ import annotations
 
 import logging
 import math
 import time
-from collections import deque
 from collections.abc import Mapping
-from pathlib import Path
-from typing import Any, Protocol, runtime_checkable
 
 import cv2
 import gymnasium as gym
@@ -28,60 +28,14 @@ from agent.link import (ClockMode, FlightMode, LinkConfig, LinkError, ParamError
 
 from .actions import action_table
 from .config import EnvConfig, GeofenceShape
+from .detectors import Detector, NoDetector, default_detector, resolve_detector  # noqa: F401
+from .errors import VehicleResetUnsupported
 from .reward import RewardTerms, step_reward, terminal_reward
 from .shaping import NO_BOX, box_features, normalise_depth, scale_box, shape_depth
 from .status import EpisodeStatus
+from .vehicle_check import check_vehicle
 
 log = logging.getLogger(__name__)
-
-# ---------------------------------------------------------------- detector
-WEIGHTS_PATH = Path(__file__).resolve().parents[1] / "perception" / "weights" / "person_detector.pt"
-"""Where the trained person detector's weights live."""
-
-
-@runtime_checkable
-class Detector(Protocol):
-    """detect_best(rgb uint8 (h, w, 3) RGB) → a Detection (``box_px`` x0,y0,x1,y1 in RGB
-    pixels, ``score`` 0..1) or None."""
-
-    def detect_best(self, rgb: np.ndarray) -> Any: ...
-
-
-class NoDetector:
-    """A detector that never detects (no shaping, BB features 0)."""
-
-    def detect_best(self, rgb: np.ndarray) -> None:
-        return None
-
-
-def default_detector(num_threads: int | None = 1) -> Detector:
-    """The real PersonDetector (with ``num_threads`` torch threads) when it and its weights
-    exist, else NoDetector (logged)."""
-    if WEIGHTS_PATH.exists():
-        try:
-            from agent.perception.detector import DetectorConfig, PersonDetector
-            return PersonDetector(DetectorConfig(num_threads=num_threads))
-        except Exception as exc:  # noqa: BLE001 - a broken detector must not stop flying
-            log.warning("person detector unavailable (%s): flying without detection", exc)
-    else:
-        log.warning("no person detector weights at %s: flying without detection", WEIGHTS_PATH)
-    return NoDetector()
-
-
-def resolve_detector(detector, num_threads: int | None = 1) -> Detector:
-    """``"auto"``/None → ``default_detector()``; False → NoDetector; else ``detector``."""
-    if detector is None or (isinstance(detector, str) and detector == "auto"):
-        return default_detector(num_threads)
-    if detector is False:
-        return NoDetector()
-    if not hasattr(detector, "detect_best"):
-        raise TypeError("detector must have detect_best(rgb) -> Detection | None")
-    return detector
-
-
-
-class VehicleResetUnsupported(LinkError):
-    """reset() on an autopilot that cannot reset a simulation (a real vehicle)."""
 
 
 class Diagnostics(Mapping):
@@ -130,11 +84,16 @@ def link_health_counters(link) -> dict:
 class KestrelAvoidEnv(gym.Env):
     """Vision-based obstacle avoidance over a MAVLink link (lockstep Kestrel bridge).
 
-    Construct with ``link=`` (an open, connected lockstep link; not closed by the env) or
-    ``url=`` / ``link_config=`` (the env opens, connects and closes its own link).
-    ``detector``: an object with ``detect_best(rgb)``; ``"auto"`` (default) loads
-    ``agent.perception.detector.PersonDetector`` when its weights exist, else none;
-    ``False``: no detector.
+    Observation: one shaped depth state, float32 (state_height_px, state_width_px) in [0, 1],
+    the newest; ``make_avoid_env`` stacks them. Construct with ``link=`` (an open, connected
+    lockstep link; not closed by the env) or ``url=`` / ``link_config=`` (the env opens,
+    connects and closes its own link).
+
+    ``detector``: ``"auto"`` (default) loads the trained PersonDetector and raises
+    DetectorUnavailable when it cannot; ``False``: no detector (NoDetector); or an object
+    with ``detect_best(rgb)``. At construction the config is checked against the vehicle's
+    parameters (``step_s`` = KS_STEP_S, ``max_depth_m`` ≤ KS_CAM_MAX_M; a vehicle without
+    them skips the check): a mismatch raises EnvConfigMismatch.
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 5}
@@ -151,20 +110,19 @@ class KestrelAvoidEnv(gym.Env):
         self.actions = action_table(cfg.action_table)
         self.action_space = gym.spaces.Discrete(len(self.actions))
         self.observation_space = gym.spaces.Box(
-            0.0, 1.0, (cfg.frame_stack, cfg.state_height_px, cfg.state_width_px), np.float32)
+            0.0, 1.0, (cfg.state_height_px, cfg.state_width_px), np.float32)
         self.detector = resolve_detector(detector, cfg.detector_threads)
         self._owns_link = link is None
-        if link is None:
-            if link_config is None:
-                if url is None:
-                    raise ValueError("give link=, url= or link_config=")
-                link_config = LinkConfig(url=url, clock=ClockMode.LOCKSTEP,
-                                         step_timeout_s=cfg.step_timeout_s)
-            link = open_link(link_config)
-            link.connect(timeout_s=connect_timeout_s)
-        self.link = link
-        self.geofence_radius_m = self._geofence()
-        self._stack: deque[np.ndarray] = deque(maxlen=cfg.frame_stack)
+        if link is None and link_config is None and url is None:
+            raise ValueError("give link=, url= or link_config=")
+        self.link = link if link is not None else self._open_link(url, link_config,
+                                                                    connect_timeout_s)
+        try:
+            check_vehicle(self.link, cfg)
+            self.geofence_radius_m = self._geofence()
+        except BaseException:
+            self.close()
+            raise
         self._steps = 0
         self._episode_return = 0.0
         self._ended = True
@@ -177,6 +135,20 @@ class KestrelAvoidEnv(gym.Env):
         self.timings_s: dict[str, float] = {}
 
     # ------------------------------------------------------------------ setup
+    def _open_link(self, url: str | None, link_config: LinkConfig | None,
+                   connect_timeout_s: float):
+        """Open and connect the env's own lockstep link (closed on a failed connect)."""
+        if link_config is None:
+            link_config = LinkConfig(url=url, clock=ClockMode.LOCKSTEP,
+                                     step_timeout_s=self.config.step_timeout_s)
+        link = open_link(link_config)
+        try:
+            link.connect(timeout_s=connect_timeout_s)
+        except BaseException:
+            link.close()
+            raise
+        return link
+
     def _geofence(self) -> float:
         cfg = self.config
         if cfg.geofence_radius_m is not None:
@@ -213,11 +185,9 @@ class KestrelAvoidEnv(gym.Env):
         self._steps = 0
         self._episode_return = 0.0
         self._ended = False
-        self._stack.clear()
+        self.last_state = None  # a dropped depth frame at reset reads "all far" (ones)
         self._t0_sim_s = r.sim_time_s
-        state, det, feats = self._perceive(r)
-        for _ in range(self.config.frame_stack):
-            self._stack.append(state)
+        _, det, feats = self._perceive(r)
         info = self._info(r, EpisodeStatus.RUNNING, det, feats, None)
         return self._obs(), info
 
@@ -236,11 +206,10 @@ class KestrelAvoidEnv(gym.Env):
                               "shape_s": 0.0, "other_s": 0.0}
             info = self._info(None, EpisodeStatus.LINK_LOST, None, NO_BOX, None)
             info["error"] = Diagnostics({"message": str(exc)})
-            return self._obs(), 0.0, False, True, info
+            return self._obs(), 0.0, False, True, info  # no new frame: the newest repeats
         t_link = time.perf_counter() - t0
         self._steps += 1
-        state, det, feats = self._perceive(r)
-        self._stack.append(state)
+        _, det, feats = self._perceive(r)
         t1 = time.perf_counter()
         status = self._status(r)
         if status.terminal:
@@ -280,9 +249,11 @@ class KestrelAvoidEnv(gym.Env):
 
     # ------------------------------------------------------------------ internals
     def _obs(self) -> np.ndarray:
-        if not self._stack:
+        """The newest state, float32 (H, W) in [0, 1], as a copy (the caller may keep or
+        change it); all ones (far) before the first frame."""
+        if self.last_state is None:
             return np.ones(self.observation_space.shape, np.float32)
-        return np.stack(self._stack, axis=0)
+        return self.last_state.copy()
 
     def _perceive(self, r):
         """StepResult → (state (H, W) float32 [0,1], detection or None, BoxFeatures)."""
@@ -299,7 +270,7 @@ class KestrelAvoidEnv(gym.Env):
         t1 = time.perf_counter()
         self.last_box_rgb = tuple(float(v) for v in det.box_px) if det is not None else None
         if depth_f is None:  # dropped frame: repeat the newest state (counted by the link)
-            state = self._stack[-1] if self._stack else np.ones(
+            state = self.last_state if self.last_state is not None else np.ones(
                 (cfg.state_height_px, cfg.state_width_px), np.float32)
         else:
             depth = depth_f.image

@@ -6,8 +6,10 @@ import numpy as np
 
 @runtime_checkable
 class Policy(Protocol):
-    """Maps an observation (float32 (stack, H, W), shaped depth in [0, 1], newest last) and
-    the step's ``info`` to an action index of ``agent.env.actions``."""
+    """Maps an observation and the step's ``info`` to an action index of
+    ``agent.env.actions``. The observation is what ``make_avoid_env`` gives: float32
+    (stack, H, W), shaped depth in [0, 1], newest last (policies that look at one state read
+    ``obs[-1]``)."""
 
     def act(self, obs: np.ndarray, info: dict) -> int: ...
 

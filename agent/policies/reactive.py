@@ -1,8 +1,9 @@
 """A hand-written depth-sector policy: the baseline a learned policy must beat.
 
-The newest shaped depth state (H, W, [0, 1] = depth / max_depth) is cut into a horizontal
-band around the horizon and split into left / centre / right sectors. Each sector's
-"clearance" is a low percentile of its depth (robust to a few near pixels), in metres.
+The newest shaped depth state (H, W, [0, 1] = depth / max_depth; the last of a stacked
+observation) is cut into a horizontal band around the horizon and split into left / centre /
+right sectors. Each sector's "clearance" is a low percentile of its depth (robust to a few
+near pixels), in metres.
 Clear centre → fly fast; somewhat clear → slow; blocked → turn (yaw) toward the side with
 more clearance; everything blocked → climb while turning. A person's box is already in the
 shaped depth, so the policy avoids it like any obstacle.
@@ -57,8 +58,11 @@ class ReactivePolicy:
                      for s in secs)
 
     def act(self, obs: np.ndarray, info: dict) -> int:
+        """Action for ``obs``: a stack (stack, H, W), newest last (``make_avoid_env``), or one
+        state (H, W) (``KestrelAvoidEnv``); only the newest state is looked at."""
         c = self.config
-        left, centre, right = self.clearances_m(np.asarray(obs)[-1])
+        obs = np.asarray(obs)
+        left, centre, right = self.clearances_m(obs if obs.ndim == 2 else obs[-1])
         if centre >= c.fast_clear_m:
             return self._a["forward_fast"]
         if centre >= c.slow_clear_m:

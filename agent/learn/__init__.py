@@ -1,0 +1,1 @@
+"""The learner: D3QN, replay, exploration, trainer (docs/learning.md)."""

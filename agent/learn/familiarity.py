@@ -1,0 +1,295 @@
+"""Familiarity of states: the Bayesian Gaussian mixture G over S_V (Roghair et al., Algorithm 2).
+
+On each exploration step the guidance explorer samples V states from the replay memory, adds
+their features (:func:`agent.learn.domain.state_features`) to S_V with :meth:`Familiarity.add`,
+calls :meth:`Familiarity.step` (which refits G when due) and, once :attr:`Familiarity.ready`,
+executes the action whose predicted next-state features are LEAST likely under G
+(:meth:`Familiarity.least_familiar`, the argmin of ``score_samples``).
+
+Deviations from the paper, both for bounded cost: S_V is a sliding window of the most recent
+``window`` sampled states (the paper's S_V = S_V ∪ V grows without bound), and G is refitted
+every ``refit_every`` exploration steps rather than on every one (warm-started from the last
+fit by default). Fits are deterministic given ``seed``.
+"""
+from __future__ import annotations
+
+import contextlib
+import enum
+import functools
+import logging
+import math
+import time
+import warnings
+from dataclasses import dataclass
+
+import numpy as np
+from sklearn.exceptions import ConvergenceWarning
+from sklearn.mixture import BayesianGaussianMixture
+from threadpoolctl import ThreadpoolController
+
+_LOG = logging.getLogger(__name__)
+
+
+@functools.cache
+def _thread_limiter() -> ThreadpoolController:
+    """One controller per process (building it inspects the loaded libraries: ~ms; limiting
+    through it then costs ~10 us)."""
+    return ThreadpoolController()
+
+
+class CovarianceType(enum.Enum):
+    """Covariance parameterisation of each mixture component (sklearn's ``covariance_type``)."""
+
+    DIAG = "diag"  #: one variance per feature per component (default; cheap in 256-D)
+    FULL = "full"  #: a full F x F matrix per component (costly and ill-conditioned in 256-D)
+    SPHERICAL = "spherical"  #: one variance per component
+    TIED = "tied"  #: one full F x F matrix shared by all components
+
+
+def _is_int(v) -> bool:
+    return isinstance(v, (int, np.integer)) and not isinstance(v, bool)
+
+
+@dataclass(frozen=True)
+class FamiliarityConfig:
+    """Settings of :class:`Familiarity` (validated on creation; strings accepted for the enum)."""
+
+    n_components: int = 5
+    """Mixture components K (the paper does not state its value)."""
+    covariance: CovarianceType = CovarianceType.DIAG
+    """Covariance parameterisation of the components."""
+    window: int = 512
+    """Rows of S_V: a sliding window of the most recent sampled states' features (bounded; the
+    paper's S_V grows without bound)."""
+    samples_per_explore: int = 32
+    """V: states the caller samples from the replay memory per exploration step."""
+    refit_every: int = 8
+    """Refit the mixture every M exploration steps (the first fit happens as soon as the window
+    holds >= ``min_points`` rows)."""
+    min_points: int = 64
+    """No fit (and no guidance: the caller falls back to a random action) below this many rows
+    in the window. At least max(2, n_components)."""
+    max_iter: int = 100
+    """Most EM iterations per fit."""
+    warm_start: bool = True
+    """Start each refit from the previous fit's parameters (sklearn ``warm_start``)."""
+    reg_covar: float = 1e-4
+    """Added to the covariance diagonals (feature units squared; features lie in [0, 1] for
+    images): a floor for constant pixels."""
+    seed: int = 0
+    """random_state of the mixture's k-means initialisation (0 <= seed < 2**32)."""
+    fit_threads: int | None = 1
+    """BLAS/OpenMP threads during a fit (threadpoolctl); None: the libraries' default. 1 is
+    2-4x faster than the default on a busy 2-core machine (measured 30-80 ms vs 160-350 ms per
+    512 x 256 diag fit)."""
+
+    def __post_init__(self):
+        try:
+            object.__setattr__(self, "covariance", CovarianceType(self.covariance))
+        except ValueError:
+            choices = [c.value for c in CovarianceType]
+            raise ValueError(f"covariance must be one of {choices}, got {self.covariance!r}") \
+                from None
+        for name in ("n_components", "window", "samples_per_explore", "refit_every",
+                     "min_points", "max_iter"):
+            value = getattr(self, name)
+            if not _is_int(value) or value < 1:
+                raise ValueError(f"{name} must be a positive int, got {value!r}")
+        if self.min_points < max(2, self.n_components):
+            raise ValueError(f"min_points must be >= max(2, n_components={self.n_components}), "
+                             f"got {self.min_points}")
+        if self.window < self.min_points:
+            raise ValueError(f"window must be >= min_points={self.min_points}, got {self.window}")
+        if not isinstance(self.warm_start, bool):
+            raise ValueError(f"warm_start must be a bool, got {self.warm_start!r}")  # noqa: TRY004
+        reg = self.reg_covar
+        if not isinstance(reg, (int, float)) or isinstance(reg, bool) or not math.isfinite(reg) \
+                or reg <= 0:
+            raise ValueError(f"reg_covar must be a finite number > 0, got {reg!r}")
+        if not _is_int(self.seed) or not 0 <= self.seed < 2**32:
+            raise ValueError(f"seed must be an int in [0, 2**32), got {self.seed!r}")
+        if self.fit_threads is not None and (not _is_int(self.fit_threads) or self.fit_threads < 1):
+            raise ValueError(f"fit_threads must be a positive int or None, got {self.fit_threads!r}")
+
+
+_MIXTURE_ATTRIBUTES = (
+    # what score_samples reads
+    "n_features_in_", "weight_concentration_", "mean_precision_", "means_",
+    "degrees_of_freedom_", "precisions_cholesky_",
+    # the rest of the learned state: warm start reads converged_ and lower_bound_
+    "weights_", "covariances_", "precisions_", "converged_", "n_iter_", "lower_bound_",
+    # priors (recomputed from the data at every fit; kept so a restored mixture is complete)
+    "weight_concentration_prior_", "mean_precision_prior_", "mean_prior_",
+    "degrees_of_freedom_prior_", "covariance_prior_",
+)
+"""Fitted attributes of the BayesianGaussianMixture saved by :meth:`Familiarity.state_dict`."""
+
+
+def _plain(value):
+    """A fitted attribute as numpy arrays / python scalars / lists (no numpy scalar types)."""
+    if isinstance(value, np.ndarray):
+        return value.copy()
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, (tuple, list)):
+        return [_plain(v) for v in value]
+    return value
+
+
+class Familiarity:
+    """The Bayesian Gaussian mixture G over S_V (sklearn.mixture.BayesianGaussianMixture).
+
+    Features are float rows (n, feature_dim); see :func:`agent.learn.domain.state_features`."""
+
+    def __init__(self, config: FamiliarityConfig, feature_dim: int):
+        if not _is_int(feature_dim) or feature_dim < 1:
+            raise ValueError(f"feature_dim must be a positive int, got {feature_dim!r}")
+        self.config = config
+        self.feature_dim = int(feature_dim)
+        self._window = np.empty((0, self.feature_dim), dtype=np.float64)
+        self._mixture = self._new_mixture()
+        self._fitted = False
+        self.explore_steps = 0
+        """Calls of :meth:`step` so far."""
+        self.steps_since_fit = 0
+        """Calls of :meth:`step` since the last fit."""
+        self.n_fits = 0
+        """Fits so far."""
+        self.n_unconverged = 0
+        """Fits that stopped at ``max_iter`` before converging (logged once, not warned)."""
+
+    def _new_mixture(self) -> BayesianGaussianMixture:
+        c = self.config
+        return BayesianGaussianMixture(
+            n_components=c.n_components, covariance_type=c.covariance.value, max_iter=c.max_iter,
+            reg_covar=c.reg_covar, warm_start=c.warm_start, random_state=int(c.seed))
+
+    def _rows(self, features: np.ndarray, what: str) -> np.ndarray:
+        """(n, F) or one (F,) row -> finite float64 (n, F); ValueError otherwise."""
+        x = np.asarray(features, dtype=np.float64)
+        if x.ndim == 1:
+            x = x[None]
+        if x.ndim != 2 or x.shape[1] != self.feature_dim or x.shape[0] == 0:
+            raise ValueError(f"{what} must be (n >= 1, {self.feature_dim}), got {x.shape}")
+        if not np.isfinite(x).all():
+            raise ValueError(f"{what} contain non-finite values")
+        return x
+
+    @property
+    def window(self) -> np.ndarray:
+        """S_V, oldest row first: a read-only float64 (n <= config.window, feature_dim) view."""
+        view = self._window.view()
+        view.flags.writeable = False
+        return view
+
+    @property
+    def ready(self) -> bool:
+        """A fitted mixture exists (guidance is possible)."""
+        return self._fitted
+
+    def add(self, features: np.ndarray) -> None:
+        """Append (V, feature_dim) rows to the window S_V; the oldest rows beyond
+        ``config.window`` are dropped."""
+        rows = self._rows(features, "features")
+        self._window = np.concatenate([self._window, rows])[-self.config.window:]
+
+    def step(self) -> float | None:
+        """Count one exploration step (call it after :meth:`add`) and refit the mixture when due:
+        the first time the window holds >= min_points rows, then every refit_every steps.
+        Returns the fit's wall time (ms) when it fitted, else None."""
+        self.explore_steps += 1
+        self.steps_since_fit += 1
+        if len(self._window) < self.config.min_points:
+            return None
+        if self._fitted and self.steps_since_fit < self.config.refit_every:
+            return None
+        return self._fit()
+
+    def _fit(self) -> float:
+        start = time.perf_counter()
+        threads = (contextlib.nullcontext() if self.config.fit_threads is None
+                   else _thread_limiter().limit(limits=self.config.fit_threads))
+        with threads, warnings.catch_warnings():
+            warnings.simplefilter("ignore", ConvergenceWarning)
+            self._mixture.fit(self._window)
+        elapsed_ms = (time.perf_counter() - start) * 1e3
+        self._fitted = True
+        self.steps_since_fit = 0
+        self.n_fits += 1
+        if not self._mixture.converged_:
+            self.n_unconverged += 1
+            if self.n_unconverged == 1:
+                _LOG.warning("familiarity mixture did not converge within max_iter=%d (further "
+                             "non-converged fits are counted in n_unconverged, not logged)",
+                             self.config.max_iter)
+        return elapsed_ms
+
+    def log_likelihood(self, features: np.ndarray) -> np.ndarray:
+        """(n, feature_dim) -> (n,) float64 log density under G (``score_samples``)."""
+        if not self._fitted:
+            raise RuntimeError("the familiarity mixture is not fitted yet (see ready)")
+        return self._mixture.score_samples(self._rows(features, "features"))
+
+    def least_familiar(self, candidates: np.ndarray) -> int:
+        """Index of the candidate row (n, feature_dim) least likely under G (argmin of
+        :meth:`log_likelihood`; ties go to the lowest index). RuntimeError when not ready."""
+        return int(np.argmin(self.log_likelihood(candidates)))
+
+    def state_dict(self) -> dict:
+        """Window, counters and the fitted mixture's learned attributes, as numpy arrays and
+        plain python values only (no pickled sklearn object). A :class:`Familiarity` restored
+        with :meth:`load_state_dict` scores identically and refits identically."""
+        mixture = None
+        if self._fitted:
+            mixture = {name: _plain(getattr(self._mixture, name)) for name in _MIXTURE_ATTRIBUTES}
+        return {
+            "feature_dim": self.feature_dim,
+            "n_components": self.config.n_components,
+            "covariance": self.config.covariance.value,
+            "window": self._window.copy(),
+            "explore_steps": self.explore_steps,
+            "steps_since_fit": self.steps_since_fit,
+            "n_fits": self.n_fits,
+            "n_unconverged": self.n_unconverged,
+            "mixture": mixture,
+        }
+
+    def load_state_dict(self, d: dict) -> None:
+        """Restore a :meth:`state_dict`. ValueError when its feature_dim, n_components or
+        covariance differ from this instance's, or its arrays have the wrong shapes. A window
+        longer than ``config.window`` keeps its newest rows."""
+        for key, mine in (("feature_dim", self.feature_dim),
+                          ("n_components", self.config.n_components),
+                          ("covariance", self.config.covariance.value)):
+            if d.get(key) != mine:
+                raise ValueError(f"familiarity state_dict {key} is {d.get(key)!r}, this "
+                                 f"instance's is {mine!r}")
+        window = np.asarray(d["window"], dtype=np.float64)
+        if window.ndim != 2 or window.shape[1] != self.feature_dim:
+            raise ValueError(f"familiarity state_dict window must be (n, {self.feature_dim}), "
+                             f"got {window.shape}")
+        mixture = self._new_mixture()
+        saved = d.get("mixture")
+        if saved is not None:
+            missing = [name for name in _MIXTURE_ATTRIBUTES if name not in saved]
+            if missing:
+                raise ValueError(f"familiarity state_dict mixture lacks {missing}")
+            means = np.asarray(saved["means_"])
+            expected = (self.config.n_components, self.feature_dim)
+            if means.shape != expected or saved["n_features_in_"] != self.feature_dim:
+                raise ValueError(f"familiarity state_dict mixture means_ must be {expected}, "
+                                 f"got {means.shape}")
+            for name in _MIXTURE_ATTRIBUTES:
+                value = saved[name]
+                if isinstance(value, np.ndarray):
+                    value = value.copy()
+                elif name == "weight_concentration_" and isinstance(value, list):
+                    value = tuple(np.array(v) for v in value)  # sklearn keeps (alpha, beta)
+                setattr(mixture, name, value)
+        self._mixture = mixture
+        self._fitted = saved is not None
+        self._window = window[-self.config.window:].copy()
+        self.explore_steps = int(d["explore_steps"])
+        self.steps_since_fit = int(d["steps_since_fit"])
+        self.n_fits = int(d["n_fits"])
+        self.n_unconverged = int(d.get("n_unconverged", 0))
