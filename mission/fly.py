@@ -30,7 +30,8 @@ class FlyError(RuntimeError):
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--policy", default="reactive",
-                   help="random | reactive | PATH to a TorchScript checkpoint (default reactive)")
+                   help="random | reactive | a kestrel train RUN_DIR or checkpoint .pt | a "
+                        "TorchScript file (default reactive)")
     p.add_argument("--world", default="simple",
                    help="empty | simple | complex | world file (own bridge only; default simple)")
     p.add_argument("--seed", type=int, default=0,
@@ -47,7 +48,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 # ------------------------------------------------------------------ policies
 def make_policy(spec: str, seed: int, n_actions: int):
-    """random | reactive | a TorchScript module path (obs → Q-values, act = argmax)."""
+    """random | reactive | a `kestrel train` run directory or checkpoint (.pt: its greedy
+    policy) | a TorchScript module path (obs → Q-values, act = argmax)."""
     from agent.policies import RandomPolicy, ReactivePolicy
     if spec == "random":
         return RandomPolicy(n_actions, seed=seed)
@@ -55,8 +57,20 @@ def make_policy(spec: str, seed: int, n_actions: int):
         return ReactivePolicy()
     path = Path(spec)
     if not path.exists():
-        raise FlyError(f"--policy {spec!r}: not 'random', 'reactive' or an existing checkpoint file")
-    return TorchScriptPolicy.load(path)
+        raise FlyError(f"--policy {spec!r}: not 'random', 'reactive', a run directory or an "
+                       "existing checkpoint file")
+    from agent.learn.checkpoint import CheckpointError
+    from agent.learn.policy import GreedyPolicy
+    try:
+        policy = GreedyPolicy.load(path)
+    except CheckpointError as exc:
+        if path.is_dir():
+            raise FlyError(f"--policy {spec}: {exc}") from None
+        return TorchScriptPolicy.load(path)  # not a Kestrel checkpoint: maybe TorchScript
+    if policy.net.n_actions != n_actions:
+        raise FlyError(f"--policy {spec}: the network has {policy.net.n_actions} actions, "
+                       f"the env {n_actions}")
+    return policy
 
 
 class TorchScriptPolicy:

@@ -94,6 +94,11 @@ class D3QNConfig:
     """Units of the value and advantage heads (Xie et al.: 512)."""
     mlp_hidden: int = 128
     """Units of the two torso layers for vector observations."""
+    overlap: bool = True
+    """Run each update on a learner thread while the env steps on: the update sampled at
+    step t runs during steps t+1 … t+train_every_steps, and acting uses the weights of the
+    previous finished update (one update behind; still deterministic for a seed). False:
+    update in line, as CleanRL does."""
     prioritized_replay: bool | None = None
     """Rank-based prioritized replay; None: on for guidance (Algorithm 2), off otherwise."""
     beta_anneal_steps: int = 20000

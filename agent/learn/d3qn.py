@@ -14,6 +14,7 @@ Every value that could go bad (Q, loss, gradient norm) is checked: a non-finite 
 """
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass
 
 import numpy as np
@@ -22,6 +23,7 @@ import torch.nn.functional as F
 
 from .config import D3QNConfig, TargetUpdate
 from .networks import QNetwork
+from .optim import make_adam
 from .replay import Batch
 
 
@@ -62,14 +64,32 @@ class D3QN:
         self.target = QNetwork(obs_shape, n_actions, **kw).to(self.device)
         self.target.load_state_dict(self.online.state_dict())
         self.target.requires_grad_(False)
-        self.optimizer = torch.optim.Adam(self.online.parameters(), lr=config.learning_rate)
+        self.optimizer = make_adam(self.online.parameters(), config.learning_rate)
         self.n_actions = int(n_actions)
         self.updates = 0
+        self.actor, self.actor_target = self.online, self.target
+        """The networks acting reads (``q_values``): the learning ones, or copies refreshed
+        by ``sync_acting`` while the learning ones update on another thread."""
+
+    def enable_acting_copies(self, target_too: bool = False) -> None:
+        """Act with copies of the networks, refreshed only by ``sync_acting``
+        (``target_too``: also a copy of the target network, for convergence exploration)."""
+        if self.actor is self.online:
+            self.actor = copy.deepcopy(self.online).requires_grad_(False)
+        if target_too and self.actor_target is self.target:
+            self.actor_target = copy.deepcopy(self.target)
+
+    def sync_acting(self) -> None:
+        """Copy the learning networks' weights into the acting copies (if any)."""
+        with torch.no_grad():
+            for dst, src in ((self.actor, self.online), (self.actor_target, self.target)):
+                if dst is not src:
+                    torch._foreach_copy_(list(dst.parameters()), list(src.parameters()))
 
     # ------------------------------------------------------------------ acting
     def q_values(self, obs: np.ndarray, target: bool = False) -> np.ndarray:
         """Q(s, ·) float64 (n_actions,) for one observation (*obs_shape)."""
-        net = self.target if target else self.online
+        net = self.actor_target if target else self.actor
         with torch.no_grad():
             q = net(torch.as_tensor(obs, dtype=torch.float32, device=self.device).unsqueeze(0))
         q = q[0].double().cpu().numpy()
@@ -151,3 +171,4 @@ class D3QN:
         self.target.load_state_dict(d["target"])
         self.optimizer.load_state_dict(d["optimizer"])
         self.updates = int(d["updates"])
+        self.sync_acting()

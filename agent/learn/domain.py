@@ -15,6 +15,7 @@ image outputs. This module never imports the simulator.
 """
 from __future__ import annotations
 
+import copy
 import math
 from dataclasses import dataclass
 
@@ -22,6 +23,8 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import nn
+
+from .optim import make_adam
 
 
 @dataclass(frozen=True)
@@ -167,7 +170,22 @@ class DomainLearner:
         self.config = config
         self.device = torch.device(device)
         self.net = DomainNetwork(obs_shape, n_actions, config).to(self.device)
-        self.optimizer = torch.optim.Adam(self.net.parameters(), lr=config.learning_rate)
+        self.optimizer = make_adam(self.net.parameters(), config.learning_rate)
+        self.acting_net = self.net
+        """The network ``predict_all_actions`` uses: ``net`` itself, or a copy refreshed by
+        ``sync_acting`` while ``net`` learns on another thread (see Trainer, overlap)."""
+
+    def enable_acting_copy(self) -> None:
+        """Predict with a copy of the network, refreshed only by ``sync_acting``."""
+        if self.acting_net is self.net:
+            self.acting_net = copy.deepcopy(self.net).requires_grad_(False).eval()
+
+    def sync_acting(self) -> None:
+        """Copy the learning network's weights into the acting copy (if any)."""
+        if self.acting_net is not self.net:
+            with torch.no_grad():
+                torch._foreach_copy_(list(self.acting_net.parameters()),
+                                     list(self.net.parameters()))
 
     def _tensor(self, x: torch.Tensor | np.ndarray, dtype: torch.dtype) -> torch.Tensor:
         return torch.as_tensor(x).to(device=self.device, dtype=dtype)
@@ -195,8 +213,9 @@ class DomainLearner:
     @torch.no_grad()
     def predict_all_actions(self, obs: torch.Tensor | np.ndarray) -> np.ndarray:
         """One obs (*obs_shape) or (1, *obs_shape) -> float64 numpy (n_actions, feature_dim)."""
-        self.net.eval()
-        pred = self.net.predict_all_actions(self._tensor(obs, torch.float32))
+        net = self.acting_net
+        net.eval()
+        pred = net.predict_all_actions(self._tensor(obs, torch.float32))
         return pred.cpu().double().numpy()
 
     def state_dict(self) -> dict:
@@ -215,3 +234,4 @@ class DomainLearner:
                                  f"{value!r}")
         self.net.load_state_dict(d["net"])
         self.optimizer.load_state_dict(d["optimizer"])
+        self.sync_acting()

@@ -165,7 +165,10 @@ class GuidanceExploration(_Base):
             return Choice(self.agent.greedy(obs), False)
         if len(self.replay) > 0:
             idx = self.replay.sample_indices(self.cfg.familiarity.samples_per_explore)
-            self.familiarity.add(self.features(self.replay.obs_at(idx)))
+            newest = self.replay.newest_frames_at(idx)
+            if len(self.obs_shape) == 3:  # images: (n, H, W) → (n, 1, H, W), newest last
+                newest = newest[:, None]
+            self.familiarity.add(self.features(newest))
         t0 = time.perf_counter()
         fit_ms = self.familiarity.step()
         if fit_ms is not None:

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import csv
 import enum
+from concurrent.futures import Future, ThreadPoolExecutor
 import logging
 import math
 import statistics
@@ -32,9 +33,10 @@ import numpy as np
 import torch
 
 from .checkpoint import CheckpointManager
-from .config import Device, TargetUpdate, TrainConfig, to_toml
+from .config import Device, ExploreKind, TargetUpdate, TrainConfig, to_toml
 from .d3qn import D3QN, Diverged
 from .explore import make_explorer
+from .memory import keep_freed_memory
 from .replay import FrameReplay, ReplayConfig, StorageDtype
 
 log = logging.getLogger(__name__)
@@ -198,6 +200,8 @@ class Trainer:
         self.rows: list[EpisodeRow] = []
         self._last_stats: dict[str, float] = {}
         self.steps_per_s = 0.0
+        self._pool: ThreadPoolExecutor | None = None
+        self._pending: tuple[Future, object] | None = None
 
     # ------------------------------------------------------------------ setup
     def _setup(self) -> None:
@@ -223,6 +227,13 @@ class Trainer:
         self.explorer = make_explorer(cfg.explore, self.agent, cfg.seed + 2, self.replay,
                                       self.obs_shape)
         self.stack = stack
+        keep_freed_memory()
+        if cfg.d3qn.overlap:
+            self._pool = ThreadPoolExecutor(1, thread_name_prefix="kestrel-learner")
+            self.agent.enable_acting_copies(target_too=cfg.explore.kind is ExploreKind.CONVERGENCE)
+            domain = getattr(self.explorer, "domain", None)
+            if domain is not None:
+                domain.enable_acting_copy()
 
     def _replay_config(self, obs_space: gym.spaces.Box) -> ReplayConfig:
         rc = self.cfg.replay
@@ -258,6 +269,7 @@ class Trainer:
         torch.set_rng_state(d["rng"]["torch"])
 
     def checkpoint(self) -> Path:
+        self._join()
         t0 = time.perf_counter()
         path = self.ckpts.save(self.state_dict(), self.episode)
         self.ckpts.save_policy("policy.pt", self.agent.online.state_dict(),
@@ -385,6 +397,13 @@ class Trainer:
         return (self.global_step - self._sps_step0) / dt if dt > 0 else 0.0
 
     def _close(self) -> None:
+        if self._pool is not None:
+            try:
+                self._join()
+            except Diverged:
+                pass
+            self._pool.shutdown(wait=True)
+            self._pool = None
         for f, _ in (getattr(self, "_csv", (None, None)), getattr(self, "_eval_csv", (None, None))):
             if f is not None:
                 f.close()
@@ -452,7 +471,9 @@ class Trainer:
                     self.global_step % d.train_every_steps == 0 and len(self.replay) >= d.batch_size:
                 self._learn()
             if d.target_update is TargetUpdate.HARD and self.global_step % d.target_period_steps == 0:
+                self._join()
                 self.agent.hard_update()
+                self.agent.sync_acting()
             if terminated or truncated:
                 status = _status_name(info, terminated, truncated)
                 break
@@ -471,24 +492,56 @@ class Trainer:
                           time.perf_counter() - t0, sim_s, world_seed)
 
     def _learn(self) -> None:
-        tm = self.timers
+        """Sample a batch and update on it: in line, or on the learner thread (overlap),
+        after the previous update there has been finished and its results taken in."""
+        self._join()
         beta0 = self.cfg.replay.beta0
         frac = min(self.global_step / self.cfg.d3qn.beta_anneal_steps, 1.0)
         t0 = time.perf_counter()
         batch = self.replay.sample(self.cfg.d3qn.batch_size, beta=beta0 + frac * (1 - beta0))
-        t1 = time.perf_counter()
         tensors = self.agent.tensors(batch)
+        self.timers.add("replay_sample", time.perf_counter() - t0)
+        if self._pool is None:
+            self._finish(batch, self._update_job(tensors, batch))
+        else:
+            self._pending = (self._pool.submit(self._update_job, tensors, batch), batch)
+
+    def _update_job(self, tensors: dict, batch) -> tuple:
+        """The D3QN update and, for guidance, the domain update (thread-safe: touches only
+        the learning networks and their optimisers)."""
+        t1 = time.perf_counter()
         stats = self.agent.update(batch, tensors)
         t2 = time.perf_counter()
+        extra = self.explorer.learn(self.global_step, tensors)
+        return stats, extra, t2 - t1, time.perf_counter() - t2
+
+    def _join(self) -> None:
+        """Wait for the update in flight (if any), take its results in, refresh acting."""
+        if self._pending is None:
+            return
+        fut, batch = self._pending
+        self._pending = None
+        t0 = time.perf_counter()
+        result = fut.result()  # re-raises Diverged from the learner thread
+        self.timers.add("learner_wait", time.perf_counter() - t0)
+        self._finish(batch, result)
+        t1 = time.perf_counter()
+        self.agent.sync_acting()
+        domain = getattr(self.explorer, "domain", None)
+        if domain is not None:
+            domain.sync_acting()
+        self.timers.add("sync", time.perf_counter() - t1)
+
+    def _finish(self, batch, result: tuple) -> None:
+        stats, extra, t_update, t_domain = result
+        tm = self.timers
+        tm.add("update", t_update)
+        if extra:
+            tm.add("domain", t_domain)
+        t0 = time.perf_counter()
         if self.replay.config.prioritized:
             self.replay.update_priorities(batch.indices, stats.td_errors)
-        t3 = time.perf_counter()
-        extra = self.explorer.learn(self.global_step, tensors)
-        t4 = time.perf_counter()
-        tm.add("replay_sample", (t1 - t0) + (t3 - t2))
-        tm.add("update", t2 - t1)
-        if extra:
-            tm.add("domain", t4 - t3)
+        tm.add("replay_sample", time.perf_counter() - t0)
         self._last_stats = {"td_loss": stats.td_loss, "q_values": stats.q_mean,
                             "grad_norm": stats.grad_norm, **extra}
         if self.agent.updates % 25 == 0:
@@ -525,6 +578,7 @@ class Trainer:
     def _evaluate(self) -> float:
         """``eval_episodes`` greedy episodes on evaluation seeds; keeps best.pt."""
         cfg = self.cfg
+        self._join()
         t0 = time.perf_counter()
         rets, lens = [], []
         f, w = self._eval_csv

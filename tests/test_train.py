@@ -1,0 +1,215 @@
+"""The trainer and `kestrel train`: determinism, resume after kill -9, NaN stop, the CLI.
+
+CartPole-v1 (gymnasium's own) keeps these fast; the Kestrel env runs end to end through a real
+lockstep bridge in ``test_kestrel_train_and_fly_the_policy``.
+"""
+from __future__ import annotations
+
+import csv
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+
+from agent.learn.checkpoint import safe_load
+from agent.learn.config import TrainConfig, apply_overrides
+from agent.learn.trainer import GymEnvSource, RunStatus, Trainer, eval_world_seed, train_world_seed
+
+ROOT = Path(__file__).resolve().parents[1]
+KESTREL = [sys.executable, "-m", "mission.cli"]
+
+
+def _cartpole_cfg(**over) -> TrainConfig:
+    base = {"env_id": "CartPole-v1", "explore.kind": "epsilon", "episodes": 12,
+            "d3qn.learning_starts_steps": 100, "d3qn.train_every_steps": 2,
+            "d3qn.hidden": 64, "d3qn.mlp_hidden": 64, "d3qn.batch_size": 32,
+            "replay.capacity": 2000, "explore.epsilon_decay_steps": 300,
+            "eval_every_episodes": 4, "eval_episodes": 2, "checkpoint_every_episodes": 2}
+    base.update(over)
+    return apply_overrides(TrainConfig(), base)
+
+
+def _rows(run: Path, name: str = "episodes.csv") -> list[dict]:
+    with open(run / name, newline="") as f:
+        return [{k: v for k, v in r.items() if k != "wall_s"} for r in csv.DictReader(f)]
+
+
+def _weights(run: Path) -> dict:
+    return safe_load(run / "checkpoints" / "policy.pt")["q"]
+
+
+def _same_weights(a: dict, b: dict) -> bool:
+    return a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+
+
+def _train(cfg, run, **kw):
+    t = Trainer(cfg, run, GymEnvSource(cfg.env_id), progress=False, **kw)
+    return t, t.run()
+
+
+@pytest.mark.parametrize("explore", ["epsilon", "convergence", "guidance"])
+def test_same_seed_same_episodes_and_weights(tmp_path, explore):
+    cfg = _cartpole_cfg(**{"explore.kind": explore, "episodes": 6, "explore.tau_explore_steps": 150,
+                           "explore.familiarity.min_points": 32, "explore.familiarity.window": 128})
+    _, r1 = _train(cfg, tmp_path / "a", tensorboard=False)
+    _, r2 = _train(cfg, tmp_path / "b", tensorboard=False)
+    assert r1.status is RunStatus.COMPLETED and r1.episodes == 6
+    assert _rows(tmp_path / "a") == _rows(tmp_path / "b")
+    assert _same_weights(_weights(tmp_path / "a"), _weights(tmp_path / "b"))
+    other = apply_overrides(cfg, {"seed": 1})
+    _train(other, tmp_path / "c", tensorboard=False)
+    assert _rows(tmp_path / "c") != _rows(tmp_path / "a")
+
+
+def test_run_directory_contents(tmp_path):
+    cfg = _cartpole_cfg()
+    trainer, result = _train(cfg, tmp_path)
+    assert result.status is RunStatus.COMPLETED
+    rows = _rows(tmp_path)
+    assert [int(r["episode"]) for r in rows] == list(range(12))
+    assert [int(r["world_seed"]) for r in rows] == [train_world_seed(0, i) for i in range(12)]
+    ev = _rows(tmp_path, "eval.csv")
+    assert {int(r["after_episode"]) for r in ev} == {4, 8, 12}
+    assert {int(r["world_seed"]) for r in ev} == {eval_world_seed(0, 0), eval_world_seed(0, 1)}
+    assert not {int(r["world_seed"]) for r in ev} & {int(r["world_seed"]) for r in rows}
+    ck = tmp_path / "checkpoints"
+    assert {p.name for p in ck.iterdir()} == {"ckpt-000008.pt", "ckpt-000010.pt",
+                                              "ckpt-000012.pt", "best.pt", "policy.pt"}
+    from agent.learn.config import load_config
+    assert load_config(tmp_path / "config.toml") == cfg
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+    acc = EventAccumulator(str(tmp_path / "tb"))
+    acc.Reload()
+    tags = set(acc.Tags()["scalars"])
+    assert {"charts/episodic_return", "charts/episodic_length", "charts/SPS", "charts/epsilon",
+            "losses/td_loss", "losses/q_values", "eval/episodic_return",
+            "eval/episodic_length"} <= tags
+    rets = [e.value for e in acc.Scalars("charts/episodic_return")]
+    assert rets == pytest.approx([float(r["reward"]) for r in rows])
+
+
+def test_resume_after_kill_9_matches_a_straight_run(tmp_path):
+    """N episodes straight vs killed (SIGKILL) after a checkpoint, then --resume: the same
+    episodes (none lost or counted twice) and bit-identical weights on CPU."""
+    args = ["train", "--env-id", "CartPole-v1", "--explore", "epsilon", "--episodes", "30",
+            "--quiet", "--set", "d3qn.learning_starts_steps=100", "--set", "d3qn.hidden=64",
+            "--set", "d3qn.mlp_hidden=64", "--set", "replay.capacity=3000",
+            "--set", "explore.epsilon_decay_steps=400", "--set", "eval_every_episodes=10",
+            "--set", "eval_episodes=1", "--set", "checkpoint_every_episodes=3"]
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    straight = tmp_path / "straight"
+    subprocess.run([*KESTREL, *args, "--run-dir", str(straight)], cwd=ROOT, env=env, check=True,
+                   capture_output=True, timeout=600)
+    killed = tmp_path / "killed"
+    proc = subprocess.Popen([*KESTREL, *args, "--run-dir", str(killed)], cwd=ROOT, env=env,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    ckpt = killed / "checkpoints" / "ckpt-000012.pt"
+    deadline = time.monotonic() + 300
+    while not ckpt.exists() and proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert proc.poll() is None, "the run ended before it could be killed"
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait(10)
+    n_before = len(_rows(killed))
+    assert 12 <= n_before < 30
+    r = subprocess.run([*KESTREL, *args, "--run-dir", str(killed), "--resume"], cwd=ROOT,
+                       env=env, capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert _rows(killed) == _rows(straight)
+    assert _rows(killed, "eval.csv") == _rows(straight, "eval.csv")
+    assert _same_weights(_weights(killed), _weights(straight))
+
+
+class NaNRewardEnv(gym.Wrapper):
+    """CartPole whose reward turns NaN at global step ``at``."""
+
+    def __init__(self, at: int = 250):
+        super().__init__(gym.make("CartPole-v1"))
+        self.n, self.at = 0, at
+
+    def step(self, action):
+        obs, r, term, trunc, info = self.env.step(action)
+        self.n += 1
+        return obs, (float("nan") if self.n >= self.at else r), term, trunc, info
+
+
+class _NaNSource(GymEnvSource):
+    def make(self):
+        return NaNRewardEnv()
+
+
+def test_nan_stops_the_run_and_keeps_the_last_good_checkpoint(tmp_path):
+    cfg = _cartpole_cfg(**{"episodes": 100, "checkpoint_every_episodes": 1})
+    t = Trainer(cfg, tmp_path, _NaNSource("CartPole-v1"), progress=False, tensorboard=False)
+    result = t.run()
+    assert result.status is RunStatus.DIVERGED
+    assert "non-finite reward" in result.message
+    ck = sorted((tmp_path / "checkpoints").glob("ckpt-*.pt"))
+    assert ck, "a checkpoint from before the NaN"
+    last = safe_load(ck[-1])
+    assert last["counters"]["episode"] == result.episodes  # nothing written after the NaN
+    assert len(_rows(tmp_path)) == result.episodes
+
+
+def _cli(*args, timeout=600):
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    return subprocess.run([*KESTREL, *args], cwd=ROOT, env=env, capture_output=True, text=True,
+                          timeout=timeout)
+
+
+@pytest.mark.parametrize("args, needle", [
+    (["--set", "explore.kind=greedy"], "allowed values are 'epsilon', 'convergence', 'guidance'"),
+    (["--set", "d3qn.gamma=2"], "d3qn.gamma = 2"),
+    (["--set", "nosuch=1"], "unknown key 'nosuch'"),
+    (["--env-id", "NoSuchEnv-v9"], "not a registered gymnasium id"),
+    (["--resume"], "--resume needs --run-dir"),
+])
+def test_cli_bad_values_exit_2_naming_the_field(args, needle, tmp_path):
+    r = _cli("train", "--env-id", "CartPole-v1", *args, timeout=120)
+    assert r.returncode == 2, r.stdout + r.stderr
+    assert needle in " ".join(r.stdout.split())
+    assert "Traceback" not in r.stdout + r.stderr
+
+
+def test_cli_cartpole_smoke_and_refuses_to_overwrite(tmp_path):
+    run = tmp_path / "run"
+    r = _cli("train", "--env-id", "CartPole-v1", "--explore", "epsilon", "--total-steps", "600",
+             "--run-dir", str(run), "--quiet", "--set", "d3qn.learning_starts_steps=100")
+    assert r.returncode == 0, r.stdout + r.stderr
+    for name in ("config.toml", "episodes.csv", "eval.csv", "summary.json", "curve.png",
+                 "checkpoints/policy.pt", "checkpoints/best.pt"):
+        assert (run / name).exists(), name
+    assert list((run / "tb").glob("events.out.tfevents.*"))
+    s = json.loads((run / "summary.json").read_text())
+    assert s["global_step"] == 600 and s["status"] == "completed"
+    again = _cli("train", "--env-id", "CartPole-v1", "--run-dir", str(run), timeout=120)
+    assert again.returncode == 2 and "--resume" in again.stdout
+
+
+def test_kestrel_train_and_fly_the_policy(tmp_path):
+    """The real thing, small: guidance on the simple world through a lockstep bridge, then
+    `kestrel fly --policy RUN_DIR` flies what it learned."""
+    run = tmp_path / "k"
+    r = _cli("train", "--episodes", "2", "--run-dir", str(run), "--quiet",
+             "--set", "env.max_steps=40", "--set", "d3qn.learning_starts_steps=30",
+             "--set", "eval_every_episodes=2", "--set", "eval_episodes=1",
+             "--set", "explore.familiarity.min_points=32")
+    assert r.returncode == 0, r.stdout + r.stderr
+    rows = _rows(run)
+    assert len(rows) == 2 and all(int(x["steps"]) >= 1 for x in rows)
+    assert {x["status"] for x in rows} <= {"collision", "time_limit", "out_of_bounds"}
+    s = json.loads((run / "summary.json").read_text())
+    assert s["explore"] == "guidance" and s["stage_s"]["domain"] > 0
+    fly = _cli("fly", "--policy", str(run), "--episodes", "1", "--max-steps", "20",
+               "--out", str(tmp_path / "fly"), "--quiet")
+    assert fly.returncode == 0, fly.stdout + fly.stderr
+    flown = list(csv.DictReader(open(tmp_path / "fly" / "episodes.csv")))
+    assert len(flown) == 1 and int(flown[0]["steps"]) >= 1
