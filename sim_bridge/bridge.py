@@ -137,7 +137,9 @@ class Bridge:
         key = load_signing_key(config.signing_key_path) if config.signing_key_path else None
         self.codec = Codec(config.sysid, key)
         urls = [EndpointUrl.parse(u) for u in config.mavlink_urls]
-        self.endpoints = [UdpEndpoint(u) for u in urls]
+        # real-time traffic goes in datagrams of at most max_datagram_bytes (per endpoint);
+        # only the lockstep step reply is sent whole (see _send_step_reply)
+        self.endpoints = [UdpEndpoint(u, config.max_datagram_bytes) for u in urls]
         self.parsers = [self.codec.parser() for _ in self.endpoints]
         self.params = ParamStore(config.params)
         self.commander = Commander(self.params)
@@ -219,6 +221,8 @@ class Bridge:
 
     # -------------------------------------------------------------------- I/O
     def _send(self, data: bytes) -> None:
+        """Send whole MAVLink packets to every endpoint, packed into datagrams within each
+        endpoint's ``max_datagram_bytes`` (a frame may span datagrams, a packet never)."""
         for ep in self.endpoints:
             ep.send(data)
 
@@ -591,8 +595,9 @@ class Bridge:
         )
 
     def frames(self) -> list[bytes]:
-        """Render and pack the depth and the RGB frame at the current pose, one datagram per
-        frame."""
+        """Render and pack the depth and the RGB frame at the current pose: each frame's
+        packets back to back (a lockstep step-reply part; real time packs them into datagrams
+        within the endpoint's limit)."""
         s = self.vehicle.state
         pos, q = s.position_ned_m, s.quaternion_wxyz
         pose = self._capture_pose()
@@ -611,8 +616,8 @@ class Bridge:
     def _pack_frame(self, stream: FrameStream, encoding: FrameEncoding, data: bytes, w: int,
                     h: int, pose: CapturePose, scale_m: float | None,
                     quality: int) -> bytes | None:
-        """One frame's datagram, or None (counted, and said in a STATUSTEXT) when it cannot
-        fit one UDP datagram: a frame never spans datagrams (docs/mavlink.md)."""
+        """One frame's packets, or None (counted, and said in a STATUSTEXT) when they cannot
+        fit one UDP datagram: a lockstep step reply never splits a frame (docs/mavlink.md)."""
         idx = self._frame_index[stream]
         self._frame_index[stream] = idx + 1
         datagram = pack_frame(self.codec, stream, idx, encoding, w, h, data, pose, scale_m, quality)
@@ -626,7 +631,8 @@ class Bridge:
         return datagram
 
     def _send_step_reply(self) -> None:
-        """The lockstep reply: events, telemetry, frames, then SYSTEM_TIME (end of step)."""
+        """The step reply (lockstep, and a sim reset's in either clock): events, telemetry,
+        frames, then SYSTEM_TIME (end of step)."""
         self._flush_events()
         # a stream turned off (SET_MESSAGE_INTERVAL −1) is off in the step reply too
         intervals = self.intervals_s
@@ -642,9 +648,15 @@ class Bridge:
         # then competes for the cores with the rest of this step: 72.6× incremental vs 74.8×
         # batched), and as one datagram when it fits: each datagram is a wake-up of the client
         # and two context switches (18 interleaved pairs: one datagram faster in 12, median
-        # step 1.91 vs 1.96 ms). Frames never span datagrams either way.
+        # step 1.91 vs 1.96 ms). Frames never span datagrams in a lockstep reply either way.
+        # In real time (a sim reset's reply) the endpoints' datagram limit applies, as for all
+        # real-time traffic.
+        if self.config.clock is not ClockMode.LOCKSTEP:
+            self._send(b"".join(out))
+            return
         for datagram in reply_datagrams(out):
-            self._send(datagram)
+            for ep in self.endpoints:
+                ep.send_whole(datagram)
 
     def _stream_telemetry(self) -> None:
         due = []
@@ -660,12 +672,13 @@ class Bridge:
             if self.time_s - last >= 1.0:
                 self._last_sent_s[-1] = self.time_s
                 due.append(tm.collision(self._collision_id))
-        self._send_msgs(due)
+        self._send_msgs(due)  # before the render: telemetry does not wait for the camera
         rate = self.params["KS_CAM_RATE"]
         if self.config.camera_enabled and rate > 0 and self.time_s - self._last_frame_s >= 1.0 / rate - 1e-9:
             self._last_frame_s = self.time_s
-            for datagram in self.frames():
-                self._send(datagram)
+            frames = self.frames()
+            if frames:  # both frames packed into datagrams within each endpoint's limit
+                self._send(b"".join(frames))
 
     def _wall_heartbeat(self) -> None:
         now = time.monotonic()

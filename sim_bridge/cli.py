@@ -11,17 +11,26 @@ import sys
 from sim_bridge.camera import CameraConfig
 from sim_bridge.config import PX4_SITL_URLS, BridgeConfig, ClockMode
 from sim_bridge.mavlink_io.codec import SigningKeyError
-from sim_bridge.mavlink_io.endpoint import EndpointUrl, EndpointUrlError
+from sim_bridge.mavlink_io.endpoint import (
+    DEFAULT_MAX_DATAGRAM,
+    EndpointUrl,
+    EndpointUrlError,
+    check_max_datagram,
+)
 
 
-def _camera_size(text: str) -> tuple[int, int]:
+def _camera_size(text: str, flag: str = "--camera") -> tuple[int, int]:
     try:
         w, h = (int(v) for v in text.lower().split("x"))
     except ValueError:
-        raise argparse.ArgumentTypeError(f"--camera {text!r}: expected WxH, e.g. 84x84") from None
+        raise argparse.ArgumentTypeError(f"{flag} {text!r}: expected WxH, e.g. 84x84") from None
     if not (8 <= w <= 1024 and 8 <= h <= 1024):
-        raise argparse.ArgumentTypeError(f"--camera {text!r}: width and height must be 8..1024")
+        raise argparse.ArgumentTypeError(f"{flag} {text!r}: width and height must be 8..1024")
     return w, h
+
+
+def _rgb_size(text: str) -> tuple[int, int]:
+    return _camera_size(text, "--rgb")
 
 
 def _speed(text: str) -> float:
@@ -42,6 +51,15 @@ def _url(text: str) -> str:
     return text
 
 
+def _max_datagram(text: str) -> int:
+    try:
+        return check_max_datagram(int(text), "--max-datagram")
+    except ValueError as exc:
+        if not text.strip().isdigit():
+            raise argparse.ArgumentTypeError(f"--max-datagram {text!r}: not a whole number of bytes") from None
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--world", default="simple", help="empty | simple | complex | path to a TOML/JSON world file (default: simple)")
     p.add_argument("--seed", type=int, default=0, help="world seed (default 0)")
@@ -49,10 +67,16 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="realtime (default) or lockstep (one KS_STEP_S per setpoint)")
     p.add_argument("--speed", type=_speed, default=1.0, help="real-time speed factor (default 1)")
     p.add_argument("--mavlink", type=_url, action="append", metavar="URL",
-                   help="udpout:HOST:PORT or udpin:HOST:PORT; repeatable (default: PX4 SITL ports 14540, 14550)")
+                   help="udpout:HOST:PORT or udpin:HOST:PORT, optionally ?max_datagram=N; repeatable "
+                        "(default: PX4 SITL ports 14540, 14550)")
+    p.add_argument("--max-datagram", type=_max_datagram, default=DEFAULT_MAX_DATAGRAM, metavar="N",
+                   help=f"largest UDP datagram sent, bytes, 280..65507 (default {DEFAULT_MAX_DATAGRAM}, "
+                        "the Ethernet MTU; MAVLink packets are packed whole, frames span datagrams); "
+                        "an endpoint's ?max_datagram=N overrides it. The lockstep step reply is "
+                        "one datagram when it fits 65507")
     p.add_argument("--camera", type=_camera_size, default=None, metavar="WxH",
                    help="depth camera resolution (default 84x84); RGB keeps its own size")
-    p.add_argument("--rgb", type=_camera_size, default=None, metavar="WxH", help="RGB camera resolution (default 160x160, the person detector's input size)")
+    p.add_argument("--rgb", type=_rgb_size, default=None, metavar="WxH", help="RGB camera resolution (default 160x160, the person detector's input size)")
     p.add_argument("--no-camera", action="store_true", help="do not render or send frames")
     p.add_argument("--depth-unit-mm", type=float, default=None, metavar="MM",
                    help="depth PNG unit in millimetres (default 1; 5 sends 84x84 frames in "
@@ -104,6 +128,7 @@ def config_from_args(args: argparse.Namespace) -> BridgeConfig:
         params=params,
         start_airborne=args.airborne,
         camera_enabled=not args.no_camera,
+        max_datagram_bytes=args.max_datagram,
     )
 
 
@@ -112,7 +137,13 @@ def run(args: argparse.Namespace) -> int:
     from sim_bridge.bridge import Bridge
     from sim_bridge.world import WorldFileError
 
-    config = config_from_args(args)
+    try:
+        config = config_from_args(args)
+    except SystemExit as exc:  # a config error: its message, exit 2 like the others
+        if not isinstance(exc.code, str):
+            raise
+        print(exc.code, file=sys.stderr)
+        return 2
     try:
         bridge = Bridge(config)
     except (WorldFileError, SigningKeyError, ParamError, EndpointUrlError, OSError) as exc:

@@ -6,6 +6,7 @@ import enum
 from dataclasses import dataclass, field
 
 from sim_bridge.camera import CameraConfig
+from sim_bridge.mavlink_io.endpoint import DEFAULT_MAX_DATAGRAM
 
 PX4_SITL_URLS = ("udpout:127.0.0.1:14540", "udpout:127.0.0.1:14550")
 
@@ -47,3 +48,8 @@ class BridgeConfig:
     """Rate of the commander, world (person) and collision updates; physics runs at 120 Hz."""
     camera_enabled: bool = True
     """Render and send camera frames."""
+    max_datagram_bytes: int = DEFAULT_MAX_DATAGRAM
+    """Largest UDP datagram an endpoint sends, bytes (280…65,507), unless its URL sets
+    ``?max_datagram=N``: MAVLink packets are packed whole into datagrams up to this size, so a
+    camera frame spans several. The lockstep step reply alone goes as one datagram when it fits
+    65,507 bytes (docs/mavlink.md)."""

@@ -1,104 +1,164 @@
 """A real MAVSDK client (mavsdk 4.x, ctypes over MAVSDK C++) flies the bridge process the way
-it flies PX4 SITL: default ports, no configuration. The trajectory is checked, not just the
-return codes."""
+it flies PX4 SITL: default ports, no configuration, the defaults a user runs (real time at ×1,
+camera on — so the camera frames stream beside the telemetry MAVSDK needs). The trajectory is
+checked, not just the return codes, and durations are counted on the vehicle's simulated clock
+(ATTITUDE's time_boot_ms, which MAVSDK hands out as ``timestamp_us``)."""
 
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
+import threading
 import time
 
 import pytest
+from mavsdk import ComponentType, Configuration, Mavsdk
+from mavsdk.plugins.action import Action
+from mavsdk.plugins.offboard import Offboard, VelocityBodyYawspeed, VelocityNedYaw
+from mavsdk.plugins.telemetry import FlightMode, LandedState, Telemetry
 
-from mavsdk import ComponentType, Configuration, Mavsdk  # noqa: E402
-from mavsdk.plugins.action import Action  # noqa: E402
-from mavsdk.plugins.offboard import Offboard, VelocityBodyYawspeed, VelocityNedYaw  # noqa: E402
-from mavsdk.plugins.telemetry import FlightMode, Telemetry  # noqa: E402
-
-from tests.gcs import ROOT, free_udp_port  # noqa: E402
-
-import os  # noqa: E402
-import subprocess  # noqa: E402
-import sys  # noqa: E402
+from tests.gcs import ROOT, free_udp_port
 
 
-def _wait(pred, timeout_s: float, what: str):
+class Watch:
+    """The latest value of each subscribed telemetry field, filled by MAVSDK's callbacks."""
+
+    FIELDS = ("position", "position_velocity_ned", "attitude_euler", "armed", "flight_mode",
+              "health", "in_air", "landed_state")
+
+    def __init__(self, tel: Telemetry) -> None:
+        self._lock = threading.Lock()
+        self._v: dict[str, object] = {}
+        self.counts = dict.fromkeys(self.FIELDS, 0)
+        for name in self.FIELDS:
+            getattr(tel, f"subscribe_{name}")(self._setter(name))
+
+    def _setter(self, name: str):
+        def cb(value, _user_data):
+            with self._lock:
+                self._v[name] = value
+                self.counts[name] += 1
+        return cb
+
+    def __getattr__(self, name: str):
+        if name not in Watch.FIELDS:
+            raise AttributeError(name)
+        with self._lock:
+            return self._v.get(name)
+
+    def sim_s(self) -> float:
+        """Simulated time of the newest ATTITUDE, s (0 before the first)."""
+        a = self.attitude_euler
+        return a.timestamp_us * 1e-6 if a is not None else 0.0
+
+    def pos(self) -> tuple[float, float, float]:
+        p = self.position_velocity_ned.position
+        return p.north_m, p.east_m, p.down_m
+
+
+def _wait(pred, timeout_s: float, what: str, w: Watch | None = None):
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
-        value = pred()
+        try:
+            value = pred()
+        except AttributeError:  # a field not received yet
+            value = None
         if value:
             return value
-        time.sleep(0.05)
-    raise AssertionError(f"timed out waiting for {what}")
+        time.sleep(0.02)
+    extra = f"; MAVSDK saw {w.counts}, mode {w.flight_mode}, in_air {w.in_air}" if w else ""
+    raise AssertionError(f"timed out waiting for {what}{extra}")
+
+
+def _fly_sim(w: Watch, seconds: float) -> None:
+    """Let ``seconds`` of simulated time pass (wall: the same at ×1, plus slack)."""
+    t0 = w.sim_s()
+    _wait(lambda: w.sim_s() - t0 >= seconds, 3 * seconds + 5, f"{seconds} s of sim time", w)
 
 
 @pytest.fixture
 def mavsdk_flight():
     port = free_udp_port()
-    # the bridge sends to the port MAVSDK listens on, exactly as PX4 SITL does with 14540
+    # the bridge sends to the port MAVSDK listens on, exactly as PX4 SITL does with 14540; the
+    # bridge's defaults otherwise (real time ×1, camera on)
     proc = subprocess.Popen(
-        [sys.executable, "-m", "sim_bridge", "--world", "empty", "--clock", "realtime", "--speed", "2",
-         "--mavlink", f"udpout:127.0.0.1:{port}", "--no-camera"],
-        cwd=ROOT, env=dict(os.environ, PYTHONPATH=str(ROOT)), stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+        [sys.executable, "-m", "sim_bridge", "--world", "empty",
+         "--mavlink", f"udpout:127.0.0.1:{port}"],
+        cwd=ROOT, env=dict(os.environ, PYTHONPATH=str(ROOT)), stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT, text=True,
     )
     drone = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
     try:
         drone.add_any_connection(f"udpin://0.0.0.0:{port}")
         system = drone.first_autopilot(30.0)
         assert system is not None, "MAVSDK found no autopilot"
-        yield Action(system), Offboard(system), Telemetry(system)
+        tel = Telemetry(system)
+        yield Action(system), Offboard(system), tel, Watch(tel)
     finally:
         drone.destroy()
         proc.terminate()
-        proc.wait(timeout=10)
+        try:
+            out, _ = proc.communicate(timeout=10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            out, _ = proc.communicate()
+        print(out)
 
 
-def _pos(tel):
-    pv = tel.position_velocity_ned()
-    return pv.position.north_m, pv.position.east_m, pv.position.down_m
-
-
-def test_mavsdk_full_flight(mavsdk_flight):
-    action, offboard, tel = mavsdk_flight
-    _wait(lambda: tel.health_all_ok(), 15, "health all ok")
+def test_mavsdk_full_flight_with_camera_on(mavsdk_flight, capfd):
+    action, offboard, tel, w = mavsdk_flight
+    _wait(lambda: w.health.is_armable and w.health.is_local_position_ok, 15, "health ok", w)
+    assert tel.health_all_ok()
+    assert w.landed_state == LandedState.ON_GROUND and w.in_air is False
     assert abs(action.get_takeoff_altitude() - 2.5) < 1e-3  # read from MIS_TAKEOFF_ALT
     action.arm()
-    _wait(lambda: tel.armed(), 5, "armed")
+    _wait(lambda: w.armed, 5, "armed", w)
     action.takeoff()
-    _wait(lambda: tel.in_air(), 10, "in air")
-    _wait(lambda: abs(_pos(tel)[2] + 2.5) < 0.15, 20, "takeoff altitude 2.5 m")
-    n0, e0, d0 = _pos(tel)
+    _wait(lambda: w.in_air, 10, "in air", w)
+    _wait(lambda: abs(w.pos()[2] + 2.5) < 0.15, 20, "takeoff altitude 2.5 m", w)
+    _wait(lambda: w.landed_state == LandedState.IN_AIR, 5, "landed state IN_AIR", w)
+    assert w.position.relative_altitude_m == pytest.approx(2.5, abs=0.2)
+    n0, e0, d0 = w.pos()
 
     offboard.set_velocity_ned(VelocityNedYaw(0.0, 0.0, 0.0, 0.0))
     offboard.start()
-    _wait(lambda: int(tel.flight_mode()) == FlightMode.OFFBOARD, 5, "OFFBOARD mode")
-    # NED velocity: 1 m/s north for 3 s of sim time (1.5 s wall at x2)
+    _wait(lambda: int(w.flight_mode) == FlightMode.OFFBOARD, 5, "OFFBOARD mode", w)
+    # NED velocity: 1 m/s north for 3 s of sim time
     offboard.set_velocity_ned(VelocityNedYaw(1.0, 0.0, 0.0, 0.0))
-    time.sleep(1.5)
-    pv = tel.position_velocity_ned()
+    _fly_sim(w, 3.0)
+    pv = w.position_velocity_ned
     assert abs(pv.velocity.north_m_s - 1.0) < 0.15
     assert pv.position.north_m - n0 > 1.8
     assert abs(pv.position.east_m - e0) < 0.3 and abs(pv.position.down_m - d0) < 0.3
 
-    # body frame: turn to face east (yaw 90°), then fly "forward" → the vehicle moves east
+    # turn to face east (yaw 90°), then fly "forward" in the body frame → the vehicle moves east
     offboard.set_velocity_ned(VelocityNedYaw(0.0, 0.0, 0.0, 90.0))
-    _wait(lambda: abs(tel.attitude_euler().yaw_deg - 90.0) < 3.0, 10, "yaw 90°")
-    n1, e1, _ = _pos(tel)
+    _wait(lambda: abs(w.attitude_euler.yaw_deg - 90.0) < 3.0, 10, "yaw 90°", w)
+    n1, e1, _ = w.pos()
     offboard.set_velocity_body(VelocityBodyYawspeed(1.0, 0.0, 0.0, 0.0))
-    time.sleep(1.5)
-    n2, e2, _ = _pos(tel)
+    _fly_sim(w, 3.0)
+    n2, e2, _ = w.pos()
     assert e2 - e1 > 1.8 and abs(n2 - n1) < 0.4
 
-    # yaw rate 30°/s in the body frame for ~2 s sim
+    # yaw rate 30°/s in the body frame: 2 s of sim time after 1 s to spin up → ~60°
     offboard.set_velocity_body(VelocityBodyYawspeed(0.0, 0.0, 0.0, 30.0))
-    time.sleep(0.5)
-    y0 = tel.attitude_euler().yaw_deg
-    time.sleep(1.0)
-    y1 = tel.attitude_euler().yaw_deg
-    turned = (y1 - y0 + 180.0) % 360.0 - 180.0
-    assert 45.0 < turned < 75.0  # 2 s sim x 30°/s = 60°
+    _fly_sim(w, 1.0)
+    y0, t0 = w.attitude_euler.yaw_deg, w.sim_s()
+    _fly_sim(w, 2.0)
+    a = w.attitude_euler
+    turned = (a.yaw_deg - y0 + 180.0) % 360.0 - 180.0
+    rate = turned / (a.timestamp_us * 1e-6 - t0)
+    assert 25.0 < rate < 35.0, (turned, rate)
 
     offboard.stop()
-    _wait(lambda: int(tel.flight_mode()) == FlightMode.HOLD, 5, "HOLD after offboard stop")
+    _wait(lambda: int(w.flight_mode) == FlightMode.HOLD, 5, "HOLD after offboard stop", w)
     action.land()
-    _wait(lambda: not tel.in_air(), 30, "landed")
-    assert abs(_pos(tel)[2]) < 0.15
-    _wait(lambda: not tel.armed(), 10, "auto-disarm after landing")
+    _wait(lambda: w.landed_state == LandedState.LANDING, 5, "landing", w)
+    _wait(lambda: not w.in_air, 30, "landed", w)
+    _wait(lambda: w.landed_state == LandedState.ON_GROUND, 5, "on ground", w)
+    assert abs(w.pos()[2]) < 0.15
+    _wait(lambda: not w.armed, 10, "auto-disarm after landing", w)
+    assert all(w.counts.values()), w.counts
+    log = capfd.readouterr()
+    assert "timed out" not in log.out + log.err  # MAVSDK never lost the vehicle's heartbeat

@@ -7,6 +7,8 @@ import time
 import numpy as np
 import pytest
 
+from pymavlink.dialects.v20 import common as mavlink2
+
 from agent.link import FrameDropReason, LinkConfig, Stream
 from agent.link.pymavlink_link import PymavlinkLink
 from tests.mavlink_sender import (Encoder, UdpPeer, encode_depth_png, encode_rgb_jpeg,
@@ -83,7 +85,10 @@ BAD_CASES = {
             FrameDropReason.CRC_MISMATCH),
     "missing_chunk": (lambda enc, blob: (lambda p: p[:5] + p[6:])(
         frame_packets(enc, "depth", 1, blob, W, H)), FrameDropReason.MISSING_CHUNK),
-    "last_chunk_missing": (lambda enc, blob: frame_packets(enc, "depth", 1, blob, W, H)[:-1],
+    # a frame may span datagrams: it is cut short by the next message that is not one of its
+    # chunks (here the autopilot's SYSTEM_TIME in the same datagram)
+    "last_chunk_missing": (lambda enc, blob: frame_packets(enc, "depth", 1, blob, W, H)[:-1]
+                           + [Encoder(1, 1).pack(mavlink2.MAVLink_system_time_message(0, 1000))],
                            FrameDropReason.INCOMPLETE),
     "wrong_size": (lambda enc, blob: frame_packets(enc, "depth", 1, blob, W, H,
                                                    handshake_overrides={"size": len(blob) - 1}),
@@ -138,14 +143,98 @@ def test_bad_frames_are_dropped_and_counted(link, peer, case):
     assert f is not None and f.index == 9 and np.array_equal(f.raw, good)
 
 
-def test_frame_split_over_two_datagrams_is_dropped(link, peer):
+def _mtu_datagrams(pkts: list[bytes], max_bytes: int = 1472) -> list[bytes]:
+    """Whole packets packed greedily into datagrams of at most ``max_bytes`` (the bridge's
+    real-time packing, as PX4's)."""
+    out, cur = [], b""
+    for p in pkts:
+        if cur and len(cur) + len(p) > max_bytes:
+            out.append(cur)
+            cur = b""
+        cur += p
+    return out + [cur]
+
+
+def _telemetry(n: int = 3) -> list[bytes]:
+    ap = Encoder(1, 1)
+    return [ap.pack(mavlink2.MAVLink_attitude_message(1000 + i, 0, 0, 0.1, 0, 0, 0))
+            for i in range(n)]
+
+
+def test_frames_spanning_datagrams_are_reassembled(link, peer):
+    """Real time: telemetry, a depth and an RGB frame, packed into ≤ 1,472-byte datagrams
+    (frames span several; a datagram may hold the end of one frame and the start of the
+    next) are reassembled whole and verified (size, packets, CRC-32)."""
     enc = Encoder(1, 100)
-    pkts = frame_packets(enc, "depth", 1, encode_depth_png(noisy_depth(4)), W, H)
-    peer.send(b"".join(pkts[:10]))
-    peer.send(b"".join(pkts[10:]))
-    assert wait_until(lambda: drops(link).get(FrameDropReason.INCOMPLETE) == 1)
+    depth_mm = noisy_depth(4)
+    rgb = np.random.default_rng(4).integers(0, 256, (H, W, 3), dtype=np.uint8)
+    pkts = (_telemetry() + frame_packets(enc, "depth", 1, encode_depth_png(depth_mm), W, H)
+            + frame_packets(enc, "rgb", 1, encode_rgb_jpeg(rgb), W, H) + _telemetry(2))
+    datagrams = _mtu_datagrams(pkts)
+    assert len(datagrams) > 10 and max(len(d) for d in datagrams) <= 1472
+    for d in datagrams:
+        peer.send(d)
+    f = link.wait_for_frame(Stream.DEPTH, timeout_s=2.0)
+    g = link.wait_for_frame(Stream.RGB, timeout_s=2.0)
+    assert f is not None and f.index == 1 and np.array_equal(f.raw, depth_mm)
+    assert g is not None and g.index == 1 and g.image.shape == (H, W, 3)
+    assert link.health().frames_ok == {Stream.DEPTH: 1, Stream.RGB: 1}
+    assert not drops(link) and link.health().parser.unparsed_bytes == 0
+
+
+def test_a_lost_middle_datagram_drops_the_frame_and_counts_it(link, peer):
+    enc = Encoder(1, 100)
+    datagrams = _mtu_datagrams(frame_packets(enc, "depth", 1, encode_depth_png(noisy_depth(5)),
+                                             W, H))
+    assert len(datagrams) >= 4
+    for k, d in enumerate(datagrams):
+        if k != 2:  # lost in the network
+            peer.send(d)
+    assert wait_until(lambda: drops(link).get(FrameDropReason.MISSING_CHUNK) == 1), drops(link)
     time.sleep(0.05)
+    assert link.latest_frame(Stream.DEPTH) is None and sum(drops(link).values()) == 1
+    # the link keeps working: the next frame, spanning datagrams too, comes through
+    good = noisy_depth(6)
+    for d in _mtu_datagrams(frame_packets(enc, "depth", 2, encode_depth_png(good), W, H)):
+        peer.send(d)
+    f = link.wait_for_frame(Stream.DEPTH, timeout_s=2.0)
+    assert f is not None and f.index == 2 and np.array_equal(f.raw, good)
+
+
+def test_a_lost_last_datagram_drops_the_frame_at_the_next_message(link, peer):
+    enc = Encoder(1, 100)
+    datagrams = _mtu_datagrams(frame_packets(enc, "depth", 1, encode_depth_png(noisy_depth(7)),
+                                             W, H))
+    for d in datagrams[:-1]:
+        peer.send(d)
+    time.sleep(0.05)
+    assert link.latest_frame(Stream.DEPTH) is None and not drops(link)  # still pending
+    peer.send(b"".join(_telemetry(1)))  # the next real-time datagram: telemetry
+    assert wait_until(lambda: drops(link).get(FrameDropReason.INCOMPLETE) == 1), drops(link)
     assert link.latest_frame(Stream.DEPTH) is None
+
+
+def test_chunks_of_the_next_frame_filling_a_lost_gap_fail_the_crc(link, peer):
+    """The datagram lost holds the tail of frame A and the capture, handshake and first chunks
+    of frame B, so that B's remaining chunks carry exactly the seqnrs A still waits for (the
+    image transmission protocol has no image id): A looks complete, and the CRC-32 refuses it.
+    Nothing of either frame is handed out; the next frame is."""
+    enc = Encoder(1, 100)
+    a_blob = encode_depth_png(noisy_depth(8))
+    a_blob += bytes(-len(a_blob) % 253)  # no zero padding in A's last chunk: the CRC decides
+    a = frame_packets(enc, "depth", 1, a_blob, W, H)
+    b = frame_packets(enc, "depth", 2, encode_depth_png(noisy_depth(9)), W, H)
+    na, nb, k = len(a) - 2, len(b) - 2, 10
+    assert nb >= na > k
+    peer.send(b"".join(a[:2 + k]))  # A: capture, handshake, chunks 0..k-1
+    # lost: A's chunks k.., B's capture, handshake and chunks 0..k-1
+    peer.send(b"".join(b[2 + k:]))  # B's chunks k..: seqnrs k.. as A expects
+    good = noisy_depth(10)
+    peer.send(b"".join(frame_packets(enc, "depth", 3, encode_depth_png(good), W, H)))
+    f = link.wait_for_frame(Stream.DEPTH, timeout_s=2.0)
+    assert f is not None and f.index == 3 and np.array_equal(f.raw, good)
+    assert drops(link) == {FrameDropReason.CRC_MISMATCH: 1}, drops(link)
+    assert link.health().frames_ok == {Stream.DEPTH: 1}
 
 
 def test_corrupted_chunk_bytes_fail_mavlink_crc_and_drop_frame(link, peer):

@@ -1,7 +1,11 @@
 """Camera frames over MAVLink: reassembly and verification (docs/mavlink.md, 'Camera frames').
 
 One frame = CAMERA_IMAGE_CAPTURED, DATA_TRANSMISSION_HANDSHAKE, ENCAPSULATED_DATA × packets,
-in that order, in one UDP datagram. A frame is handed out only when every check passed:
+in that order with nothing between them. In real time it spans several UDP datagrams (the
+bridge, like PX4, keeps datagrams within the MTU); a lockstep step reply carries it whole in one.
+The assembler follows the packet sequence across datagrams; a lost datagram shows as a skipped
+seqnr, a frame cut short by another message, or a CRC-32 mismatch (chunks of the next frame
+filling a lost tail), and the frame is dropped. A frame is handed out only when every check passed:
 URL index = image_index, handshake size/width/height/packets/payload/type match the URL,
 every seqnr arrived exactly once and in order, CRC-32 of the encoded bytes matches, and the
 image decodes to the announced shape. Anything else is dropped and counted by reason.
@@ -167,7 +171,9 @@ class FrameAssembler:
 
     Feed it in wire order: ``on_capture(msg)``, ``on_handshake(msg)``,
     ``on_chunk(seqnr, data)``, ``on_other()`` for any other message, and ``end_of_datagram()``
-    after each UDP datagram (stream transports never call it). Not thread-safe.
+    after each UDP datagram (stream transports never call it). A frame may span datagrams: it
+    stays pending until its last chunk, and any other message (or the next capture) before that
+    drops it as INCOMPLETE. Not thread-safe.
     """
 
     def __init__(self, history: int = 64) -> None:
@@ -259,8 +265,9 @@ class FrameAssembler:
             self._commit_or_abort()
 
     def end_of_datagram(self) -> None:
-        """A UDP datagram ended: frames never span datagrams."""
-        if self._state is not _State.IDLE:
+        """A UDP datagram ended: a frame whose last chunk arrived is handed out now; one still
+        waiting for chunks stays pending (frames span datagrams in real time)."""
+        if self._state is _State.STAGED:
             self._commit_or_abort()
 
     # -- internals

@@ -5,7 +5,8 @@ a reader (receives, parses, updates telemetry/frames/health, wakes waiters) and 
 (own HEARTBEAT at 1 Hz; the setpoint stream at ``setpoint_rate_hz`` in real-time mode).
 Every wait has a timeout; a lost autopilot heartbeat raises ``LinkLost`` from waits.
 
-UDP is parsed by hand, one datagram at a time (a frame is one datagram of ~30 packets):
+UDP is parsed by hand, one datagram at a time (whole packets per datagram; a camera frame spans
+several datagrams in real time, one lockstep step reply is one datagram):
 framing + CRC-16 (fastcrc) + optional signature check per packet; ENCAPSULATED_DATA goes
 straight to the frame assembler without building a pymavlink message; everything else is
 decoded by pymavlink. Other URL kinds (tcp, serial) go through ``mavutil`` as a byte stream.

@@ -1,8 +1,10 @@
 """Packing camera frames into the MAVLink image transmission protocol (docs/mavlink.md).
 
-One frame = one UDP datagram: CAMERA_IMAGE_CAPTURED (frame index, time, pose and a
+One frame = CAMERA_IMAGE_CAPTURED (frame index, time, pose and a
 ``kestrel:frame?...`` URL with size and CRC-32), DATA_TRANSMISSION_HANDSHAKE, then
-ENCAPSULATED_DATA × ⌈size/253⌉. The receiver checks all of it before handing a frame out.
+ENCAPSULATED_DATA × ⌈size/253⌉, packed back to back: one part of a lockstep step reply (one
+datagram), or in real time spread over datagrams within the endpoint's limit (whole packets
+each). The receiver checks all of it before handing a frame out.
 """
 
 from __future__ import annotations
@@ -58,7 +60,7 @@ def frame_url(stream: FrameStream, index: int, encoding: FrameEncoding, width: i
 def pack_frame(codec: Codec, stream: FrameStream, index: int, encoding: FrameEncoding,
                width: int, height: int, data: bytes, pose: CapturePose,
                scale_m: float | None = None, jpeg_quality: int = 0) -> bytes:
-    """The whole datagram for one frame."""
+    """The packets of one frame, back to back."""
     cam = codec.camera
     packets = (len(data) + CHUNK_BYTES - 1) // CHUNK_BYTES
     captured = mavlink.MAVLink_camera_image_captured_message(
