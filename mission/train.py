@@ -61,6 +61,12 @@ def _literal(text: str):
         return text
 
 
+_FLAG_KEYS = (("world", "kestrel.world"), ("env_id", "env_id"), ("explore", "explore.kind"),
+              ("episodes", "episodes"), ("total_steps", "total_steps"), ("seed", "seed"),
+              ("connect", "kestrel.connect"), ("device", "device"))
+"""Command-line flags → the config field each sets."""
+
+
 def resolve_config(args: argparse.Namespace):
     """Config file (or the run's config.toml on --resume) → flags → --set overrides."""
     from agent.learn.config import ConfigError, TrainConfig, apply_overrides, load_config
@@ -74,25 +80,12 @@ def resolve_config(args: argparse.Namespace):
         base_file = str(cand)
     try:
         cfg = load_config(base_file) if base_file else TrainConfig()
-        overrides: dict = {}
-        if args.world is not None:
-            overrides["kestrel.world"] = args.world
-        if args.env_id is not None:
-            overrides["env_id"] = args.env_id
-        if args.explore is not None:
-            overrides["explore.kind"] = args.explore
+        overrides: dict = {key: getattr(args, attr) for attr, key in _FLAG_KEYS
+                           if getattr(args, attr) is not None}
         if args.episodes is not None:
-            overrides["episodes"] = args.episodes
             overrides["total_steps"] = None
         if args.total_steps is not None:
-            overrides["total_steps"] = args.total_steps
             overrides["episodes"] = None
-        if args.seed is not None:
-            overrides["seed"] = args.seed
-        if args.connect is not None:
-            overrides["kestrel.connect"] = args.connect
-        if args.device is not None:
-            overrides["device"] = args.device
         if args.no_detector:
             overrides["kestrel.detector"] = False
         for item in args.set:
