@@ -3,6 +3,7 @@
 - ``kestrel bridge`` — run the simulated PX4 vehicle behind MAVLink (see ``docs/mavlink.md``).
 - ``kestrel fly`` — fly a policy against a bridge it starts itself (or ``--connect URL``).
 - ``kestrel train`` — train D3QN with ε-greedy, convergence or guidance exploration.
+- ``kestrel report`` — per-block curves over seeds and a table from training runs.
 """
 
 from __future__ import annotations
@@ -32,6 +33,12 @@ def main(argv: list[str] | None = None) -> int:
     p_train = sub.add_parser("train", help="train D3QN (epsilon | convergence | guidance exploration)")
     train.add_arguments(p_train)
     p_train.set_defaults(func=train.run)
+
+    from mission import report
+
+    p_report = sub.add_parser("report", help="curves per block and a table from training runs")
+    report.add_arguments(p_report)
+    p_report.set_defaults(func=report.run)
 
     args = parser.parse_args(argv)
     if not getattr(args, "func", None):
