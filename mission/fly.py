@@ -2,15 +2,21 @@
 
 Without ``--connect`` a lockstep bridge is started (``BridgeRunner``) and supervised: if it
 crashes, the episode is marked ``bridge_restarted`` and the run goes on with a new bridge.
-Writes ``OUT/episodes.csv`` (episode, steps, reward, status, sim_s, wall_s, world_seed) and
-``OUT/summary.json``; prints a summary table. ``--video FILE``: RGB with the detection box
-beside the shaped depth state (MP4 needs an ffmpeg plugin for imageio; else GIF).
+Writes ``OUT/episodes.csv`` (episode, steps, reward, status, sim_s, wall_s, world_seed; the
+header before anything flies, each row as its episode ends) and ``OUT/summary.json`` (also
+after an interruption, with ``complete`` false); prints a summary table. SIGTERM stops the
+bridge and exits 143; a SIGKILL takes the bridge down too (``mission.child``).
+``--video FILE``: RGB with the detection box beside the shaped depth state (MP4 needs an
+ffmpeg plugin for imageio; else GIF).
 """
 from __future__ import annotations
 
 import argparse
 import csv
 import json
+import os
+import signal
+import socket
 import statistics
 import sys
 import time
@@ -26,6 +32,11 @@ FIELDS = ("episode", "steps", "reward", "status", "sim_s", "wall_s", "world_seed
 
 class FlyError(RuntimeError):
     """A user-facing error: printed without a traceback, exit code 2."""
+
+
+class Terminated(BaseException):
+    """SIGTERM arrived: unwind (stopping the bridge, closing the files) and exit 143.
+    A BaseException, so that no ``except Exception`` on the way swallows it."""
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -154,6 +165,9 @@ def _make_env(url: str, args, detector):
                               render_mode="rgb_array" if args.video else None)
     except EnvConfigMismatch as exc:
         raise FlyError(f"{url}: {exc}") from None
+    except (OSError, ImportError, OverflowError) as exc:  # the transport could not open
+        why = getattr(exc, "strerror", None) or str(exc) or type(exc).__name__
+        raise FlyError(f"cannot connect to {url}: {why}") from None
 
 
 def fly_episode(env, policy, seed: int, episode: int, video=None, pbar=None) -> dict:
@@ -216,14 +230,101 @@ def print_summary(console: Console, s: dict, out: Path) -> None:
 
 def run(args: argparse.Namespace) -> int:
     console = Console(stderr=False)
+    previous = _on_sigterm_raise()
     try:
         return _run(args, console)
     except FlyError as exc:
-        console.print(f"[red]kestrel fly: {exc}[/]")
+        console.print(f"[red]kestrel fly: {exc}[/]", soft_wrap=True)
         return 2
     except KeyboardInterrupt:
         console.print("[yellow]kestrel fly: interrupted[/]")
         return 130
+    except Terminated:
+        console.print("[yellow]kestrel fly: terminated (SIGTERM)[/]")
+        return 128 + signal.SIGTERM
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
+
+
+def _on_sigterm_raise():
+    """SIGTERM → :class:`Terminated` in the main thread (once: a second SIGTERM during the
+    clean-up is ignored). Returns the previous handler (None off the main thread)."""
+    fired = []
+
+    def handler(signum, frame):
+        if not fired:
+            fired.append(signum)
+            raise Terminated()
+
+    try:
+        return signal.signal(signal.SIGTERM, handler)
+    except ValueError:  # not the main thread: leave signals alone
+        return None
+
+
+_UDP_SCHEMES = ("udpin", "udp", "udpout")
+_TCP_SCHEMES = ("tcp", "tcpin")
+
+
+def check_connect_url(url: str) -> str:
+    """``--connect`` URL → itself (stripped), or FlyError saying what is wrong with it:
+    ``udpin:``/``udp:``/``udpout:HOST:PORT`` (``//`` after the colon allowed),
+    ``tcp:``/``tcpin:HOST:PORT``, or a serial device path ``/dev/ttyX[,BAUD]`` (pyserial)."""
+    u = url.strip()
+    forms = "udpin:HOST:PORT, udpout:HOST:PORT, tcp:HOST:PORT or a serial device /dev/ttyX[,BAUD]"
+    scheme, sep, rest = u.partition(":")
+    scheme = scheme.lower()
+    if sep and scheme in _UDP_SCHEMES + _TCP_SCHEMES:
+        host, sep2, port_s = rest.lstrip("/").rpartition(":")
+        try:
+            port = int(port_s)
+        except ValueError:
+            port = None
+        if not sep2 or port is None:
+            raise FlyError(f"--connect {url!r}: expected {scheme}:HOST:PORT")
+        if not 1 <= port <= 65535:
+            raise FlyError(f"--connect {url!r}: port {port} is not in 1..65535")
+        if scheme in ("udpout", "tcp"):
+            if not host:
+                raise FlyError(f"--connect {url!r}: {scheme} needs a HOST")
+            try:
+                socket.getaddrinfo(host, port)
+            except (socket.gaierror, UnicodeError) as exc:
+                raise FlyError(f"--connect {url!r}: unknown host {host!r} "
+                               f"({getattr(exc, 'strerror', None) or exc})") from None
+        if scheme == "tcp":  # pymavlink would retry and print; say it once
+            try:
+                socket.create_connection((host, port), timeout=5.0).close()
+            except OSError as exc:
+                raise FlyError(f"cannot connect to {u}: {exc.strerror or exc}") from None
+        return u
+    device = u.partition(",")[0]
+    if u and (device.startswith("/dev/") or os.path.exists(device)):
+        if not os.path.exists(device):
+            raise FlyError(f"--connect {url!r}: no such serial device {device}")
+        try:
+            import serial  # noqa: F401 - what mavutil needs for a serial port
+        except ImportError:
+            raise FlyError(f"--connect {url!r}: a serial port needs pyserial "
+                           "(pip install pyserial)") from None
+        return u
+    raise FlyError(f"--connect {url!r}: not a connection URL (expected {forms})")
+
+
+def _prepare_out(args) -> Path:
+    """The output folder, created, with episodes.csv's header written (FlyError if it cannot
+    be: a file in the way, no permission)."""
+    out = Path(args.out or f"runs/fly-{datetime.now():%Y%m%d-%H%M%S}")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        with open(out / "episodes.csv", "w", newline="") as f:
+            csv.DictWriter(f, fieldnames=FIELDS).writeheader()
+    except OSError as exc:
+        why = exc.strerror or str(exc)
+        where = f" ({exc.filename})" if exc.filename and str(exc.filename) != str(out) else ""
+        raise FlyError(f"--out {out}: cannot write there: {why}{where}") from None
+    return out
 
 
 def _run(args, console: Console) -> int:
@@ -232,31 +333,40 @@ def _run(args, console: Console) -> int:
     from mission.runner import BridgeRunner, BridgeStartError
     if args.episodes < 1:
         raise FlyError("--episodes must be >= 1")
-    out = Path(args.out or f"runs/fly-{datetime.now():%Y%m%d-%H%M%S}")
-    out.mkdir(parents=True, exist_ok=True)
+    if args.max_steps < 1:
+        raise FlyError("--max-steps must be >= 1")
+    if args.connect is not None:
+        args.connect = check_connect_url(args.connect)
+    out = _prepare_out(args)  # episodes.csv's header is on disk before anything flies
     policy = make_policy(args.policy, args.seed, 10)
     detector = _load_detector(args)  # before the bridge starts: a missing detector fails fast
     runner = None
-    if args.connect is None:
-        runner = BridgeRunner(args.world, seed=args.seed, log_path=out / "bridge.log")
-        try:
-            runner.start()
-        except BridgeStartError as exc:
-            raise FlyError(str(exc)) from None
-    url = args.connect or runner.url
-    video = VideoWriter(Path(args.video), 5.0, console) if args.video else None
+    video = None
     rows: list[dict] = []
     env = None
+    flew = False
     try:
+        if args.connect is None:
+            runner = BridgeRunner(args.world, seed=args.seed, log_path=out / "bridge.log")
+            try:
+                runner.start()
+            except BridgeStartError as exc:
+                raise FlyError(str(exc)) from None
+        url = args.connect or runner.url
+        if args.video:
+            try:
+                video = VideoWriter(Path(args.video), 5.0, console)
+            except OSError as exc:
+                raise FlyError(f"--video {args.video}: {exc.strerror or exc}") from None
         try:
             env = _make_env(url, args, detector)
         except LinkError as exc:
             raise FlyError(f"cannot connect to {url}: {exc}") from None
+        flew = True
         pbar = tqdm(total=args.episodes * args.max_steps, unit="step", disable=args.quiet,
                     desc="fly", file=sys.stderr)
-        with open(out / "episodes.csv", "w", newline="") as f:
+        with open(out / "episodes.csv", "a", newline="") as f:  # the header is written
             w = csv.DictWriter(f, fieldnames=FIELDS)
-            w.writeheader()
             for ep in range(args.episodes):
                 row = fly_episode(env, policy, args.seed + ep, ep, video, pbar)
                 pbar.update(args.max_steps - row["steps"])
@@ -273,11 +383,17 @@ def _run(args, console: Console) -> int:
                     except (BridgeStartError, LinkError) as exc:
                         rows.append(row)
                         w.writerow(row)
+                        f.flush()
                         raise FlyError(f"lost the link and could not get it back: {exc}") from None
                 rows.append(row)
                 w.writerow(row)
                 f.flush()
         pbar.close()
+    except BaseException:
+        if flew:  # interrupted or failed mid-run: the summary of the episodes flown so far
+            _write_summary(out, summarise(rows, args, runner.restarts if runner else 0),
+                           complete=False)
+        raise
     finally:
         if env is not None:
             env.close()
@@ -287,9 +403,18 @@ def _run(args, console: Console) -> int:
         if runner is not None:
             runner.stop()
     s = summarise(rows, args, runner.restarts if runner else 0)
-    (out / "summary.json").write_text(json.dumps(s, indent=2))
+    _write_summary(out, s, complete=True)
     print_summary(console, s, out)
     return 0
+
+
+def _write_summary(out: Path, s: dict, complete: bool) -> None:
+    s = dict(s, complete=complete)
+    try:
+        (out / "summary.json").write_text(json.dumps(s, indent=2))
+    except OSError:
+        if complete:
+            raise FlyError(f"--out {out}: cannot write summary.json") from None
 
 
 def main(argv: list[str] | None = None) -> int:

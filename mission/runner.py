@@ -7,6 +7,7 @@ process only; the flight goes through the agent's link.
 from __future__ import annotations
 
 import os
+import signal
 import socket
 import subprocess
 import sys
@@ -15,6 +16,8 @@ import time
 from pathlib import Path
 
 from pymavlink.dialects.v20 import common as mavlink
+
+from mission import child
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -66,6 +69,10 @@ class BridgeRunner:
 
     Use as a context manager. ``restarts`` counts crash restarts; ``log_path`` collects the
     bridge's stdout/stderr (appended over restarts).
+
+    On Linux the bridge dies with this process (``mission.child``: ``PR_SET_PDEATHSIG``, the
+    bridge gets SIGTERM): a runner killed with SIGKILL leaves no bridge behind. The signal
+    comes when the *thread* that called :meth:`start` ends: start it from the main thread.
     """
 
     def __init__(self, world: str = "simple", seed: int = 0, *, clock: str = "lockstep",
@@ -80,6 +87,7 @@ class BridgeRunner:
         self.proc: subprocess.Popen | None = None
         self.restarts = 0
         self._log = None
+        self._log_start = 0
 
     @property
     def url(self) -> str:
@@ -87,10 +95,20 @@ class BridgeRunner:
         return f"udpout:127.0.0.1:{self.port}"
 
     @property
+    def bridge_args(self) -> list[str]:
+        return ["--world", self.world, "--seed", str(self.seed), "--clock", self.clock,
+                "--mavlink", f"udpin:127.0.0.1:{self.port}", "--render-threads", "1",
+                *self.extra_args]
+
+    @property
     def command(self) -> list[str]:
-        return [sys.executable, "-m", "sim_bridge", "--world", self.world, "--seed",
-                str(self.seed), "--clock", self.clock, "--mavlink",
-                f"udpin:127.0.0.1:{self.port}", "--render-threads", "1", *self.extra_args]
+        """The bridge's command line (as a user would type it)."""
+        return [sys.executable, "-m", "sim_bridge", *self.bridge_args]
+
+    @property
+    def launch_command(self) -> list[str]:
+        """What is run: :attr:`command` under ``mission.child`` (dies with this process)."""
+        return child.command("sim_bridge", self.bridge_args, signal.SIGTERM)
 
     def start(self) -> "BridgeRunner":
         """Start the process and wait until it answers a heartbeat (BridgeStartError if not)."""
@@ -98,16 +116,36 @@ class BridgeRunner:
             return self
         self.log_path.parent.mkdir(parents=True, exist_ok=True)
         self._log = open(self.log_path, "ab")
+        self._log_start = self._log.tell()
         env = dict(os.environ)
         env["PYTHONPATH"] = os.pathsep.join(p for p in (str(ROOT), env.get("PYTHONPATH")) if p)
-        self.proc = subprocess.Popen(self.command, cwd=ROOT, env=env, stdin=subprocess.DEVNULL,
-                                     stdout=self._log, stderr=subprocess.STDOUT)
+        self.proc = subprocess.Popen(self.launch_command, cwd=ROOT, env=env,
+                                     stdin=subprocess.DEVNULL, stdout=self._log,
+                                     stderr=subprocess.STDOUT)
         if not wait_for_heartbeat(self.port, self.start_timeout_s, self.proc):
             code = self.proc.poll()
             self.stop()
-            raise BridgeStartError(f"bridge did not answer within {self.start_timeout_s} s "
-                                   f"(exit code {code}); log: {self.log_path}\n{self.log_tail()}")
+            said = self._last_words()
+            said = f": {said}" if said else ""
+            if code is not None:
+                raise BridgeStartError(f"the bridge exited (code {code}) before answering"
+                                       f"{said} (log: {self.log_path})")
+            raise BridgeStartError(f"the bridge did not answer within {self.start_timeout_s:g} s"
+                                   f"{said} (log: {self.log_path})")
         return self
+
+    def _last_words(self) -> str:
+        """The bridge's own error from this start's output: its last ``kestrel bridge:`` line,
+        else its last line."""
+        try:
+            with open(self.log_path, "rb") as f:
+                f.seek(self._log_start)
+                text = f.read().decode(errors="replace")
+        except OSError:
+            return ""
+        lines = [ln.strip() for ln in text.splitlines() if ln.strip()]
+        own = [ln for ln in lines if ln.startswith("kestrel bridge:")]
+        return (own or lines or [""])[-1]
 
     def alive(self) -> bool:
         """True while the process runs."""

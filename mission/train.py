@@ -252,16 +252,16 @@ def _run(args, console: Console) -> int:
     if not args.resume and (run_dir / "episodes.csv").exists():
         raise TrainCliError(f"{run_dir} already holds a run: pass --resume to go on with it, "
                             "or another --run-dir")
-    try:
-        run_dir.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise TrainCliError(f"--run-dir {run_dir}: {exc.strerror or exc}") from None
-    if cfg.env_id:
+    if cfg.env_id:  # checked before anything is written
         try:
             envs = GymEnvSource(cfg.env_id)
         except ValueError as exc:
             raise TrainCliError(str(exc)) from None
-    else:
+    try:
+        run_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise TrainCliError(f"--run-dir {run_dir}: {exc.strerror or exc}") from None
+    if not cfg.env_id:
         envs = KestrelEnvSource(cfg, run_dir)
     with _StopFlag() as stop:
         trainer = Trainer(cfg, run_dir, envs, resume=args.resume, progress=not args.quiet,

@@ -173,10 +173,13 @@ def _cli(*args, timeout=600):
     (["--resume"], "--resume needs --run-dir"),
 ])
 def test_cli_bad_values_exit_2_naming_the_field(args, needle, tmp_path):
-    r = _cli("train", "--env-id", "CartPole-v1", *args, timeout=120)
+    run = tmp_path / "never"
+    extra = [] if "--resume" in args else ["--run-dir", str(run)]
+    r = _cli("train", "--env-id", "CartPole-v1", *args, *extra, timeout=120)
     assert r.returncode == 2, r.stdout + r.stderr
     assert needle in " ".join(r.stdout.split())
     assert "Traceback" not in r.stdout + r.stderr
+    assert not run.exists()  # nothing written for a refused run
 
 
 def test_cli_cartpole_smoke_and_refuses_to_overwrite(tmp_path):

@@ -7,6 +7,8 @@ state is per byte stream).
 
 from __future__ import annotations
 
+import hashlib
+import hmac
 import struct
 import time
 from pathlib import Path
@@ -55,9 +57,81 @@ def load_signing_key(path: str | Path) -> bytes:
     raise SigningKeyError(f"signing key {p}: expected 32 raw bytes or 64 hex characters, got {len(raw)} bytes")
 
 
+SIGNING_EPOCH_S = 1420070400
+"""2015-01-01 00:00:00 UTC, the origin of MAVLink 2 signing timestamps."""
+
+NEW_STREAM_MAX_AGE = 6_000_000
+"""A new signed stream whose first timestamp is more than this behind the local timestamp
+(10 µs units: 60 s) is refused, as the signing spec says."""
+
+
 def _signing_timestamp() -> int:
-    """MAVLink signing timestamp: 10 µs units since 2015-01-01."""
-    return int((time.time() - 1420070400) * 100_000)
+    """MAVLink signing timestamp of the local clock: 10 µs units since 2015-01-01."""
+    return int((time.time() - SIGNING_EPOCH_S) * 100_000)
+
+
+class ReplayGuard:
+    """The receive side of MAVLink 2 signing for one bridge: the last accepted timestamp of
+    each stream (link id, sysid, compid) and the local timestamp.
+
+    Shared by every parser of a :class:`Codec` (every endpoint, and a parser rebuilt after an
+    error), so a packet accepted once is refused everywhere afterwards. A stream's timestamp is
+    recorded only after its signature verified: a forged packet changes nothing. The local
+    timestamp is the clock's (never behind the newest accepted timestamp): a new stream older
+    than :data:`NEW_STREAM_MAX_AGE` — a replay from an earlier run — is refused.
+    """
+
+    def __init__(self, key: bytes) -> None:
+        self.key = key
+        self.streams: dict[tuple[int, int, int], int] = {}
+        self.newest = 0
+        self.bad_signature = 0
+        self.replayed = 0
+        self.stale_stream = 0
+
+    def local_timestamp(self) -> int:
+        return max(_signing_timestamp(), self.newest)
+
+    def check(self, msgbuf, sysid: int, compid: int) -> bool:
+        """True if the signed packet ``msgbuf`` (whole, signature last) is authentic and new."""
+        if len(msgbuf) < 13:
+            self.bad_signature += 1
+            return False
+        h = hashlib.sha256(self.key)
+        h.update(msgbuf[:-6])
+        if not hmac.compare_digest(h.digest()[:6], bytes(msgbuf[-6:])):
+            self.bad_signature += 1
+            return False
+        link_id = msgbuf[-13]
+        timestamp = int.from_bytes(bytes(msgbuf[-12:-6]), "little")
+        stream = (link_id, sysid, compid)
+        last = self.streams.get(stream)
+        if last is None:
+            if timestamp + NEW_STREAM_MAX_AGE < self.local_timestamp():
+                self.stale_stream += 1
+                return False
+        elif timestamp <= last:
+            self.replayed += 1
+            return False
+        self.streams[stream] = timestamp
+        self.newest = max(self.newest, timestamp)
+        return True
+
+
+class _SignedParser(mavlink.MAVLink):
+    """pymavlink's parser with the signature checked by a :class:`ReplayGuard` (pymavlink
+    2.4.50 records a stream's timestamp before it compares the signature, so one forged packet
+    with a future timestamp would lock the real client out of its stream)."""
+
+    def __init__(self, guard: ReplayGuard) -> None:
+        super().__init__(None, 255, 0)
+        self.replay_guard = guard
+
+    def check_signature(self, msgbuf, srcSystem, srcComponent):  # pymavlink's signature
+        ok = self.replay_guard.check(msgbuf, srcSystem, srcComponent)
+        if ok:
+            self.signing.timestamp = self.replay_guard.newest
+        return ok
 
 
 class Codec:
@@ -66,6 +140,7 @@ class Codec:
     def __init__(self, sysid: int = 1, signing_key: bytes | None = None) -> None:
         self.sysid = sysid
         self.signing_key = signing_key
+        self.replay_guard = ReplayGuard(signing_key) if signing_key is not None else None
         self.autopilot = self._encoder(AUTOPILOT_COMPID)
         self.camera = self._encoder(CAMERA_COMPID)
 
@@ -79,14 +154,20 @@ class Codec:
         return mav
 
     def parser(self) -> mavlink.MAVLink:
-        """A parser for one byte stream. With signing on, unsigned, badly signed and MAVLink 1
-        packets come back as BAD_DATA (and are counted by the bridge)."""
-        mav = mavlink.MAVLink(None, 255, 0)
-        mav.robust_parsing = True
-        if self.signing_key is not None:
+        """A parser for one byte stream. With signing on, unsigned, badly signed, replayed
+        (timestamp not newer than the stream's last) and stale (a new stream more than 60 s
+        behind the local clock) packets and MAVLink 1 come back as BAD_DATA ("Invalid
+        signature", counted by the bridge). Every parser of this codec shares one
+        :class:`ReplayGuard`, so a parser made anew after an error keeps the replay state."""
+        if self.signing_key is None:
+            mav = mavlink.MAVLink(None, 255, 0)
+        else:
+            mav = _SignedParser(self.replay_guard)
             mav.signing.secret_key = self.signing_key
             mav.signing.sign_outgoing = False
+            mav.signing.timestamp = self.replay_guard.local_timestamp()
             mav.signing.allow_unsigned_callback = lambda _mav, _msgid: False
+        mav.robust_parsing = True
         return mav
 
     def pack(self, msg, encoder: mavlink.MAVLink | None = None) -> bytes:
@@ -97,7 +178,12 @@ class Codec:
         framing (zero truncation, header, CRC) is done here: byte-identical to pymavlink
         (tests/test_codec.py) at about half the cost; with signing it is pymavlink's."""
         enc = encoder or self.autopilot
-        if self.signing_key is not None or _mcrf4xx is None:
+        if self.signing_key is not None:
+            # the outgoing timestamp follows the clock (pymavlink only adds 1 per packet): a
+            # client that connects later refuses a stream more than a minute behind its clock
+            enc.signing.timestamp = max(enc.signing.timestamp, _signing_timestamp())
+            data = msg.pack(enc)
+        elif _mcrf4xx is None:
             data = msg.pack(enc)
         else:
             msg._pack = _payload_only  # instance attribute: the generated pack returns the payload
@@ -148,4 +234,4 @@ class Codec:
         return bytes(out)
 
 
-__all__ = ["Codec", "load_signing_key", "SigningKeyError", "AUTOPILOT_COMPID", "CAMERA_COMPID", "x25crc"]
+__all__ = ["Codec", "ReplayGuard", "load_signing_key", "SigningKeyError", "AUTOPILOT_COMPID", "CAMERA_COMPID", "x25crc"]

@@ -309,6 +309,86 @@ def _person(ctx: _Ctx, tbl: dict, present: bool) -> PersonSpec:
     )
 
 
+VEHICLE_RADIUS_M = 0.25
+"""The vehicle's collision sphere for the layout checks: ``KS_COLL_RADIUS``'s default."""
+VEHICLE_CG_ABOVE_POSITION_M = 0.150745
+"""Where that sphere sits above the vehicle's position (the CG above the landing gear,
+``sim_bridge.fdm.CG_HEIGHT_ON_GEAR_M``; not imported, to keep JSBSim out of the world)."""
+_BOUNDS_TOL_M = 1e-6
+
+
+def _footprint_half_extent(o: ObstacleSpec) -> tuple[float, float, float, float]:
+    """Centre (north, east) and half extents (north, east) of an obstacle's footprint."""
+    if isinstance(o, BoxSpec):
+        c, s = abs(math.cos(o.yaw_rad)), abs(math.sin(o.yaw_rad))
+        hx, hy = o.size_m[0] / 2, o.size_m[1] / 2
+        return o.center_ned_m[0], o.center_ned_m[1], c * hx + s * hy, s * hx + c * hy
+    if isinstance(o, CylinderSpec):
+        return o.center_ne_m[0], o.center_ne_m[1], o.radius_m, o.radius_m
+    return o.center_ned_m[0], o.center_ned_m[1], o.radius_m, o.radius_m
+
+
+def _sphere_hits(o: ObstacleSpec, p: tuple[float, float, float], r: float) -> bool:
+    """True if the sphere (centre ``p`` NED m, radius ``r``) overlaps obstacle ``o``."""
+    if isinstance(o, BoxSpec):
+        dn, de, dz = (p[0] - o.center_ned_m[0], p[1] - o.center_ned_m[1],
+                      p[2] - o.center_ned_m[2])
+        c, s = math.cos(o.yaw_rad), math.sin(o.yaw_rad)
+        local = (c * dn + s * de, -s * dn + c * de, dz)
+        d2 = sum(max(abs(v) - h / 2, 0.0) ** 2 for v, h in zip(local, o.size_m))
+        return d2 < r * r
+    if isinstance(o, CylinderSpec):
+        radial = max(math.hypot(p[0] - o.center_ne_m[0], p[1] - o.center_ne_m[1]) - o.radius_m,
+                     0.0)
+        top, bottom = -(o.bottom_m + o.height_m), -o.bottom_m
+        vertical = max(top - p[2], p[2] - bottom, 0.0)
+        return radial * radial + vertical * vertical < r * r
+    return math.dist(p, o.center_ned_m) < r + o.radius_m
+
+
+_GEOMETRY_KEY = {"box": "position_ne_m", "wall": "from_ne_m", "cylinder": "position_ne_m",
+                 "sphere": "center_ned_m"}
+
+
+def _check_layout(source: str, start: StartPose, bounds: float | None,
+                  obstacles: list[ObstacleSpec], places: list[tuple[str, str]],
+                  fence: tuple[ObstacleSpec, ...]) -> None:
+    """Refuse what would make every episode start in a collision or put an obstacle where the
+    vehicle may not fly: the start (unless drawn per episode) outside the bounds or inside an
+    obstacle, and an obstacle not wholly inside the bounds. ``places[i]`` is obstacle i's
+    (where, kind) for the message."""
+    for o, (where, kind) in zip(obstacles, places):
+        if bounds is None:
+            break
+        n, e, hn, he = _footprint_half_extent(o)
+        if abs(n) + hn > bounds + _BOUNDS_TOL_M or abs(e) + he > bounds + _BOUNDS_TOL_M:
+            raise _Ctx(source, where).fail(
+                _GEOMETRY_KEY[kind],
+                f"the {kind} reaches outside the bounds (north {n - hn:g}…{n + hn:g}, east "
+                f"{e - he:g}…{e + he:g} m; bounds_half_extent_m = {bounds:g}: |north|, "
+                f"|east| <= {bounds:g})")
+    if start.randomize:
+        return  # a free start is drawn per episode seed
+    sc = _Ctx(source, "start")
+    pn, pe, pd = start.position_ned_m
+    r = VEHICLE_RADIUS_M
+    if bounds is not None and (abs(pn) > bounds - r or abs(pe) > bounds - r):
+        raise sc.fail("position_ned_m", f"the start ({pn:g}, {pe:g}) lies outside the bounds: "
+                                        f"|north|, |east| must be <= {bounds - r:g} "
+                                        f"(bounds_half_extent_m {bounds:g} less the vehicle's "
+                                        f"{r:g} m radius)")
+    centre = (pn, pe, pd - VEHICLE_CG_ABOVE_POSITION_M)
+    for o, (where, kind) in zip(obstacles, places):
+        if _sphere_hits(o, centre, r):
+            raise sc.fail("position_ned_m", f"the vehicle would start inside {where} (the "
+                                            f"{r:g} m vehicle sphere at {list(start.position_ned_m)!r} "
+                                            f"touches it)")
+    for o in fence:
+        if _sphere_hits(o, centre, r):
+            raise sc.fail("position_ned_m", f"the vehicle would start inside the fence "
+                                            f"({o.name!r})")
+
+
 def parse_world(data: Any, source: str, seed: int = 0, default_name: str = "world") -> WorldSpec:
     """Validate a decoded world document (dict) → :class:`WorldSpec`; ``source`` names it in
     error messages."""
@@ -362,10 +442,14 @@ def parse_world(data: Any, source: str, seed: int = 0, default_name: str = "worl
         raise root.fail("obstacles", f"expected an array of tables ([[obstacles]]), got "
                                      f"{type(obs_v).__name__}")
     obstacles: list[ObstacleSpec] = []
+    places: list[tuple[str, str]] = []
     for i, t in enumerate(obs_v):
-        obstacles.append(_obstacle(_Ctx(source, f"obstacles[{i}]"), t, i + 1))
-    if fence:
-        obstacles.extend(fence_walls(bounds, len(obstacles) + 1, height_m=fence_h))
+        o = _obstacle(_Ctx(source, f"obstacles[{i}]"), t, i + 1)
+        obstacles.append(o)
+        places.append((f"obstacles[{i}] ({t['kind']} {o.name!r})", t["kind"]))
+    walls = fence_walls(bounds, len(obstacles) + 1, height_m=fence_h) if fence else ()
+    _check_layout(source, start, bounds, obstacles, places, walls)
+    obstacles.extend(walls)
     return WorldSpec(name=name, seed=int(seed), obstacles=tuple(obstacles), start=start,
                      bounds_half_extent_m=bounds, person=person, lighting=lighting, ground=ground)
 
