@@ -1,6 +1,8 @@
 """``BridgeRunner``: the simulated vehicle as a supervised subprocess on a free loopback port.
 
-The bridge listens on ``udpin:127.0.0.1:PORT`` (it answers whoever spoke last); the agent
+The bridge listens on ``udpin:127.0.0.1:PORT`` (it latches the first client as its partner:
+``wait_for_heartbeat``'s throwaway socket is that client, and closing it hands the endpoint to
+the agent's link at once — docs/mavlink.md, "Endpoints and ports"); the agent
 connects with ``runner.url`` = ``udpout:127.0.0.1:PORT``. mission/ starts and watches the
 process only; the flight goes through the agent's link.
 """

@@ -34,7 +34,7 @@ from sim_bridge.controller import Controller
 from sim_bridge.config import BridgeConfig, ClockMode
 from sim_bridge.mavlink_io import telemetry as tm
 from sim_bridge.mavlink_io.codec import AUTOPILOT_COMPID, Codec, load_signing_key
-from sim_bridge.mavlink_io.endpoint import EndpointUrl, UdpEndpoint
+from sim_bridge.mavlink_io.endpoint import Admission, EndpointUrl, UdpEndpoint
 from sim_bridge.mavlink_io.frames import CapturePose, FrameEncoding, FrameStream, pack_frame
 from sim_bridge.fdm import CG_HEIGHT_ON_GEAR_M
 from sim_bridge.vehicle import Vehicle
@@ -72,6 +72,13 @@ SPARE_LOAD_WALL_S = 0.006
 """Real time: the JSBSim instance for the next reset is loaded (≈ 2.7 ms) only when at least
 this much wall time is left before the next control update."""
 REQUESTABLE_ONCE = (mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION, mavlink.MAVLINK_MSG_ID_HOME_POSITION)
+STRANGER_NOTICE_WALL_S = 10.0
+"""At most one STATUSTEXT per this many wall seconds says that a stranger's MAVLink (not the
+endpoint's partner) was ignored."""
+STATUSTEXT_THROTTLE_S = 1.0
+"""Throttled STATUSTEXTs (setpoint rejected, unknown parameter, frame too large): at most one
+per this many *simulated* seconds, so that in lockstep what a reply holds does not depend on
+the client's pace."""
 
 
 @dataclass
@@ -96,6 +103,15 @@ class BridgeStats:
     resolution or JPEG quality fixes it)."""
     collisions: int = 0
     resets: int = 0
+    partners: int = 0
+    """Clients that became an endpoint's partner (udpin: the first sender of valid MAVLink,
+    or the next one after the partner's silence or closed port)."""
+    partners_closed: int = 0
+    """Partners given up because their (loopback) port was found closed."""
+    stranger_datagrams: int = 0
+    """Datagrams from senders other than the endpoint's partner: dropped unread."""
+    handler_errors: int = 0
+    """Messages whose handler raised (a bug; the message is dropped, the bridge goes on)."""
     rejections_by_reason: dict[str, int] = field(default_factory=dict)
 
     def as_dict(self) -> dict[str, object]:
@@ -113,6 +129,15 @@ def _discard_partial(parser) -> bool:
     parser.expected_length = mavlink.HEADER_LEN_V1 + 2
     parser.have_prefix_error = False
     return True
+
+
+def _valid(msg, signing: bool) -> bool:
+    """A message that may make its sender a partner: a known id, CRC checked, and (signing
+    on) correctly signed."""
+    mtype = msg.get_type()
+    if mtype == "BAD_DATA" or mtype.startswith("UNKNOWN"):
+        return False
+    return not signing or bool(msg.get_signed())
 
 
 def reply_datagrams(parts: list[bytes]) -> list[bytes]:
@@ -139,7 +164,8 @@ class Bridge:
         urls = [EndpointUrl.parse(u) for u in config.mavlink_urls]
         # real-time traffic goes in datagrams of at most max_datagram_bytes (per endpoint);
         # only the lockstep step reply is sent whole (see _send_step_reply)
-        self.endpoints = [UdpEndpoint(u, config.max_datagram_bytes) for u in urls]
+        self.endpoints = [UdpEndpoint(u, config.max_datagram_bytes, config.partner_timeout_s)
+                          for u in urls]
         self.parsers = [self.codec.parser() for _ in self.endpoints]
         self.params = ParamStore(config.params)
         self.commander = Commander(self.params)
@@ -150,12 +176,15 @@ class Bridge:
         self.world = World(load_world(config.world, config.seed), config.seed)
         self.episode = 0
         self.time_s = 0.0
+        """The simulated clock, s since the bridge started: every timestamp on the wire comes
+        from it; advanced only by control updates, never reset (a sim reset takes no time)."""
         self.intervals_s = dict(DEFAULT_INTERVALS_S)
         self._last_sent_s: dict[int, float] = {}
         self._frame_index = {FrameStream.DEPTH: 0, FrameStream.RGB: 0}
         self._last_frame_s = -math.inf
         self._last_heartbeat_wall = -math.inf
-        self._last_statustext_wall = -math.inf
+        self._last_statustext_s = -math.inf  # simulated time of the last throttled STATUSTEXT
+        self._last_stranger_notice_wall = -math.inf
         self._collision_id: int | None = None
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -231,11 +260,12 @@ class Bridge:
             self._send(b"".join(self.codec.pack(m, encoder) for m in msgs))
 
     def _statustext(self, severity: int, text: str, *, throttle: bool = False) -> None:
-        now = time.monotonic()
-        if throttle and now - self._last_statustext_wall < 1.0:
-            return
+        """Send a STATUSTEXT; ``throttle``: at most one per STATUSTEXT_THROTTLE_S of simulated
+        time (never wall time: a lockstep reply must not depend on the client's pace)."""
         if throttle:
-            self._last_statustext_wall = now
+            if self.time_s - self._last_statustext_s < STATUSTEXT_THROTTLE_S:
+                return
+            self._last_statustext_s = self.time_s
         self._send_msgs([tm.statustext(severity, text)])
 
     def _heartbeats(self) -> bytes:
@@ -261,10 +291,18 @@ class Bridge:
             ready, _, _ = select.select(socks, [], [], max(0.0, timeout_s))
         except (OSError, ValueError):
             return
+        signing = self.codec.signing_key is not None
         for i, ep in enumerate(self.endpoints):
             if ep.sock not in ready:
                 continue
-            for datagram, sender in ep.receive():
+            now_wall = time.monotonic()
+            for n, (datagram, sender) in enumerate(ep.receive()):
+                if n & 63 == 63:
+                    self._wall_heartbeat()  # a long backlog (a flood) does not stop heartbeats
+                role = ep.sender_role(sender, now_wall)
+                if role is Admission.STRANGER:  # dropped unread: a flood costs no parsing
+                    self._stranger(sender, now_wall)
+                    continue
                 parser = self.parsers[i]
                 try:
                     msgs = parser.parse_buffer(datagram) or []
@@ -275,12 +313,28 @@ class Bridge:
                 if _discard_partial(parser):
                     self.stats.bad_data += 1  # a packet never spans UDP datagrams
                 # pymavlink cannot check the CRC of unknown message ids (no CRC_EXTRA), so only
-                # known, CRC-checked messages teach the peer address
-                if any(m.get_type() != "BAD_DATA" and not m.get_type().startswith("UNKNOWN")
-                       for m in msgs):
-                    ep.learn_peer(sender)
+                # known, CRC-checked (with signing: correctly signed) messages count as valid
+                if any(_valid(m, signing) for m in msgs):
+                    if role is Admission.CANDIDATE:
+                        ep.latch(sender, now_wall)
+                        self.stats.partners += 1
+                        self.stats.partners_closed = sum(e.partners_closed for e in self.endpoints)
+                        self._last_heartbeat_wall = -math.inf  # a heartbeat for it at once
+                    else:
+                        ep.heard(now_wall)
+                elif role is Admission.CANDIDATE:  # garbage makes no partner: counted only
+                    msgs = [m for m in msgs if m.get_type() == "BAD_DATA"]
                 for msg in msgs:
                     self._handle(msg)
+
+    def _stranger(self, sender, now_wall: float) -> None:
+        """A datagram from someone who is not the endpoint's partner, dropped unread: counted,
+        and a STATUSTEXT (at most every STRANGER_NOTICE_WALL_S) tells the partners."""
+        self.stats.stranger_datagrams += 1
+        if now_wall - self._last_stranger_notice_wall >= STRANGER_NOTICE_WALL_S:
+            self._last_stranger_notice_wall = now_wall
+            self._send_msgs([tm.statustext(int(Severity.WARNING),
+                                           f"Ignored datagrams from {sender[0]}:{sender[1]}")])
 
     # ---------------------------------------------------------------- dispatch
     def _handle(self, msg) -> None:
@@ -300,7 +354,10 @@ class Bridge:
         if handler is None:
             self.stats.ignored += 1
             return
-        handler(self, msg)
+        try:
+            handler(self, msg)
+        except Exception:  # noqa: BLE001 - nothing a client sends may stop the bridge
+            self.stats.handler_errors += 1
 
     def _for_me(self, msg) -> bool:
         ts = getattr(msg, "target_system", 0)
@@ -482,9 +539,9 @@ class Bridge:
         )
 
     def _on_timesync(self, msg) -> None:
-        if msg.tc1 == 0:
-            now_ns = int(self.time_s * 1e9) if self.config.clock is ClockMode.LOCKSTEP else time.monotonic_ns()
-            self._send_msgs([mavlink.MAVLink_timesync_message(now_ns, msg.ts1, msg.get_srcSystem(), msg.get_srcComponent())])
+        if msg.tc1 == 0:  # a request: answer with the simulated clock in ns, in both clocks
+            now_ns = max(1, int(round(self.time_s * 1e9)))  # (tc1 0 would be a request)
+            self._send_msgs([mavlink.MAVLink_timesync_message(now_ns, msg.ts1)])
 
     def _on_mission_request_list(self, msg) -> None:
         if self._for_me(msg):
@@ -554,30 +611,33 @@ class Bridge:
 
     # ----------------------------------------------------------------- output
     def _build(self, mid: int):
+        """Message ``mid`` now, stamped with the bridge's simulated clock (``time_s``: since
+        boot, never reset), not the vehicle's (which restarts at every sim reset)."""
         s = self.vehicle.state
+        t = self.time_s
         cmd = self.commander
         if mid == mavlink.MAVLINK_MSG_ID_ATTITUDE:
-            return tm.attitude(s)
+            return tm.attitude(s, t)
         if mid == mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION:
-            return tm.attitude_quaternion(s)
+            return tm.attitude_quaternion(s, t)
         if mid == mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
-            return tm.local_position_ned(s)
+            return tm.local_position_ned(s, t)
         if mid == mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
-            return tm.global_position_int(s)
+            return tm.global_position_int(s, t)
         if mid == mavlink.MAVLINK_MSG_ID_ALTITUDE:
-            return tm.altitude(s)
+            return tm.altitude(s, t)
         if mid == mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
             return tm.extended_sys_state(cmd)
         if mid == mavlink.MAVLINK_MSG_ID_SYS_STATUS:
             return tm.sys_status(cmd, self.battery, cmd.prearm_ok(self._view()) is None)
         if mid == mavlink.MAVLINK_MSG_ID_GPS_RAW_INT:
-            return tm.gps_raw_int(s)
+            return tm.gps_raw_int(s, t)
         if mid == mavlink.MAVLINK_MSG_ID_BATTERY_STATUS:
             return tm.battery_status(self.battery, cmd.armed)
         if mid == mavlink.MAVLINK_MSG_ID_HOME_POSITION:
-            return tm.home_position()
+            return tm.home_position(t)
         if mid == mavlink.MAVLINK_MSG_ID_SYSTEM_TIME:
-            return tm.system_time(self.time_s, SIM_EPOCH_US)
+            return tm.system_time(t, SIM_EPOCH_US)
         if mid == mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
             return tm.autopilot_version(self.config.sysid)
         raise KeyError(mid)

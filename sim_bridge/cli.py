@@ -67,7 +67,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="realtime (default) or lockstep (one KS_STEP_S per setpoint)")
     p.add_argument("--speed", type=_speed, default=1.0, help="real-time speed factor (default 1)")
     p.add_argument("--mavlink", type=_url, action="append", metavar="URL",
-                   help="udpout:HOST:PORT or udpin:HOST:PORT, optionally ?max_datagram=N; repeatable "
+                   help="udpout:HOST:PORT or udpin:HOST:PORT, options ?max_datagram=N, "
+                        "&partner_timeout_s=X (udpin: wall seconds of silence before another "
+                        "client may take the first one's place, default 10); repeatable "
                         "(default: PX4 SITL ports 14540, 14550)")
     p.add_argument("--max-datagram", type=_max_datagram, default=DEFAULT_MAX_DATAGRAM, metavar="N",
                    help=f"largest UDP datagram sent, bytes, 280..65507 (default {DEFAULT_MAX_DATAGRAM}, "

@@ -6,7 +6,7 @@ import enum
 from dataclasses import dataclass, field
 
 from sim_bridge.camera import CameraConfig
-from sim_bridge.mavlink_io.endpoint import DEFAULT_MAX_DATAGRAM
+from sim_bridge.mavlink_io.endpoint import DEFAULT_MAX_DATAGRAM, DEFAULT_PARTNER_TIMEOUT_S
 
 PX4_SITL_URLS = ("udpout:127.0.0.1:14540", "udpout:127.0.0.1:14550")
 
@@ -53,3 +53,8 @@ class BridgeConfig:
     ``?max_datagram=N``: MAVLink packets are packed whole into datagrams up to this size, so a
     camera frame spans several. The lockstep step reply alone goes as one datagram when it fits
     65,507 bytes (docs/mavlink.md)."""
+    partner_timeout_s: float = DEFAULT_PARTNER_TIMEOUT_S
+    """Wall seconds a ``udpin`` endpoint's partner (the first client that spoke valid MAVLink)
+    must be silent before another client may take its place, unless its URL sets
+    ``?partner_timeout_s=X``. Transport, not simulation: nothing in a lockstep reply depends
+    on it."""

@@ -52,7 +52,8 @@ def test_garbage_is_counted_and_ignored(lockstep_bridge):
     _, reply = gcs.reset(seed=1, start=2)
     assert "SYSTEM_TIME" in reply
     stats = _stats(bridge.stop())
-    assert stats["bad_data"] >= 100
+    # another socket than the partner's: dropped unread and counted (tests/test_partner_latch.py)
+    assert stats["stranger_datagrams"] == 300 and stats["bad_data"] == 0
 
 
 def test_signing_rejects_unsigned_and_wrong_keys(tmp_path):
@@ -85,7 +86,9 @@ def test_signing_rejects_unsigned_and_wrong_keys(tmp_path):
         signed.close()
         out = bridge.stop()
     stats = _stats(out)
-    assert stats["signing_rejected"] >= 3
+    # the wrong, unsigned and MAVLink 1 clients came after the signed partner: strangers,
+    # dropped unread (before a partner, they are parsed and refused: test_partner_latch.py)
+    assert stats["stranger_datagrams"] >= 3
     assert stats["commands"] == 2  # only the two signed commands were executed
 
 

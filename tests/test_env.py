@@ -206,11 +206,15 @@ def test_same_seed_same_observations_and_time_limit(simple_bridge):
 def test_injected_detector_shapes_depth_and_feeds_the_reward(simple_bridge):
     box = (49, 18, 111, 142)  # centred, large (RGB 160x160)
     cfg = EnvConfig(max_steps=5)
-    env = KestrelAvoidEnv(url=simple_bridge.url, config=cfg, detector=FixedDetector(box))
+    # one client at a time: the bridge's endpoint latches its partner (docs/mavlink.md)
     plain = KestrelAvoidEnv(url=simple_bridge.url, config=cfg, detector=False)
     try:
         obs_p, _ = plain.reset(seed=4)
         _, r_p, *_ = plain.step(1)
+    finally:
+        plain.close()
+    env = KestrelAvoidEnv(url=simple_bridge.url, config=cfg, detector=FixedDetector(box))
+    try:
         obs, info = env.reset(seed=4)
         obs2, r, term, trunc, info = env.step(1)
         assert info["bb_distance"] == pytest.approx(0.0, abs=0.01)
@@ -220,7 +224,6 @@ def test_injected_detector_shapes_depth_and_feeds_the_reward(simple_bridge):
         assert obs[20:60, 35:50].mean() < obs_p[20:60, 35:50].mean()
     finally:
         env.close()
-        plain.close()
 
 
 def test_flying_into_a_wall_is_a_collision(wall_bridge):

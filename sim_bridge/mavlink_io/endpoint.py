@@ -2,13 +2,27 @@
 
 URL forms (``--mavlink``):
 
-- ``udpout:HOST:PORT`` — send to HOST:PORT from an ephemeral local port; the remote address
-  follows whoever sent to us last (PX4's "partner" behaviour).
-- ``udpin:HOST:PORT`` — bind HOST:PORT; send to whoever sent last (silent until then).
+- ``udpout:HOST:PORT`` — send to HOST:PORT from an ephemeral local port. The partner is
+  fixed by the URL: only what comes from HOST:PORT is heard; anyone else is a stranger.
+- ``udpin:HOST:PORT`` — bind HOST:PORT; silent until a client speaks. The first sender of
+  valid MAVLink becomes the *partner* (PX4's mavlink receiver latches its partner the same
+  way, ``_src_addr_initialized``): everything is sent to it, and only its datagrams are
+  handled; anyone else is a stranger. The partner is given up only when it has been silent
+  for ``partner_timeout_s`` (wall time: this is transport, not simulation) or when its port
+  is found closed (a partner on the loopback interface: the kernel's ICMP "port unreachable",
+  which nobody off the host can forge), so that a restarted client can come back.
+
+Who may speak is :meth:`UdpEndpoint.sender_role`'s answer: a stranger's datagrams are dropped
+unread (a flood costs a ``recvfrom`` per datagram, no parsing); a candidate's are parsed and
+only valid MAVLink makes it the partner (:meth:`UdpEndpoint.latch`) — not garbage, not unknown
+message ids (whose CRC cannot be checked), and with signing on nothing not correctly signed.
 
 ``//`` after the scheme is accepted (``udpin://0.0.0.0:14540``). A query sets per-endpoint
-options: ``?max_datagram=N`` — the largest UDP datagram this endpoint sends, in bytes
-(280…65,507; default :data:`DEFAULT_MAX_DATAGRAM`, ``kestrel bridge --max-datagram``).
+options, ``&``-separated: ``?max_datagram=N`` — the largest UDP datagram this endpoint sends,
+in bytes (280…65,507; default :data:`DEFAULT_MAX_DATAGRAM`, ``kestrel bridge
+--max-datagram``); ``?partner_timeout_s=X`` — how long a ``udpin`` partner must be silent
+before another sender may take its place (seconds ≥ 0; default
+:data:`DEFAULT_PARTNER_TIMEOUT_S`).
 
 Outgoing bytes are always whole MAVLink packets back to back. :meth:`UdpEndpoint.send` packs
 them, in order, into datagrams of at most ``max_datagram_bytes`` as PX4 does (a packet never
@@ -20,7 +34,10 @@ from __future__ import annotations
 
 import enum
 import errno
+import math
 import socket
+import struct
+import sys
 from dataclasses import dataclass
 
 
@@ -32,6 +49,20 @@ PX4 stays within; MAVSDK reads 2,048 bytes of a datagram and loses the rest)."""
 MIN_MAX_DATAGRAM = 280
 """The smallest allowed limit: the longest MAVLink 2 packet (10 header + 255 payload +
 2 CRC + 13 signature bytes), so that every packet fits a datagram."""
+
+
+DEFAULT_PARTNER_TIMEOUT_S = 10.0
+"""How long (wall seconds) a ``udpin`` partner must be silent before another sender of valid
+MAVLink may become the partner."""
+PARTNER_PROBE_INTERVAL_S = 0.1
+"""A stranger speaking to an endpoint whose partner is on the loopback interface makes the
+endpoint look (at most this often) whether the partner's port is still open: an empty
+datagram to it, answered by the kernel with "port unreachable" when it was closed."""
+
+# Linux: ICMP errors of an unconnected UDP socket are reported only with IP_RECVERR (then
+# queued with the destination they concern); Python 3.11 does not name the option.
+_IP_RECVERR = getattr(socket, "IP_RECVERR", 11 if sys.platform.startswith("linux") else None)
+_EE_ERRNO = struct.Struct("=I")
 
 
 def check_max_datagram(value: int, what: str = "max_datagram") -> int:
@@ -94,28 +125,41 @@ class EndpointUrl:
     port: int
     max_datagram_bytes: int | None = None
     """``?max_datagram=N``: this endpoint's datagram limit; None: the bridge's default."""
+    partner_timeout_s: float | None = None
+    """``?partner_timeout_s=X``: silence (wall s) after which a ``udpin`` partner may be
+    replaced; None: the bridge's default (:data:`DEFAULT_PARTNER_TIMEOUT_S`)."""
 
     @classmethod
     def parse(cls, url: str) -> "EndpointUrl":
         url, qsep, query = url.partition("?")
         max_datagram = None
+        partner_timeout = None
         if qsep:
             for item in query.split("&"):
                 name, eq, value = item.partition("=")
-                if name != "max_datagram" or not eq:
-                    raise EndpointUrlError(
-                        f"{url}?{query}: unknown option {item!r} (known: max_datagram=N)")
-                if not value.isdigit():
-                    raise EndpointUrlError(
-                        f"{url}?{query}: max_datagram {value!r}: expected a whole number of bytes")
-                try:
-                    max_datagram = check_max_datagram(int(value))
-                except ValueError as exc:
-                    raise EndpointUrlError(f"{url}?{query}: {exc}") from None
+                if name == "max_datagram" and eq:
+                    if not value.isdigit():
+                        raise EndpointUrlError(f"{url}?{query}: max_datagram {value!r}: "
+                                               f"expected a whole number of bytes")
+                    try:
+                        max_datagram = check_max_datagram(int(value))
+                    except ValueError as exc:
+                        raise EndpointUrlError(f"{url}?{query}: {exc}") from None
+                elif name == "partner_timeout_s" and eq:
+                    try:
+                        partner_timeout = float(value)
+                    except ValueError:
+                        partner_timeout = math.nan
+                    if not (math.isfinite(partner_timeout) and partner_timeout >= 0):
+                        raise EndpointUrlError(f"{url}?{query}: partner_timeout_s {value!r}: "
+                                               f"expected seconds >= 0")
+                else:
+                    raise EndpointUrlError(f"{url}?{query}: unknown option {item!r} (known: "
+                                           f"max_datagram=N, partner_timeout_s=X)")
         base = cls._parse_base(url)
-        if max_datagram is None:
+        if max_datagram is None and partner_timeout is None:
             return base
-        return cls(base.kind, base.host, base.port, max_datagram)
+        return cls(base.kind, base.host, base.port, max_datagram, partner_timeout)
 
     @classmethod
     def _parse_base(cls, url: str) -> "EndpointUrl":
@@ -140,36 +184,77 @@ class EndpointUrl:
         return cls(kind, host or "127.0.0.1", port)
 
     def __str__(self) -> str:
-        opt = "" if self.max_datagram_bytes is None else f"?max_datagram={self.max_datagram_bytes}"
+        opts = []
+        if self.max_datagram_bytes is not None:
+            opts.append(f"max_datagram={self.max_datagram_bytes}")
+        if self.partner_timeout_s is not None:
+            opts.append(f"partner_timeout_s={self.partner_timeout_s:g}")
+        opt = "?" + "&".join(opts) if opts else ""
         return f"{self.kind.value}:{self.host}:{self.port}{opt}"
 
 
-class UdpEndpoint:
-    """One non-blocking UDP socket with a (learned) peer address.
+class Admission(enum.Enum):
+    """Who a datagram's sender is to an endpoint (:meth:`UdpEndpoint.sender_role`)."""
 
-    ``max_datagram_bytes``: the limit :meth:`send` packs to, unless the URL sets its own."""
+    PARTNER = "partner"
+    """The partner: parse and handle its datagrams."""
+    CANDIDATE = "candidate"
+    """May become the partner: parse its datagram; valid MAVLink makes it the partner."""
+    STRANGER = "stranger"
+    """Not the partner: its datagrams are dropped unread and counted."""
+
+
+class UdpEndpoint:
+    """One non-blocking UDP socket and its partner: the one client it talks to.
+
+    ``max_datagram_bytes``: the limit :meth:`send` packs to, unless the URL sets its own;
+    ``partner_timeout_s``: the silence after which a ``udpin`` partner may be replaced, unless
+    the URL sets its own."""
 
     MAX_DATAGRAM = MAX_UDP_DATAGRAM
 
-    def __init__(self, url: EndpointUrl, max_datagram_bytes: int = DEFAULT_MAX_DATAGRAM) -> None:
+    def __init__(self, url: EndpointUrl, max_datagram_bytes: int = DEFAULT_MAX_DATAGRAM,
+                 partner_timeout_s: float = DEFAULT_PARTNER_TIMEOUT_S) -> None:
         self.url = url
         self.max_datagram_bytes = check_max_datagram(
             url.max_datagram_bytes if url.max_datagram_bytes is not None else max_datagram_bytes)
+        self.partner_timeout_s = float(
+            url.partner_timeout_s if url.partner_timeout_s is not None else partner_timeout_s)
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4 << 20)
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, 4 << 20)
+        self._recverr = False
         if url.kind is EndpointKind.UDP_IN:
             self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
             self.sock.bind((url.host, url.port))
             self.peer: tuple[str, int] | None = None
+            """Where datagrams go: the partner (udpin), the URL's address (udpout)."""
+            self.partner: tuple[str, int] | None = None
+            """Whose datagrams are handled: the latched client (udpin), the URL's (udpout)."""
+            if _IP_RECVERR is not None:
+                try:  # to learn that a loopback partner's port was closed
+                    self.sock.setsockopt(socket.IPPROTO_IP, _IP_RECVERR, 1)
+                    self._recverr = True
+                except OSError:
+                    pass
         else:
             self.sock.bind(("0.0.0.0" if url.host not in ("127.0.0.1", "localhost") else "127.0.0.1", 0))
             self.peer = (url.host, url.port)
+            self.partner = (_resolve(url.host), url.port)
         self.sock.setblocking(False)
+        self._heard_s = -math.inf  # time.monotonic() of the partner's last valid datagram
+        self._probed_s = -math.inf
+        self._partner_closed = False
         self.bytes_sent = 0
         self.datagrams_sent = 0
         self.bytes_received = 0
         self.send_errors = 0
+        self.partners = 0
+        """Senders that became the partner (udpin)."""
+        self.partners_closed = 0
+        """Partners given up because their port was found closed."""
+        self.stranger_datagrams = 0
+        """Datagrams from senders other than the partner, dropped unread."""
 
     @property
     def local_port(self) -> int:
@@ -178,6 +263,73 @@ class UdpEndpoint:
     def fileno(self) -> int:
         return self.sock.fileno()
 
+    # ------------------------------------------------------------------ partner
+    def sender_role(self, addr: tuple[str, int], now_s: float) -> "Admission":
+        """Who ``addr`` is to this endpoint: its PARTNER; a CANDIDATE (udpin: there is no
+        partner, or it has been silent for ``partner_timeout_s``, or its port was found
+        closed), which becomes the partner by :meth:`latch` if its datagram holds valid
+        MAVLink; or a STRANGER, whose datagrams are dropped unread (and counted).
+        ``now_s``: time.monotonic()."""
+        if addr == self.partner:
+            return Admission.PARTNER
+        if (self.url.kind is EndpointKind.UDP_IN
+                and (self.partner is None or now_s - self._heard_s >= self.partner_timeout_s
+                     or self._partner_gone(now_s))):
+            return Admission.CANDIDATE
+        self.stranger_datagrams += 1
+        return Admission.STRANGER
+
+    def latch(self, addr: tuple[str, int], now_s: float) -> None:
+        """``addr`` (a CANDIDATE that sent valid MAVLink) is the partner from now on."""
+        if self.partner is not None and self._partner_closed:
+            self.partners_closed += 1
+        self.partner = self.peer = addr
+        self._heard_s = now_s
+        self._partner_closed = False
+        self.partners += 1
+
+    def heard(self, now_s: float) -> None:
+        """The partner sent valid MAVLink (it is alive; a port it had closed is open again)."""
+        self._heard_s = now_s
+        if self._partner_closed:
+            self._partner_closed = False
+            self.peer = self.partner
+
+    def _partner_gone(self, now: float) -> bool:
+        """True if the partner's port was found closed: by an ICMP error that
+        :meth:`receive` or :meth:`send_whole` read, or (a partner on the loopback interface)
+        by an empty datagram sent now to look, at most every PARTNER_PROBE_INTERVAL_S."""
+        if self._partner_closed or not self._recverr:
+            return self._partner_closed
+        if (self.partner[0].startswith("127.")
+                and now - self._probed_s >= PARTNER_PROBE_INTERVAL_S):
+            self._probed_s = now
+            try:  # an empty datagram: no MAVLink client sees anything in it
+                self.sock.sendto(b"", self.partner)
+            except OSError:
+                pass
+            self._read_errors()  # on loopback the kernel has answered by now
+        return self._partner_closed
+
+    def _read_errors(self) -> None:
+        """Drain the socket's ICMP error queue (IP_RECVERR): "port unreachable" for the
+        partner's address marks it closed. Must run whenever errors may be queued: a
+        non-empty queue makes the socket always readable."""
+        while True:
+            try:
+                _, anc, _, dest = self.sock.recvmsg(1, 512, socket.MSG_ERRQUEUE)
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError:
+                return
+            for level, kind, data in anc:
+                if level == socket.IPPROTO_IP and kind == _IP_RECVERR and len(data) >= 4:
+                    if (_EE_ERRNO.unpack_from(data)[0] == errno.ECONNREFUSED
+                            and dest == self.partner):
+                        self._partner_closed = True
+                        self.peer = None  # nothing more to send to a closed port
+
+    # ------------------------------------------------------------------ I/O
     def send(self, data: bytes) -> None:
         """Send ``data`` (whole MAVLink packets) to the peer in datagrams of at most
         ``max_datagram_bytes``, packets in order and never split (PX4's packing)."""
@@ -194,35 +346,55 @@ class UdpEndpoint:
         silently, and counted, if there is none or the peer's port is closed)."""
         if self.peer is None or not data:
             return
-        try:
-            self.sock.sendto(data, self.peer)
-            self.bytes_sent += len(data)
-            self.datagrams_sent += 1
-        except OSError as exc:  # ECONNREFUSED from a closed peer port, ENOBUFS, ...
-            self.send_errors += 1
-            if exc.errno not in (errno.ECONNREFUSED, errno.ENOBUFS, errno.EAGAIN, errno.EMSGSIZE,
-                                 errno.EHOSTUNREACH, errno.ENETUNREACH):
-                raise
+        for _ in (0, 1):
+            try:
+                self.sock.sendto(data, self.peer)
+                self.bytes_sent += len(data)
+                self.datagrams_sent += 1
+                return
+            except OSError as exc:  # ECONNREFUSED from a closed peer port, ENOBUFS, ...
+                self.send_errors += 1
+                if exc.errno not in (errno.ECONNREFUSED, errno.ENOBUFS, errno.EAGAIN,
+                                     errno.EMSGSIZE, errno.EHOSTUNREACH, errno.ENETUNREACH):
+                    raise
+                if not (self._recverr and exc.errno == errno.ECONNREFUSED):
+                    return
+                # a queued ICMP error (of an earlier datagram) failed this send: read it,
+                # then send once more unless it said that the peer's port is closed
+                self._read_errors()
+                if self.peer is None:
+                    return
 
-    def receive(self) -> list[tuple[bytes, tuple[str, int]]]:
-        """All datagrams waiting now (non-blocking), with their senders. The caller decides
-        whether a sender becomes the peer (:meth:`learn_peer`), so that garbage cannot take the
-        link over."""
+    def receive(self, limit: int = 1024) -> list[tuple[bytes, tuple[str, int]]]:
+        """The datagrams waiting now (non-blocking, at most ``limit``: a flood is taken in
+        bounded batches), with their senders. Whether one is read at all is
+        :meth:`sender_role`'s decision; only valid MAVLink makes a partner (:meth:`latch`),
+        so that garbage cannot take the link over."""
         out = []
-        while True:
+        while len(out) < limit:
             try:
                 data, addr = self.sock.recvfrom(self.MAX_DATAGRAM)
             except (BlockingIOError, InterruptedError):
                 break
             except ConnectionRefusedError:
+                if self._recverr:
+                    self._read_errors()
                 continue
             self.bytes_received += len(data)
             out.append((data, addr))
+        if not out and self._recverr:
+            self._read_errors()  # woken by a queued error alone
         return out
-
-    def learn_peer(self, addr: tuple[str, int]) -> None:
-        """Send to ``addr`` from now on (it sent us valid MAVLink)."""
-        self.peer = addr
 
     def close(self) -> None:
         self.sock.close()
+
+
+def _resolve(host: str) -> str:
+    """The IPv4 address datagrams to ``host`` come back from (0.0.0.0 is this host)."""
+    if host in ("0.0.0.0", ""):
+        return "127.0.0.1"
+    try:
+        return socket.gethostbyname(host)
+    except OSError:
+        return host

@@ -2,6 +2,10 @@
 
 Every builder takes the current :class:`sim_bridge.fdm.VehicleState` (SI, NED) and returns a
 pymavlink message; the bridge decides when to send which (see docs/mavlink.md for rates).
+
+Timestamps come from ``time_s``, the bridge's simulated clock (seconds since boot, never
+reset, the clock of SYSTEM_TIME, camera captures and TIMESYNC) — never from the state's own
+``time_s``, which is the vehicle's episode time and restarts at every sim reset.
 """
 
 from __future__ import annotations
@@ -102,47 +106,47 @@ def extended_sys_state(cmd: Commander):
     return mavlink.MAVLink_extended_sys_state_message(mavlink.MAV_VTOL_STATE_MC, int(cmd.landed_state))
 
 
-def attitude(state):
+def attitude(state, time_s: float):
     r, p, y = state.euler_rad.tolist()  # Python floats: numpy scalars are slow in arithmetic
     wr, wp, wy = state.body_rates_frd_rad_s.tolist()
-    return mavlink.MAVLink_attitude_message(_ms(state.time_s), r, p, y, wr, wp, wy)
+    return mavlink.MAVLink_attitude_message(_ms(time_s), r, p, y, wr, wp, wy)
 
 
-def attitude_quaternion(state):
+def attitude_quaternion(state, time_s: float):
     w, x, y, z = state.quaternion_wxyz.tolist()
     wr, wp, wy = state.body_rates_frd_rad_s.tolist()
-    return mavlink.MAVLink_attitude_quaternion_message(_ms(state.time_s), w, x, y, z, wr, wp, wy, [0.0] * 4)
+    return mavlink.MAVLink_attitude_quaternion_message(_ms(time_s), w, x, y, z, wr, wp, wy, [0.0] * 4)
 
 
-def local_position_ned(state):
+def local_position_ned(state, time_s: float):
     x, y, z = state.position_ned_m.tolist()
     vx, vy, vz = state.velocity_ned_m_s.tolist()
-    return mavlink.MAVLink_local_position_ned_message(_ms(state.time_s), x, y, z, vx, vy, vz)
+    return mavlink.MAVLink_local_position_ned_message(_ms(time_s), x, y, z, vx, vy, vz)
 
 
-def global_position_int(state):
+def global_position_int(state, time_s: float):
     vx, vy, vz = state.velocity_ned_m_s.tolist()
     hdg = math.degrees(float(state.euler_rad[2])) % 360.0
     return mavlink.MAVLink_global_position_int_message(
-        _ms(state.time_s), int(round(state.lat_deg * 1e7)), int(round(state.lon_deg * 1e7)),
+        _ms(time_s), int(round(state.lat_deg * 1e7)), int(round(state.lon_deg * 1e7)),
         int(round(state.alt_amsl_m * 1000)), int(round(-float(state.position_ned_m[2]) * 1000)),
         _cms(vx), _cms(vy), _cms(vz), int(hdg * 100) % 36000,
     )
 
 
-def altitude(state):
+def altitude(state, time_s: float):
     amsl = state.alt_amsl_m
     rel = -float(state.position_ned_m[2])
     return mavlink.MAVLink_altitude_message(
-        _us(state.time_s), amsl, amsl, HOME_ALT_AMSL_M + rel, rel, rel, -1.0,
+        _us(time_s), amsl, amsl, HOME_ALT_AMSL_M + rel, rel, rel, -1.0,
     )
 
 
-def gps_raw_int(state):
+def gps_raw_int(state, time_s: float):
     vx, vy, _ = state.velocity_ned_m_s.tolist()
     cog = int(math.degrees(math.atan2(vy, vx)) % 360 * 100) if math.hypot(vx, vy) > 0.2 else 65535
     return mavlink.MAVLink_gps_raw_int_message(
-        _us(state.time_s), mavlink.GPS_FIX_TYPE_3D_FIX, int(round(state.lat_deg * 1e7)),
+        _us(time_s), mavlink.GPS_FIX_TYPE_3D_FIX, int(round(state.lat_deg * 1e7)),
         int(round(state.lon_deg * 1e7)), int(round(state.alt_amsl_m * 1000)), 80, 120,
         int(math.hypot(vx, vy) * 100), cog, 10,
     )
@@ -157,10 +161,10 @@ def battery_status(battery: Battery, armed: bool):
     )
 
 
-def home_position():
+def home_position(time_s: float):
     return mavlink.MAVLink_home_position_message(
         int(HOME_LAT_DEG * 1e7), int(HOME_LON_DEG * 1e7), int(HOME_ALT_AMSL_M * 1000),
-        0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0,
+        0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, _us(time_s),
     )
 
 
