@@ -71,7 +71,11 @@ class D3QNConfig:
     batch_size: int = 32
     """Transitions per gradient update."""
     train_every_steps: int = 4
-    """One gradient update every this many env steps (SB3/CleanRL ``train_frequency``)."""
+    """One training call every this many env steps (SB3/CleanRL ``train_frequency``)."""
+    gradient_steps: int = 1
+    """Gradient updates per training call (SB3's ``gradient_steps``): their batches are all
+    drawn when the call starts (so with prioritized replay the priorities of one call's
+    batches are written back together, after it)."""
     learning_starts_steps: int = 500
     """Env steps before the first update (the replay fills with exploration first)."""
     target_update: TargetUpdate = TargetUpdate.SOFT
@@ -203,7 +207,7 @@ class TrainConfig:
         d, e = self.d3qn, self.explore
         _check(d, "learning_rate", d.learning_rate > 0, "> 0", "d3qn")
         _check(d, "gamma", 0 <= d.gamma <= 1, "in [0, 1]", "d3qn")
-        for name in ("batch_size", "train_every_steps", "target_period_steps"):
+        for name in ("batch_size", "train_every_steps", "gradient_steps", "target_period_steps"):
             _check(d, name, getattr(d, name) >= 1, ">= 1", "d3qn")
         _check(d, "learning_starts_steps", d.learning_starts_steps >= 0, ">= 0", "d3qn")
         _check(d, "tau_target", 0 < d.tau_target <= 1, "in (0, 1]", "d3qn")

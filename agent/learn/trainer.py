@@ -492,39 +492,44 @@ class Trainer:
                           time.perf_counter() - t0, sim_s, world_seed)
 
     def _learn(self) -> None:
-        """Sample a batch and update on it: in line, or on the learner thread (overlap),
-        after the previous update there has been finished and its results taken in."""
+        """Sample ``gradient_steps`` batches and update on them: in line, or on the learner
+        thread (overlap), after the previous call there has finished and been taken in."""
         self._join()
+        d = self.cfg.d3qn
         beta0 = self.cfg.replay.beta0
-        frac = min(self.global_step / self.cfg.d3qn.beta_anneal_steps, 1.0)
+        frac = min(self.global_step / d.beta_anneal_steps, 1.0)
         t0 = time.perf_counter()
-        batch = self.replay.sample(self.cfg.d3qn.batch_size, beta=beta0 + frac * (1 - beta0))
-        tensors = self.agent.tensors(batch)
+        batches = [self.replay.sample(d.batch_size, beta=beta0 + frac * (1 - beta0))
+                   for _ in range(d.gradient_steps)]
+        tensors = [self.agent.tensors(b) for b in batches]
         self.timers.add("replay_sample", time.perf_counter() - t0)
         if self._pool is None:
-            self._finish(batch, self._update_job(tensors, batch))
+            self._finish(batches, self._update_job(tensors, batches))
         else:
-            self._pending = (self._pool.submit(self._update_job, tensors, batch), batch)
+            self._pending = (self._pool.submit(self._update_job, tensors, batches), batches)
 
-    def _update_job(self, tensors: dict, batch) -> tuple:
-        """The D3QN update and, for guidance, the domain update (thread-safe: touches only
+    def _update_job(self, tensors: list[dict], batches: list) -> list[tuple]:
+        """The D3QN updates and, for guidance, the domain updates (thread-safe: touches only
         the learning networks and their optimisers)."""
-        t1 = time.perf_counter()
-        stats = self.agent.update(batch, tensors)
-        t2 = time.perf_counter()
-        extra = self.explorer.learn(self.global_step, tensors)
-        return stats, extra, t2 - t1, time.perf_counter() - t2
+        out = []
+        for t, batch in zip(tensors, batches):
+            t1 = time.perf_counter()
+            stats = self.agent.update(batch, t)
+            t2 = time.perf_counter()
+            extra = self.explorer.learn(self.global_step, t)
+            out.append((stats, extra, t2 - t1, time.perf_counter() - t2))
+        return out
 
     def _join(self) -> None:
         """Wait for the update in flight (if any), take its results in, refresh acting."""
         if self._pending is None:
             return
-        fut, batch = self._pending
+        fut, batches = self._pending
         self._pending = None
         t0 = time.perf_counter()
-        result = fut.result()  # re-raises Diverged from the learner thread
+        results = fut.result()  # re-raises Diverged from the learner thread
         self.timers.add("learner_wait", time.perf_counter() - t0)
-        self._finish(batch, result)
+        self._finish(batches, results)
         t1 = time.perf_counter()
         self.agent.sync_acting()
         domain = getattr(self.explorer, "domain", None)
@@ -532,24 +537,25 @@ class Trainer:
             domain.sync_acting()
         self.timers.add("sync", time.perf_counter() - t1)
 
-    def _finish(self, batch, result: tuple) -> None:
-        stats, extra, t_update, t_domain = result
+    def _finish(self, batches: list, results: list[tuple]) -> None:
         tm = self.timers
-        tm.add("update", t_update)
-        if extra:
-            tm.add("domain", t_domain)
-        t0 = time.perf_counter()
-        if self.replay.config.prioritized:
-            self.replay.update_priorities(batch.indices, stats.td_errors)
-        tm.add("replay_sample", time.perf_counter() - t0)
-        self._last_stats = {"td_loss": stats.td_loss, "q_values": stats.q_mean,
-                            "grad_norm": stats.grad_norm, **extra}
-        if self.agent.updates % 25 == 0:
-            self._scalar("losses/td_loss", stats.td_loss)
-            self._scalar("losses/q_values", stats.q_mean)
-            self._scalar("losses/grad_norm", stats.grad_norm)
-            if "domain" in extra:
-                self._scalar("losses/domain", extra["domain"])
+        first = self.agent.updates - len(results) + 1  # the update number of results[0]
+        for i, (batch, (stats, extra, t_update, t_domain)) in enumerate(zip(batches, results)):
+            tm.add("update", t_update)
+            if extra:
+                tm.add("domain", t_domain)
+            t0 = time.perf_counter()
+            if self.replay.config.prioritized:
+                self.replay.update_priorities(batch.indices, stats.td_errors)
+            tm.add("replay_sample", time.perf_counter() - t0)
+            self._last_stats = {"td_loss": stats.td_loss, "q_values": stats.q_mean,
+                                "grad_norm": stats.grad_norm, **extra}
+            if (first + i) % 25 == 0:
+                self._scalar("losses/td_loss", stats.td_loss)
+                self._scalar("losses/q_values", stats.q_mean)
+                self._scalar("losses/grad_norm", stats.grad_norm)
+                if "domain" in extra:
+                    self._scalar("losses/domain", extra["domain"])
 
     def _record(self, row: EpisodeRow) -> None:
         self.episode += 1
