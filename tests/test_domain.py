@@ -52,7 +52,9 @@ def test_output_shapes(obs_shape, feature_dim):
         out = learner.net(obs, torch.tensor([0, 4, 2]))
     assert out.shape == (3, feature_dim)
     if len(obs_shape) == 3:
-        assert learner.net.encoding_dim == 32 * 6 * 6
+        assert learner.net.encoding_dim == 32 * 3 * 3  # pooled to ICM's 42x42 input
+        full = DomainLearner(obs_shape, 5, DomainConfig(input_hw=None))
+        assert full.net.encoding_dim == 32 * 6 * 6
         assert float(out.min()) >= 0.0 and float(out.max()) <= 1.0  # sigmoid
     pred = learner.predict_all_actions(obs[0].numpy())
     assert pred.shape == (5, feature_dim) and pred.dtype == np.float64

@@ -215,3 +215,12 @@ def test_kestrel_train_and_fly_the_policy(tmp_path):
     assert fly.returncode == 0, fly.stdout + fly.stderr
     flown = list(csv.DictReader(open(tmp_path / "fly" / "episodes.csv")))
     assert len(flown) == 1 and int(flown[0]["steps"]) >= 1
+
+
+def test_gradient_steps_run_several_updates_per_call(tmp_path):
+    cfg = _cartpole_cfg(**{"episodes": 3, "d3qn.train_every_steps": 8, "d3qn.gradient_steps": 3,
+                           "eval_every_episodes": 0, "checkpoint_every_episodes": 0})
+    t, result = _train(cfg, tmp_path, tensorboard=False)
+    calls = sum(1 for s in range(cfg.d3qn.learning_starts_steps + 1, result.global_step + 1)
+                if s % 8 == 0)
+    assert t.agent.updates == 3 * calls > 0
