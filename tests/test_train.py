@@ -218,8 +218,9 @@ def test_kestrel_train_and_fly_the_policy(tmp_path):
 
 
 def test_gradient_steps_run_several_updates_per_call(tmp_path):
-    cfg = _cartpole_cfg(**{"episodes": 3, "d3qn.train_every_steps": 8, "d3qn.gradient_steps": 3,
-                           "eval_every_episodes": 0, "checkpoint_every_episodes": 0})
+    cfg = _cartpole_cfg(**{"episodes": None, "total_steps": 300, "d3qn.train_every_steps": 8,
+                           "d3qn.gradient_steps": 3, "eval_every_episodes": 0,
+                           "checkpoint_every_episodes": 0})
     t, result = _train(cfg, tmp_path, tensorboard=False)
     calls = sum(1 for s in range(cfg.d3qn.learning_starts_steps + 1, result.global_step + 1)
                 if s % 8 == 0)
