@@ -9,36 +9,28 @@
 from __future__ import annotations
 
 import argparse
+import importlib
 import sys
+
+
+COMMANDS = (
+    ("bridge", "sim_bridge.cli", "run the simulated vehicle (PX4 SITL-like) behind MAVLink"),
+    ("fly", "mission.fly", "fly a policy (random, reactive or a checkpoint) and write episodes.csv"),
+    ("train", "mission.train", "train D3QN (epsilon | convergence | guidance exploration)"),
+    ("report", "mission.report", "curves per block and a table from training runs"),
+)
+"""Subcommands: (name, module with add_arguments(parser) and run(args), help)."""
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="kestrel", description="Kestrel: MAVLink-in-the-loop vision-based obstacle avoidance")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
 
-    from sim_bridge import cli as bridge_cli
-
-    p_bridge = sub.add_parser("bridge", help="run the simulated vehicle (PX4 SITL-like) behind MAVLink")
-    bridge_cli.add_arguments(p_bridge)
-    p_bridge.set_defaults(func=bridge_cli.run)
-
-    from mission import fly
-
-    p_fly = sub.add_parser("fly", help="fly a policy (random, reactive or a checkpoint) and write episodes.csv")
-    fly.add_arguments(p_fly)
-    p_fly.set_defaults(func=fly.run)
-
-    from mission import train
-
-    p_train = sub.add_parser("train", help="train D3QN (epsilon | convergence | guidance exploration)")
-    train.add_arguments(p_train)
-    p_train.set_defaults(func=train.run)
-
-    from mission import report
-
-    p_report = sub.add_parser("report", help="curves per block and a table from training runs")
-    report.add_arguments(p_report)
-    p_report.set_defaults(func=report.run)
+    for name, module, help_text in COMMANDS:
+        mod = importlib.import_module(module)
+        p = sub.add_parser(name, help=help_text)
+        mod.add_arguments(p)
+        p.set_defaults(func=mod.run)
 
     args = parser.parse_args(argv)
     if not getattr(args, "func", None):
