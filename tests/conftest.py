@@ -37,3 +37,17 @@ def realtime_bridge():
     """A real-time bridge (×4 speed) on the empty world."""
     with bridge_with_gcs("--world", "empty", "--clock", "realtime", "--speed", "4") as pair:
         yield pair
+
+
+@pytest.fixture(scope="session", autouse=True)
+def warm_numba_cache():
+    """Start one bridge before any test so numba writes its kernels to the on-disk cache: on a
+    fresh clone the first bridge compiles for tens of seconds before its first heartbeat, which
+    timed out the first bridge test and the orphan test's kill-during-start-up."""
+    from mission.runner import BridgeRunner, BridgeStartError
+    try:
+        with BridgeRunner("simple", seed=0, start_timeout_s=300.0):
+            pass
+    except BridgeStartError:
+        pass  # the tests that need a bridge will say why
+    yield
