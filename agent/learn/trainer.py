@@ -198,7 +198,6 @@ class Trainer:
         self.global_step = 0
         self.best_eval: float | None = None
         self.rows: list[EpisodeRow] = []
-        self._last_stats: dict[str, float] = {}
         self.steps_per_s = 0.0
         self._pool: ThreadPoolExecutor | None = None
         self._pending: tuple[Future, object] | None = None
@@ -548,8 +547,6 @@ class Trainer:
             if self.replay.config.prioritized:
                 self.replay.update_priorities(batch.indices, stats.td_errors)
             tm.add("replay_sample", time.perf_counter() - t0)
-            self._last_stats = {"td_loss": stats.td_loss, "q_values": stats.q_mean,
-                                "grad_norm": stats.grad_norm, **extra}
             if (first + i) % 25 == 0:
                 self._scalar("losses/td_loss", stats.td_loss)
                 self._scalar("losses/q_values", stats.q_mean)
