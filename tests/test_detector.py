@@ -115,3 +115,30 @@ def test_label_rule_means_the_same_at_every_resolution():
     assert rule.status(None, None, 0.0, 160) == "none"
     assert rule.status((0, 0, 3, 40), 16.0, 1.0, 160) == "ignore"  # beyond 15 m
     assert rule.status((0, 0, 3, 40), 8.0, 0.3, 160) == "ignore"  # mostly occluded
+
+
+def test_compiled_network_matches_eager(detector, camera):
+    """The traced, frozen, channels-last network ``detect`` runs gives the eager network's
+    heads on real rendered frames (within float rounding)."""
+    import torch
+
+    from agent.perception.detector import preprocess
+
+    world = World(load_world("simple", 4242), seed=0)
+    rng = np.random.default_rng(3)
+    frames = []
+    for k in range(6):
+        world.reset(500 + k)
+        got = _frame_ahead(world, camera, rng, 4.0 + k)
+        if got is not None:
+            frames.append(got[0])
+    assert len(frames) >= 3
+    assert detector._run is not detector.net, "tracing fell back to eager mode"
+    for rgb in frames:
+        x = preprocess(rgb, detector.input_size)
+        with torch.inference_mode():
+            eager = detector.net(x)
+            fast = detector._run(x.contiguous(memory_format=torch.channels_last))
+        for a, b in zip(eager, fast):
+            assert a.shape == b.shape
+            assert float((a - b).abs().max()) < 1e-4

@@ -150,8 +150,8 @@ class D3QN:
     def soft_update(self, tau: float) -> None:
         """θ_tar ← τ·θ + (1 − τ)·θ_tar."""
         with torch.no_grad():
-            for p_t, p in zip(self.target.parameters(), self.online.parameters()):
-                p_t.lerp_(p, tau)
+            torch._foreach_lerp_(list(self.target.parameters()), list(self.online.parameters()),
+                                 tau)
 
     def hard_update(self) -> None:
         """θ_tar ← θ."""

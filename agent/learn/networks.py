@@ -43,7 +43,8 @@ class QNetwork(nn.Module):
         self.dueling = bool(dueling)
         if is_image(self.obs_shape):
             channels = self.obs_shape[0] if len(self.obs_shape) == 3 else 1
-            self.torso = _conv_torso(channels)
+            # channels-last: oneDNN's faster convolution layout on CPU (bench/update.py)
+            self.torso = _conv_torso(channels).to(memory_format=torch.channels_last)
         elif len(self.obs_shape) == 1:
             self.torso = _mlp_torso(self.obs_shape[0], mlp_hidden)
         else:
@@ -61,6 +62,8 @@ class QNetwork(nn.Module):
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
         if len(self.obs_shape) == 2:
             obs = obs.unsqueeze(1)
+        if obs.ndim == 4:
+            obs = obs.contiguous(memory_format=torch.channels_last)
         h = self.torso(obs)
         adv = self.advantage(h)
         if self.value is None:

@@ -17,6 +17,7 @@ Weights: ``weights/person_detector.pt`` next to this module (a ``torch.save`` di
 from __future__ import annotations
 
 import os
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -107,6 +108,24 @@ def fuse_for_inference(model: PersonNet) -> PersonNet:
     return model
 
 
+def compile_for_inference(model: PersonNet, input_size: int):
+    """The fused network traced for one (1, 3, S, S) input in channels-last layout and frozen
+    (weights folded in as constants): the same outputs (within float rounding, tested) for
+    ~30 % less CPU per frame than eager mode on this machine (bench/detector.py). Falls back to
+    the eager module where tracing is unavailable."""
+    model = model.to(memory_format=torch.channels_last)
+    example = torch.zeros(1, 3, input_size, input_size).contiguous(
+        memory_format=torch.channels_last)
+    try:
+        # torch.jit is deprecated in favour of torch.compile, which on CPU needs a C++
+        # toolchain at run time; tracing needs nothing and is what is measured here.
+        with torch.no_grad(), warnings.catch_warnings():
+            warnings.simplefilter("ignore", DeprecationWarning)
+            return torch.jit.freeze(torch.jit.trace(model, example).eval())
+    except Exception:  # noqa: BLE001 — any tracing failure: eager is correct, only slower
+        return model
+
+
 def preprocess(rgb: np.ndarray, input_size: int) -> torch.Tensor:
     """RGB uint8 (H, W, 3) → float32 tensor (1, 3, S, S) in [0, 1] (area-resized)."""
     if rgb.shape[0] != input_size or rgb.shape[1] != input_size:
@@ -175,6 +194,7 @@ class PersonDetector:
             torch.set_num_threads(int(self.config.num_threads))
         self.net, self.meta = load_weights(self.config.weights_path or DEFAULT_WEIGHTS)
         self.input_size = int(self.meta.get("input_size", 128))
+        self._run = compile_for_inference(self.net, self.input_size)
         thr = self.config.score_threshold
         self.score_threshold = float(self.meta.get("score_threshold", 0.3) if thr is None
                                      else thr)
@@ -184,9 +204,9 @@ class PersonDetector:
         rgb = np.asarray(rgb)
         if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8:
             raise ValueError(f"expected uint8 (H, W, 3) RGB, got {rgb.dtype} {rgb.shape}")
-        x = preprocess(rgb, self.input_size)
+        x = preprocess(rgb, self.input_size).contiguous(memory_format=torch.channels_last)
         with torch.inference_mode():
-            heat, off, size = self.net(x)
+            heat, off, size = self._run(x)
         return decode(heat, off, size, self.score_threshold, self.config.max_detections,
                       rgb.shape[1] / self.input_size, rgb.shape[0] / self.input_size)
 
