@@ -4,6 +4,8 @@
 - ``kestrel fly`` — fly a policy against a bridge it starts itself (or ``--connect URL``).
 - ``kestrel train`` — train D3QN with ε-greedy, convergence or guidance exploration.
 - ``kestrel report`` — per-block curves over seeds and a table from training runs.
+- ``kestrel proxy`` — a degraded UDP link (loss, duplicates, reordering, jitter) between a
+  client and a vehicle.
 """
 
 from __future__ import annotations
@@ -18,6 +20,9 @@ COMMANDS = (
     ("fly", "mission.fly", "fly a policy (random, reactive or a checkpoint) and write episodes.csv"),
     ("train", "mission.train", "train D3QN (epsilon | convergence | guidance exploration)"),
     ("report", "mission.report", "curves per block and a table from training runs"),
+    ("endurance", "mission.endurance", "long real-time runs: link statistics, memory, CPU, failsafes"),
+    ("compare", "mission.compare", "the paper's comparison: the three explorations over seeds, with baselines"),
+    ("proxy", "mission.udp_proxy", "a lossy, duplicating, reordering, delaying UDP link (seeded)"),
 )
 """Subcommands: (name, module with add_arguments(parser) and run(args), help)."""
 

@@ -26,6 +26,9 @@ from rich.table import Table
 
 log = logging.getLogger("kestrel.train")
 
+DEFAULT_MISSION = "quickstart"
+"""What ``kestrel train`` with no --config/--mission trains (mission/missions/quickstart.toml)."""
+
 EXIT_CODES = {"completed": 0, "stopped": 130, "diverged": 3}
 
 
@@ -35,6 +38,8 @@ class TrainCliError(RuntimeError):
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--config", metavar="FILE", help="TOML config (a run's config.toml works)")
+    p.add_argument("--mission", metavar="NAME|FILE",
+                   help="train a mission's setup (default: quickstart, when no --config)")
     p.add_argument("--world", help="empty | simple | complex | world file (default simple)")
     p.add_argument("--env-id", metavar="ID", help="a registered gymnasium id, e.g. CartPole-v1")
     p.add_argument("--explore", choices=["epsilon", "convergence", "guidance"],
@@ -78,8 +83,15 @@ def resolve_config(args: argparse.Namespace):
         if not cand.exists():
             raise TrainCliError(f"--resume: {cand} does not exist")
         base_file = str(cand)
+    from mission.mission_file import MissionError, load_mission
+    if args.mission and base_file:
+        raise TrainCliError("give --config or --mission, not both")
     try:
-        cfg = load_config(base_file) if base_file else TrainConfig()
+        if base_file:
+            cfg = load_config(base_file)
+        else:
+            mission = load_mission(args.mission or DEFAULT_MISSION)
+            cfg = mission.train_config(seed=mission.seeds[0]) if not args.env_id else TrainConfig()
         overrides: dict = {key: getattr(args, attr) for attr, key in _FLAG_KEYS
                            if getattr(args, attr) is not None}
         if args.episodes is not None:
@@ -95,6 +107,8 @@ def resolve_config(args: argparse.Namespace):
             overrides[k.strip()] = _literal(v.strip())
         if overrides:
             cfg = apply_overrides(cfg, overrides)
+    except MissionError as exc:
+        raise TrainCliError(f"mission: {exc}") from None
     except ConfigError as exc:
         raise TrainCliError(f"config: {exc}") from None
     return cfg

@@ -128,3 +128,17 @@ def test_state_dict_round_trip():
     assert b.updates == 1
     with pytest.raises(ValueError):
         D3QN((5,), 2, D3QNConfig()).load_state_dict(a.state_dict())
+
+
+def test_linear_learning_rate_schedule():
+    from agent.learn.config import D3QNConfig
+    q = D3QN((4,), 2, D3QNConfig(learning_rate=1e-3, learning_rate_end=1e-4,
+                                 learning_rate_decay_steps=1000))
+    assert q.learning_rate_at(0) == pytest.approx(1e-3)
+    assert q.learning_rate_at(500) == pytest.approx(5.5e-4)
+    assert q.learning_rate_at(1000) == pytest.approx(1e-4)
+    assert q.learning_rate_at(10**6) == pytest.approx(1e-4)
+    q.set_learning_rate(q.learning_rate_at(500))
+    assert q.optimizer.param_groups[0]["lr"] == pytest.approx(5.5e-4)
+    const = D3QN((4,), 2, D3QNConfig(learning_rate=3e-4))
+    assert const.learning_rate_at(10**6) == pytest.approx(3e-4)

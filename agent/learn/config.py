@@ -65,7 +65,14 @@ class D3QNConfig:
     """The dueling double DQN update."""
 
     learning_rate: float = 1e-4
-    """Adam step size (Xie et al.'s D3QN: 1e-4)."""
+    """Adam step size (Xie et al.'s D3QN: 1e-4); the start of the schedule if
+    ``learning_rate_end`` is set."""
+    learning_rate_end: float | None = None
+    """None: a constant step size. Else the step size falls linearly from ``learning_rate``
+    to this over ``learning_rate_decay_steps`` env steps and stays there (SB3's ``lin_``
+    schedules): late updates then refine instead of overwriting what was learned."""
+    learning_rate_decay_steps: int = 100000
+    """Env steps of the linear step-size decay (with ``learning_rate_end``)."""
     gamma: float = 0.99
     """Discount factor per step."""
     batch_size: int = 32
@@ -206,6 +213,10 @@ class TrainConfig:
             _check(self, "total_steps", self.total_steps >= 1, ">= 1")
         d, e = self.d3qn, self.explore
         _check(d, "learning_rate", d.learning_rate > 0, "> 0", "d3qn")
+        if d.learning_rate_end is not None:
+            _check(d, "learning_rate_end", 0 <= d.learning_rate_end <= d.learning_rate,
+                   "in [0, learning_rate]", "d3qn")
+        _check(d, "learning_rate_decay_steps", d.learning_rate_decay_steps >= 1, ">= 1", "d3qn")
         _check(d, "gamma", 0 <= d.gamma <= 1, "in [0, 1]", "d3qn")
         for name in ("batch_size", "train_every_steps", "gradient_steps", "target_period_steps"):
             _check(d, name, getattr(d, name) >= 1, ">= 1", "d3qn")

@@ -502,6 +502,8 @@ class Trainer:
                    for _ in range(d.gradient_steps)]
         tensors = [self.agent.tensors(b) for b in batches]
         self.timers.add("replay_sample", time.perf_counter() - t0)
+        if d.learning_rate_end is not None:  # a function of the step: nothing to checkpoint
+            self.agent.set_learning_rate(self.agent.learning_rate_at(self.global_step))
         if self._pool is None:
             self._finish(batches, self._update_job(tensors, batches))
         else:
@@ -566,6 +568,7 @@ class Trainer:
         self._scalar("charts/epsilon", row.epsilon, s)
         self._scalar("charts/explore_share", row.explore_share, s)
         self._scalar("charts/SPS", self._sps(), s)
+        self._scalar("charts/learning_rate", self.agent.optimizer.param_groups[0]["lr"], s)
         for k, v in self.explorer.stats.items():
             self._scalar(f"explore/{k}", v, s)
 

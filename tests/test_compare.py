@@ -1,0 +1,186 @@
+"""`kestrel compare`: trials and baselines as processes, resumable, the paper's figures and
+table, the local (--jobs) and Ray backends. CartPole trials keep most of these fast; one test
+flies the Kestrel env through real lockstep bridges."""
+from __future__ import annotations
+
+import csv
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from mission.compare import core_slots, trial_state
+
+ROOT = Path(__file__).resolve().parents[1]
+KESTREL = [sys.executable, "-m", "mission.cli"]
+
+CARTPOLE = """
+[mission]
+name = "cp"
+explorations = {explorations}
+seeds = {seeds}
+jobs = {jobs}
+block_episodes = 2
+
+[train]
+env_id = "CartPole-v1"
+episodes = {episodes}
+eval_every_episodes = 3
+eval_episodes = 1
+checkpoint_every_episodes = 1
+[train.d3qn]
+learning_starts_steps = 50
+hidden = 32
+mlp_hidden = 32
+[train.replay]
+capacity = 2000
+"""
+
+
+def _mission(tmp_path, **kw) -> Path:
+    kw = {"explorations": '["epsilon", "guidance"]', "seeds": 1, "jobs": 2, "episodes": 4} | kw
+    f = tmp_path / "cp.toml"
+    f.write_text(CARTPOLE.format(**kw))
+    return f
+
+
+def _compare(*args, timeout=240, **kw):
+    return subprocess.run([*KESTREL, "compare", *args, "--quiet"], cwd=ROOT,
+                          capture_output=True, text=True, timeout=timeout, **kw)
+
+
+def _episodes(run: Path) -> list[int]:
+    with open(run / "episodes.csv", newline="") as f:
+        return [int(r["episode"]) for r in csv.DictReader(f)]
+
+
+def test_core_slots_split_the_cores():
+    assert core_slots(1, [0, 1]) == [[0, 1]]
+    assert core_slots(2, [0, 1]) == [[0], [1]]
+    assert core_slots(2, [0, 1, 2, 3, 4]) == [[0, 1, 2], [3, 4]]
+    assert core_slots(3, [0, 1]) == [[0], [1], [0]]
+
+
+def test_trial_state(tmp_path):
+    d = tmp_path / "t"
+    assert trial_state(d) == "fresh"
+    (d / "checkpoints").mkdir(parents=True)
+    (d / "checkpoints" / "ckpt-000002.pt").write_bytes(b"x")
+    assert trial_state(d) == "resume"
+    (d / "summary.json").write_text(json.dumps({"status": "stopped"}))
+    assert trial_state(d) == "resume"
+    (d / "summary.json").write_text(json.dumps({"status": "completed"}))
+    assert trial_state(d) == "done"
+
+
+def test_two_jobs_then_nothing_rerun(tmp_path):
+    out = tmp_path / "out"
+    p = _compare("--mission", str(_mission(tmp_path)), "--out", str(out))
+    assert p.returncode == 0, p.stdout + p.stderr
+    for e in ("epsilon", "guidance"):
+        run = out / "trials" / f"{e}-s0"
+        assert _episodes(run) == [0, 1, 2, 3]
+        assert json.loads((run / "summary.json").read_text())["status"] == "completed"
+    for f in ("reward.png", "steps.png", "summary.md", "summary.json", "mission.toml"):
+        assert (out / f).stat().st_size > 0, f
+    md = (out / "summary.md").read_text()
+    assert "| D3QN + epsilon | 1 | 4 |" in md and "| D3QN + guidance | 1 | 4 |" in md
+    numbers = json.loads((out / "summary.json").read_text())
+    assert numbers["epsilon"]["ratio_to_epsilon"] == "1.00"
+    before = (out / "trials" / "epsilon-s0" / "episodes.csv").stat().st_mtime_ns
+    p = _compare("--mission", str(_mission(tmp_path)), "--out", str(out))
+    assert p.returncode == 0 and "0 trial(s)" in p.stdout, p.stdout
+    assert (out / "trials" / "epsilon-s0" / "episodes.csv").stat().st_mtime_ns == before
+
+
+def test_sigint_stops_cleanly_and_the_rerun_resumes(tmp_path):
+    out = tmp_path / "out"
+    mission = _mission(tmp_path, explorations='["epsilon"]', jobs=1, episodes=400)
+    proc = subprocess.Popen([*KESTREL, "compare", "--mission", str(mission), "--out", str(out),
+                             "--quiet"], cwd=ROOT, stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True)
+    run = out / "trials" / "epsilon-s0"
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline:
+        if list((run / "checkpoints").glob("ckpt-*.pt")) and len(_episodes(run)) >= 3:
+            break
+        time.sleep(0.2)
+    else:
+        proc.kill()
+        pytest.fail("the trial wrote no checkpoint")
+    proc.send_signal(signal.SIGINT)
+    text, _ = proc.communicate(timeout=120)
+    assert proc.returncode == 130, text
+    assert json.loads((run / "summary.json").read_text())["status"] == "stopped"
+    stopped_at = len(_episodes(run))
+    assert 3 <= stopped_at < 400
+    # no trial process left behind
+    ps = subprocess.run(["ps", "-eo", "args"], capture_output=True, text=True).stdout
+    assert str(run) not in ps
+    # the rerun resumes it (a shorter budget: the run's own config keeps 400 episodes, so
+    # stop it again and check the episode numbers go on without a gap or a repeat)
+    proc = subprocess.Popen([*KESTREL, "compare", "--mission", str(mission), "--out", str(out),
+                             "--quiet"], cwd=ROOT, stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True)
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and len(_episodes(run)) < stopped_at + 3:
+        time.sleep(0.2)
+    proc.send_signal(signal.SIGINT)
+    text, _ = proc.communicate(timeout=120)
+    assert proc.returncode == 130, text
+    eps = _episodes(run)
+    assert eps == list(range(len(eps))) and len(eps) >= stopped_at + 3
+
+
+def test_kestrel_env_trials_and_baselines(tmp_path):
+    f = tmp_path / "k.toml"
+    f.write_text("""
+[mission]
+name = "k"
+explorations = ["epsilon"]
+seeds = 1
+block_episodes = 1
+baselines = ["reactive", "random"]
+baseline_episodes = 1
+[train]
+episodes = 1
+eval_every_episodes = 0
+[train.d3qn]
+learning_starts_steps = 5
+[train.env]
+max_steps = 12
+[train.kestrel]
+world = "simple"
+detector = false
+""")
+    out = tmp_path / "out"
+    p = _compare("--mission", str(f), "--out", str(out))
+    assert p.returncode == 0, p.stdout + p.stderr + "".join(
+        x.read_text() for x in out.rglob("*.log"))
+    assert _episodes(out / "trials" / "epsilon-s0") == [0]
+    from agent.learn.trainer import eval_world_seed
+    for policy in ("reactive", "random"):
+        with open(out / "baselines" / f"{policy}-s0" / "episodes.csv", newline="") as fh:
+            rows = list(csv.DictReader(fh))
+        assert [int(r["world_seed"]) for r in rows] == [eval_world_seed(0, 0)]
+        assert int(rows[0]["steps"]) <= 12
+    md = (out / "summary.md").read_text()
+    assert "baseline: reactive" in md and "baseline: random" in md
+
+
+def test_ray_backend_two_trials(tmp_path):
+    pytest.importorskip("ray")
+    out = tmp_path / "out"
+    mission = _mission(tmp_path, explorations='["epsilon"]', seeds=2, jobs=2, episodes=3)
+    env = dict(os.environ, RAY_ENABLE_UV_RUN_RUNTIME_ENV="0")
+    p = _compare("--mission", str(mission), "--out", str(out), "--backend", "ray",
+                 timeout=300, env=env)
+    assert p.returncode == 0, p.stdout + p.stderr
+    for s in (0, 1):
+        assert _episodes(out / "trials" / f"epsilon-s{s}") == [0, 1, 2]
+    assert "| D3QN + epsilon | 2 | 3,3 |" in (out / "summary.md").read_text()

@@ -1,0 +1,76 @@
+"""Mission files: every shipped mission loads, a bad file names its key, before anything runs."""
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from mission.mission_file import MISSIONS_DIR, MissionError, load_mission
+
+ROOT = Path(__file__).resolve().parents[1]
+KESTREL = [sys.executable, "-m", "mission.cli"]
+
+
+@pytest.mark.parametrize("name", ["quickstart", "paper-simple", "paper-complex", "endurance"])
+def test_shipped_missions_load(name):
+    m = load_mission(name)
+    assert m.path == MISSIONS_DIR / f"{name}.toml"
+    cfg = m.train_config(explore="epsilon", seed=2)
+    assert cfg.explore.kind.value == "epsilon" and cfg.seed == 2
+
+
+def test_paper_missions_compare_all_three_explorations_over_seeds():
+    for name, world in (("paper-simple", "simple"), ("paper-complex", "complex")):
+        m = load_mission(name)
+        assert m.explorations == ("epsilon", "convergence", "guidance")
+        assert len(m.seeds) >= 3
+        assert set(m.baselines) == {"reactive", "random"}
+        assert m.train_config().kestrel.world == world
+        assert m.paper.reward_ratio_guidance_vs_epsilon
+
+
+def test_quickstart_is_one_bounded_guidance_run():
+    m = load_mission("quickstart")
+    cfg = m.train_config(seed=m.seeds[0])
+    assert cfg.explore.kind.value == "guidance" and cfg.kestrel.world == "simple"
+    assert cfg.total_steps is not None and cfg.total_steps <= 20000
+
+
+@pytest.mark.parametrize("text, needle", [
+    ("[mission]\nname='x'\nexplorations=['epsilon','greedy']\n", "mission.explorations: unknown 'greedy'"),
+    ("[mission]\nname='x'\nseeds=0\n", "mission.seeds = 0"),
+    ("[mission]\nname='x'\njobz=2\n", "unknown key mission.jobz"),
+    ("[mission]\nname='x'\n[train]\nepisodes=-3\n", "episodes"),
+    ("[mission]\nname='x'\n[train.d3qn]\nlearning_rat=1e-3\n", "d3qn.learning_rat"),
+    ("[mission]\nname='x'\n[train.explore]\nkind='nope'\n", "explore.kind"),
+    ("[mision]\nname='x'\n", "unknown table 'mision'"),
+    ("[mission\nname='x'\n", "not valid TOML"),
+    ("[mission]\nname='x'\nbaselines=['reactive','reactive']\n", "repeat"),
+    ("[mission]\nname='x'\n[paper]\nreward_ratio_guidance_vs_epsilon=-1\n", "paper.reward_ratio"),
+])
+def test_bad_mission_names_the_key(tmp_path, text, needle):
+    f = tmp_path / "bad.toml"
+    f.write_text(text)
+    with pytest.raises(MissionError) as e:
+        load_mission(f)
+    assert needle in str(e.value) and str(f) in str(e.value)
+
+
+def test_unknown_mission_name_lists_the_shipped_ones():
+    with pytest.raises(MissionError, match="paper-simple"):
+        load_mission("paper-simpel")
+
+
+@pytest.mark.parametrize("cmd", ["train", "compare"])
+def test_cli_refuses_a_bad_mission_before_starting(tmp_path, cmd):
+    f = tmp_path / "bad.toml"
+    f.write_text("[mission]\nname='x'\n[train.d3qn]\nbatch_size=0\n")
+    out = tmp_path / "out"
+    args = [*KESTREL, cmd, "--mission", str(f)]
+    args += ["--run-dir", str(out)] if cmd == "train" else ["--out", str(out)]
+    p = subprocess.run(args, cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert p.returncode == 2, p.stdout + p.stderr
+    assert "d3qn.batch_size" in p.stdout + p.stderr
+    assert not (out / "episodes.csv").exists() and not (out / "trials").exists()
