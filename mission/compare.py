@@ -218,12 +218,24 @@ def run_ray(jobs: list[Job], address: str | None, console: Console, cpus_per_job
                                                           "include_dashboard": False}
     ray.init(ignore_reinit_error=True, log_to_driver=False, **init_kw)
     try:
+        niceness = os.getpriority(os.PRIO_PROCESS, 0)
+
         @ray.remote(num_cpus=cpus_per_job)
         def _run(module: str, args: list[str], log: str, cwd: str) -> int:
             env = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
+
+            def _priority() -> None:
+                # Ray starts its workers niced; a trial is the job's real work, so it runs
+                # at the driver's priority where this user may raise it back.
+                try:
+                    os.setpriority(os.PRIO_PROCESS, 0, niceness)
+                except OSError:
+                    pass
+
             with open(log, "ab") as f:
                 return subprocess.call([sys.executable, "-m", module, *args], stdout=f,
-                                       stderr=subprocess.STDOUT, cwd=cwd, env=env)
+                                       stderr=subprocess.STDOUT, cwd=cwd, env=env,
+                                       preexec_fn=_priority)
 
         refs = {}
         for job in jobs:
