@@ -185,11 +185,11 @@ def bench_lockstep_link(steps: int, repeats: int, rgb: str = "160x160") -> dict:
 
 
 def bench_render(repeats: int) -> tuple[float, float]:
-    from sim_bridge.camera import Camera, CameraConfig, euler_to_quaternion
-    from sim_bridge.world import World, load_world
+    from sim_bridge.camera import euler_to_quaternion
+    from sim_bridge.simulation import Simulation, SimulationConfig
 
-    world = World(load_world("simple", 0), 0)
-    cam = Camera(CameraConfig())
+    sim = Simulation(SimulationConfig(world="simple", seed=0))
+    world, cam = sim.world, sim.camera
     pos = world.start.position_ned_m
     q = euler_to_quaternion(0.0, 0.0, world.start.yaw_rad)
     cam.render(world, pos, q)

@@ -21,18 +21,18 @@ import numpy as np
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 
-from sim_bridge.camera import Camera, CameraConfig, encode_rgb_jpeg, euler_to_quaternion  # noqa: E402
+from sim_bridge.camera import CameraConfig, encode_rgb_jpeg, euler_to_quaternion  # noqa: E402
 from sim_bridge.camera.encode import depth_to_mm  # noqa: E402
 from sim_bridge.camera.png16 import DEFLATE, encode_png16  # noqa: E402
-from sim_bridge.world import World, load_world  # noqa: E402
+from sim_bridge.simulation import Simulation, SimulationConfig  # noqa: E402
 
 
 def _frames(n: int):
-    cam = Camera(CameraConfig())
     rng = np.random.default_rng(0)
     out = []
     for name in ("simple", "complex"):
-        world = World(load_world(name, 0), 0)
+        sim = Simulation(SimulationConfig(world=name, seed=0))
+        world, cam = sim.world, sim.camera
         for k in range(n // 2):
             world.reset(k)
             st = world.start

@@ -3,8 +3,10 @@
 Prints raw JSBSim steps/s, FlightDynamics.step steps/s, physics + controller steps/s
 (through :meth:`sim_bridge.vehicle.Vehicle.step` in 0.2 s control periods, as the lockstep
 bridge drives it, including one VehicleState per period), µs per 1/120 s step, and the
-real-time factor (simulated seconds per wall second) for hover and for a velocity manoeuvre, plus the cost of a reset. Medians over
-several repeats.
+real-time factor (simulated seconds per wall second) for hover and for a velocity manoeuvre,
+the whole simulation core without MAVLink (:meth:`sim_bridge.simulation.Simulation.advance`:
+commander, vehicle, world, battery and collisions, offboard velocity in the empty world), plus
+the cost of a reset. Medians over several repeats.
 
     python bench/physics.py [--repeats 7] [--sim-seconds 20]
 """
@@ -21,7 +23,9 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from sim_bridge.controller import ControlTarget  # noqa: E402
+from sim_bridge.autopilot.setpoints import OffboardSetpoint  # noqa: E402
 from sim_bridge.fdm import DT_S, FlightDynamics, HOVER_THROTTLE  # noqa: E402
+from sim_bridge.simulation import Simulation, SimulationConfig, StartState  # noqa: E402
 from sim_bridge.vehicle import Vehicle  # noqa: E402
 
 
@@ -80,12 +84,27 @@ def main(argv=None) -> None:
                                               yaw_rate_rad_s=0.5 * math.sin(0.15 * k))
             v.step(tgt, period_s)
 
+    sim = Simulation(SimulationConfig(world="empty", camera_enabled=False,
+                                      start=StartState.HOVER_OFFBOARD))
+    sim.warm_up()
+    nan = math.nan
+
+    def sim_reset():
+        sim.reset(1, StartState.HOVER_OFFBOARD)
+
+    def sim_offboard():
+        for k in range(periods):
+            sim.on_setpoint(OffboardSetpoint((nan, nan, nan), (1.0 + 0.5 * math.sin(0.3 * k),
+                                             0.0, 0.0), True, nan, 0.3 * math.sin(0.15 * k)))
+            sim.advance(period_s)
+
     r = args.repeats
     rows = [
         ("raw JSBSim run()", _median_rate(fdm_reset, raw, steps, r)),
         ("FlightDynamics.step (no controller)", _median_rate(fdm_reset, fdm_only, steps, r)),
         ("Vehicle.step hover (physics+controller)", _median_rate(v_reset, hover, steps, r)),
         ("Vehicle.step velocity manoeuvre", _median_rate(v_reset, manoeuvre, steps, r)),
+        ("Simulation.advance offboard (whole core)", _median_rate(sim_reset, sim_offboard, steps, r)),
     ]
     resets = []
     for _ in range(args.repeats):

@@ -3,7 +3,8 @@ empty / simple / complex worlds, serial and parallel kernels, plus the numba vs 
 ratio for depth 84×84 measured in the same run.
 
 Run: ``python bench/render.py [--frames N]``. Poses: the world's episode start poses with the
-person ahead, a few seeds, small yaw/pitch jitter (what the lockstep loop renders).
+person ahead, a few seeds, small yaw/pitch jitter (what the lockstep loop renders). Each world
+and kernel variant is a :class:`~sim_bridge.simulation.Simulation` (its world and camera).
 """
 
 from __future__ import annotations
@@ -17,9 +18,10 @@ import numpy as np
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 
-from sim_bridge.camera import Camera, CameraConfig, euler_to_quaternion  # noqa: E402
+from sim_bridge.camera import CameraConfig, euler_to_quaternion  # noqa: E402
 from sim_bridge.camera import raycast as rc  # noqa: E402
-from sim_bridge.world import World, load_world  # noqa: E402
+from sim_bridge.simulation import Simulation, SimulationConfig  # noqa: E402
+from sim_bridge.world import World  # noqa: E402
 
 
 def _poses(world: World, n: int):
@@ -57,10 +59,15 @@ def main() -> None:
     print(hdr)
     print("-" * len(hdr))
     for name in ("empty", "simple", "complex"):
-        world = World(load_world(name, 1), seed=0)
-        poses = _poses(world, args.frames)
+        poses = None
         for parallel in (False, True):
-            cam = Camera(CameraConfig(parallel=parallel))
+            sim = Simulation(SimulationConfig(world=name, seed=1,
+                                              camera=CameraConfig(parallel=parallel)))
+            world, cam = sim.world, sim.camera
+            if poses is None:
+                poses = _poses(world, args.frames)
+            else:  # the same episodes as the serial run's (its poses end in the last one)
+                world.reset((args.frames - 1) // 25)
             cam.render(world, *poses[0])  # JIT / cache load
             t_depth = _median_ms(lambda p, q: cam.render_depth(world, p, q), poses)
             t_both = _median_ms(lambda p, q: cam.render(world, p, q), poses)
@@ -85,8 +92,7 @@ def main() -> None:
             prims = len(cam._scene(world)[0])
             print(f"{name:8} {prims:5d} {'parallel' if parallel else 'serial':8} "
                   f"{t_depth:7.3f} {t_rgb:7.3f} {t_both:7.3f} {np_col:>11} {ratio:>11}")
-    cam = Camera()
-    world = World(load_world("simple", 1), seed=0)
+    world = Simulation(SimulationConfig(world="simple", seed=1)).world
     per = world.person
     world.warm_up()  # numba kernels loaded before timing
     t0 = time.perf_counter()

@@ -1,15 +1,24 @@
-"""The bridge: one simulated PX4 vehicle behind MAVLink endpoints.
+"""The bridge: the MAVLink adapter of one :class:`~sim_bridge.simulation.Simulation`.
 
-It owns the vehicle (JSBSim + controller), the commander (modes and rules), the world, the
-camera and the endpoints, and runs one of two loops:
+The simulation (vehicle, autopilot logic, world, camera, the one clock) knows nothing of
+MAVLink. This adapter puts it behind MAVLink endpoints, PX4-flavoured: it receives and admits
+datagrams (partner latching, signing), dispatches messages (commands via
+:mod:`sim_bridge.mavlink_io.commands`, setpoints, the parameter protocol, TIMESYNC), and sends
+what the simulation says — events, heartbeats, telemetry (:mod:`sim_bridge.mavlink_io.streams`),
+camera frames (:mod:`sim_bridge.mavlink_io.frames`), step replies. One of two loops
+(:mod:`sim_bridge.loops`) runs on top:
 
 - real time: simulated time follows wall time × speed; telemetry streams at its intervals;
 - lockstep: each SET_POSITION_TARGET_LOCAL_NED advances ``KS_STEP_S`` and is answered by a step
   reply ending with SYSTEM_TIME (docs/mavlink.md, "Clocks and lockstep").
+
+Unexpected exceptions in a handler are logged (logger ``sim_bridge.bridge``) with their
+traceback and counted; the bridge goes on answering.
 """
 
 from __future__ import annotations
 
+import logging
 import math
 import select
 import threading
@@ -18,67 +27,52 @@ from dataclasses import dataclass, field
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from sim_bridge.autopilot.commander import (
-    FORCE_MAGIC,
-    CommandOutcome,
-    CommandResult,
-    Commander,
-    Severity,
-    StartState,
-    VehicleView,
-)
-from sim_bridge.autopilot.params import ParamError, ParamStore, decode_value, encode_value
+from sim_bridge import loops
+from sim_bridge.autopilot.commander import CommandOutcome, CommandResult, Severity, StartState
+from sim_bridge.autopilot.params import ParamError, decode_value, encode_value
 from sim_bridge.autopilot.setpoints import SetpointRejected, decode_setpoint
-from sim_bridge.camera import Camera, encode_depth_png, encode_rgb_jpeg
-from sim_bridge.controller import Controller
+from sim_bridge.camera import encode_depth_png, encode_rgb_jpeg
 from sim_bridge.config import BridgeConfig, ClockMode
 from sim_bridge.mavlink_io import telemetry as tm
 from sim_bridge.mavlink_io.codec import AUTOPILOT_COMPID, Codec, load_signing_key
+from sim_bridge.mavlink_io.commands import MAV_CMD_KESTREL_SIM_RESET, CommandReply, execute
 from sim_bridge.mavlink_io.endpoint import Admission, EndpointUrl, UdpEndpoint
 from sim_bridge.mavlink_io.frames import CapturePose, FrameEncoding, FrameStream, pack_frame
-from sim_bridge.fdm import CG_HEIGHT_ON_GEAR_M
-from sim_bridge.vehicle import Vehicle
-from sim_bridge.world import World, load_world
-
-MAV_CMD_KESTREL_SIM_RESET = mavlink.MAV_CMD_USER_1
-SIM_EPOCH_US = 1_767_225_600_000_000  # 2026-01-01T00:00:00Z: simulated UTC starts here
-GROUND_CRASH_DESCENT_M_S = 1.0
-GROUND_CRASH_HORIZONTAL_M_S = 0.5
-PERSON_ID = 1000
-
-# message id → default interval (simulated seconds) in real time
-DEFAULT_INTERVALS_S: dict[int, float] = {
-    mavlink.MAVLINK_MSG_ID_SYS_STATUS: 1.0,
-    mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 0.5,
-    mavlink.MAVLINK_MSG_ID_ATTITUDE: 0.05,
-    mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: 0.05,
-    mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 0.05,
-    mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 0.1,
-    mavlink.MAVLINK_MSG_ID_ALTITUDE: 0.1,
-    mavlink.MAVLINK_MSG_ID_GPS_RAW_INT: 0.5,
-    mavlink.MAVLINK_MSG_ID_BATTERY_STATUS: 1.0,
-    mavlink.MAVLINK_MSG_ID_HOME_POSITION: 5.0,
-    mavlink.MAVLINK_MSG_ID_SYSTEM_TIME: 1.0,
-}
-STEP_REPLY_IDS = (
-    mavlink.MAVLINK_MSG_ID_ATTITUDE,
-    mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION,
-    mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
-    mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
-    mavlink.MAVLINK_MSG_ID_ALTITUDE,
-    mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE,
+from sim_bridge.mavlink_io.streams import (
+    DEFAULT_INTERVALS_S,
+    REQUESTABLE_ONCE,
+    SIM_EPOCH_US,
+    STEP_REPLY_IDS,
+    MessageStreams,
+    build,
 )
-SPARE_LOAD_WALL_S = 0.006
-"""Real time: the JSBSim instance for the next reset is loaded (≈ 2.7 ms) only when at least
-this much wall time is left before the next control update."""
-REQUESTABLE_ONCE = (mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION, mavlink.MAVLINK_MSG_ID_HOME_POSITION)
+from sim_bridge.simulation import Crash, Simulation, SimulationConfig, episode_seed
+
+__all__ = [
+    "DEFAULT_INTERVALS_S",
+    "MAV_CMD_KESTREL_SIM_RESET",
+    "REQUESTABLE_ONCE",
+    "SIM_EPOCH_US",
+    "STEP_REPLY_IDS",
+    "Bridge",
+    "BridgeStats",
+    "episode_seed",
+    "reply_datagrams",
+    "simulation_config",
+]
+
+log = logging.getLogger(__name__)
+
 STRANGER_NOTICE_WALL_S = 10.0
-"""At most one STATUSTEXT per this many wall seconds says that a stranger's MAVLink (not the
-endpoint's partner) was ignored."""
+"""At most one STATUSTEXT (and one log line) per this many wall seconds says that a
+stranger's MAVLink (not the endpoint's partner) was ignored."""
 STATUSTEXT_THROTTLE_S = 1.0
 """Throttled STATUSTEXTs (setpoint rejected, unknown parameter, frame too large): at most one
 per this many *simulated* seconds, so that in lockstep what a reply holds does not depend on
 the client's pace."""
+ERRORS_LOGGED_IN_FULL = 100
+"""Handler and command exceptions logged with their traceback; past this many (a flood of
+one bug), only every 1000th is logged, with the count."""
 
 
 @dataclass
@@ -92,6 +86,8 @@ class BridgeStats:
     setpoints_rejected: int = 0
     commands: int = 0
     commands_unsupported: int = 0
+    commands_failed: int = 0
+    """Commands whose execution raised (a bug): answered FAILED, logged with the traceback."""
     ignored: int = 0
     steps: int = 0
     step_busy_s: float = 0.0
@@ -111,7 +107,8 @@ class BridgeStats:
     stranger_datagrams: int = 0
     """Datagrams from senders other than the endpoint's partner: dropped unread."""
     handler_errors: int = 0
-    """Messages whose handler raised (a bug; the message is dropped, the bridge goes on)."""
+    """Messages whose handler raised (a bug, logged with the traceback; the message is
+    dropped, the bridge goes on)."""
     rejections_by_reason: dict[str, int] = field(default_factory=dict)
 
     def as_dict(self) -> dict[str, object]:
@@ -149,13 +146,24 @@ def reply_datagrams(parts: list[bytes]) -> list[bytes]:
     return list(parts)
 
 
-def episode_seed(base_seed: int, episode: int) -> int:
-    """World seed of episode ``episode`` in the sequence that starts at ``base_seed``."""
-    return (base_seed * 1_000_003 + episode * 7_919 + 1) & 0x7FFFFFFF
+def simulation_config(config: BridgeConfig) -> SimulationConfig:
+    """The simulation part of a bridge's configuration."""
+    return SimulationConfig(
+        world=config.world,
+        seed=config.seed,
+        camera=config.camera,
+        camera_enabled=config.camera_enabled,
+        params=dict(config.params),
+        start=StartState.HOVER_HOLD if config.start_airborne else StartState.GROUND,
+        control_rate_hz=config.control_rate_hz,
+    )
 
 
 class Bridge:
-    """One simulated vehicle behind MAVLink. Use :meth:`run` (blocking) or :meth:`start`."""
+    """One simulated vehicle behind MAVLink. Use :meth:`run` (blocking) or :meth:`start`.
+
+    ``sim`` is its :class:`~sim_bridge.simulation.Simulation`; everything else here is MAVLink.
+    """
 
     def __init__(self, config: BridgeConfig) -> None:
         self.config = config
@@ -167,86 +175,22 @@ class Bridge:
         self.endpoints = [UdpEndpoint(u, config.max_datagram_bytes, config.partner_timeout_s)
                           for u in urls]
         self.parsers = [self.codec.parser() for _ in self.endpoints]
-        self.params = ParamStore(config.params)
-        self.commander = Commander(self.params)
         self.stats = BridgeStats()
-        self.battery = tm.Battery()
-        self.camera = Camera(config.camera)
-        self.vehicle = Vehicle()
-        self.world = World(load_world(config.world, config.seed), config.seed)
-        self.episode = 0
-        self.time_s = 0.0
-        """The simulated clock, s since the bridge started: every timestamp on the wire comes
-        from it; advanced only by control updates, never reset (a sim reset takes no time)."""
-        self.intervals_s = dict(DEFAULT_INTERVALS_S)
-        self._last_sent_s: dict[int, float] = {}
+        self.sim = Simulation(simulation_config(config))
+        self.streams = MessageStreams()
         self._frame_index = {FrameStream.DEPTH: 0, FrameStream.RGB: 0}
         self._last_frame_s = -math.inf
         self._last_heartbeat_wall = -math.inf
         self._last_statustext_s = -math.inf  # simulated time of the last throttled STATUSTEXT
         self._last_stranger_notice_wall = -math.inf
-        self._collision_id: int | None = None
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._steps_requested = 0
-        self._after_ack = None  # sent right after the COMMAND_ACK (requested messages, step reply)
         self._reply_ready_t = 0.0  # perf_counter() when the last step reply was built
-        self.params.set("KS_CAM_MAX_M", config.camera.max_depth_m, force=True)
-        # PX4's geofence is a circle around home: the circle around the world's square bounds,
-        # so that nothing inside the square (or its fence) counts as a breach.
-        half = self.world.spec.bounds_half_extent_m or 0.0
-        self.params.set("GF_MAX_HOR_DIST", min(half * math.sqrt(2.0), 10000.0), force=True)
-        self._apply_params()
-        start = StartState.HOVER_HOLD if config.start_airborne else StartState.GROUND
-        self._reset_vehicle(start)
-        self._warm_up()
-
-    def _warm_up(self) -> None:
-        """Compile every numba kernel of a step now (seconds on a cold cache), before the
-        first heartbeat: a compile inside the loop would stall heartbeats and the first step
-        (measured on a fresh clone: 1.1 s for the first step without this). Side-effect free:
-        queries only, a throwaway controller, frames rendered but not sent."""
-        Controller().update(self.vehicle.kinematics())
-        s = self.vehicle.state
-        self.world.warm_up()
-        if self.config.camera_enabled:
-            frame = self.camera.render(self.world, s.position_ned_m, s.quaternion_wxyz)
-            encode_depth_png(frame.depth_m, self.config.camera.max_depth_m,
-                             self.config.camera.depth_unit_m)
-
-    # ------------------------------------------------------------------ setup
-    def _apply_params(self) -> None:
-        """Map PX4 parameters onto the controller configuration."""
-        p = self.params
-        self.vehicle.set_config(self.vehicle.config.replace(
-            xy_vel_max_m_s=p["MPC_XY_VEL_MAX"],
-            z_vel_max_up_m_s=p["MPC_Z_VEL_MAX_UP"],
-            z_vel_max_dn_m_s=p["MPC_Z_VEL_MAX_DN"],
-            tilt_max_rad=math.radians(p["MPC_TILTMAX_AIR"]),
-            yaw_rate_max_rad_s=math.radians(p["MPC_YAWRAUTO_MAX"]),
-        ))
-
-    def _reset_vehicle(self, start: StartState) -> None:
-        start_pose = self.world.start
-        pos = tuple(float(v) for v in start_pose.position_ned_m)
-        yaw = float(start_pose.yaw_rad)
-        airborne = start is not StartState.GROUND
-        if not airborne:
-            pos = (pos[0], pos[1], 0.0)
-        self.vehicle.reset(pos, yaw, airborne=airborne)
-        self._collision_id = None
-        self.commander.reset(start, self._view())
-
-    # ------------------------------------------------------------------- view
-    def _view(self) -> VehicleView:
-        k = self.vehicle.kinematics()
-        return VehicleView(
-            time_s=self.time_s,
-            position_ned_m=(k[0], k[1], k[2]),
-            velocity_ned_m_s=(k[3], k[4], k[5]),
-            yaw_rad=k[8],
-            landed=bool(self.vehicle.landed),
-        )
+        self._lockstep = config.clock is ClockMode.LOCKSTEP
+        self.sim.warm_up()  # before the first heartbeat: no compile inside the loop
+        log.debug("world %s seed %d, clock %s; endpoints %s", config.world, config.seed,
+                 config.clock.value, ", ".join(str(ep.url) for ep in self.endpoints))
 
     # -------------------------------------------------------------------- I/O
     def _send(self, data: bytes) -> None:
@@ -263,26 +207,35 @@ class Bridge:
         """Send a STATUSTEXT; ``throttle``: at most one per STATUSTEXT_THROTTLE_S of simulated
         time (never wall time: a lockstep reply must not depend on the client's pace)."""
         if throttle:
-            if self.time_s - self._last_statustext_s < STATUSTEXT_THROTTLE_S:
+            now = self.sim.time_s
+            if now - self._last_statustext_s < STATUSTEXT_THROTTLE_S:
                 return
-            self._last_statustext_s = self.time_s
+            self._last_statustext_s = now
         self._send_msgs([tm.statustext(severity, text)])
 
     def _heartbeats(self) -> bytes:
-        airborne = not self.vehicle.landed
-        return self.codec.pack(tm.heartbeat(self.commander, airborne)) + self.codec.pack(
+        airborne = not self.sim.vehicle.landed
+        return self.codec.pack(tm.heartbeat(self.sim.commander, airborne)) + self.codec.pack(
             tm.camera_heartbeat(), self.codec.camera
         )
 
-    def _flush_events(self) -> None:
+    def flush_events(self) -> None:
         """STATUSTEXTs the commander produced, and a heartbeat right after any state change."""
-        cmd = self.commander
+        cmd = self.sim.commander
         if cmd.events:
             self._send_msgs([tm.statustext(int(sev), text) for sev, text in cmd.events])
             cmd.events.clear()
         if cmd.changed:
             cmd.changed = False
-            self._send(self.codec.pack(tm.heartbeat(cmd, not self.vehicle.landed)))
+            self._send(self.codec.pack(tm.heartbeat(cmd, not self.sim.vehicle.landed)))
+
+    def _log_error(self, count: int, what: str, *args) -> None:
+        """Log the exception being handled with its traceback (``count``: how many of its
+        kind so far; see :data:`ERRORS_LOGGED_IN_FULL`). Call from an ``except`` block."""
+        if count <= ERRORS_LOGGED_IN_FULL or count % 1000 == 0:
+            log.exception(what + " (%d so far%s)", *args, count,
+                          "; from now on every 1000th is logged"
+                          if count == ERRORS_LOGGED_IN_FULL else "")
 
     def poll(self, timeout_s: float) -> None:
         """Wait up to ``timeout_s`` for input and handle everything that arrived."""
@@ -298,7 +251,7 @@ class Bridge:
             now_wall = time.monotonic()
             for n, (datagram, sender) in enumerate(ep.receive()):
                 if n & 63 == 63:
-                    self._wall_heartbeat()  # a long backlog (a flood) does not stop heartbeats
+                    self.wall_heartbeat()  # a long backlog (a flood) does not stop heartbeats
                 role = ep.sender_role(sender, now_wall)
                 if role is Admission.STRANGER:  # dropped unread: a flood costs no parsing
                     self._stranger(sender, now_wall)
@@ -307,6 +260,7 @@ class Bridge:
                 try:
                     msgs = parser.parse_buffer(datagram) or []
                 except Exception:  # noqa: BLE001 - a parser error must never stop the bridge
+                    log.debug("parser error on a datagram from %s:%d", *sender, exc_info=True)
                     msgs = []
                     self.stats.bad_data += 1
                     self.parsers[i] = parser = self.codec.parser()
@@ -320,6 +274,7 @@ class Bridge:
                         self.stats.partners += 1
                         self.stats.partners_closed = sum(e.partners_closed for e in self.endpoints)
                         self._last_heartbeat_wall = -math.inf  # a heartbeat for it at once
+                        log.info("%s: partner %s:%d", ep.url, *sender)
                     else:
                         ep.heard(now_wall)
                 elif role is Admission.CANDIDATE:  # garbage makes no partner: counted only
@@ -333,6 +288,8 @@ class Bridge:
         self.stats.stranger_datagrams += 1
         if now_wall - self._last_stranger_notice_wall >= STRANGER_NOTICE_WALL_S:
             self._last_stranger_notice_wall = now_wall
+            log.warning("ignored datagrams from %s:%d, not the partner (%d so far)",
+                        sender[0], sender[1], self.stats.stranger_datagrams)
             self._send_msgs([tm.statustext(int(Severity.WARNING),
                                            f"Ignored datagrams from {sender[0]}:{sender[1]}")])
 
@@ -358,6 +315,8 @@ class Bridge:
             handler(self, msg)
         except Exception:  # noqa: BLE001 - nothing a client sends may stop the bridge
             self.stats.handler_errors += 1
+            self._log_error(self.stats.handler_errors, "%s handler failed on %s", mtype,
+                            _describe(msg))
 
     def _for_me(self, msg) -> bool:
         ts = getattr(msg, "target_system", 0)
@@ -379,11 +338,18 @@ class Bridge:
         self._command(msg, msg.command, params)
 
     def _command(self, msg, command: int, p: list[float]) -> None:
+        """Execute, then answer: COMMAND_ACK (+ STATUSTEXT), the commander's events, what the
+        command asked for, a reset's step reply."""
         self.stats.commands += 1
         try:
-            outcome = self._execute(command, p)
+            reply = execute(self.sim, self.streams, command, p)
         except Exception as exc:  # noqa: BLE001 - a failing command must be answered, not crash
-            outcome = CommandOutcome(CommandResult.FAILED, f"Command {command} failed: {exc}"[:50])
+            self.stats.commands_failed += 1
+            self._log_error(self.stats.commands_failed, "command %d failed (params %s)",
+                            command, p)
+            reply = CommandReply(CommandOutcome(CommandResult.FAILED,
+                                                f"Command {command} failed: {exc}"[:50]))
+        outcome = reply.outcome
         if outcome.result is CommandResult.UNSUPPORTED:
             self.stats.commands_unsupported += 1
         ack = mavlink.MAVLink_command_ack_message(
@@ -395,120 +361,47 @@ class Bridge:
             sev = Severity.INFO if outcome.result is CommandResult.ACCEPTED else Severity.WARNING
             out.append(self.codec.pack(tm.statustext(int(sev), outcome.text)))
         self._send(b"".join(out))
-        self._flush_events()
-        after, self._after_ack = self._after_ack, None
-        if after is not None:
-            after()
-
-    def _execute(self, command: int, p: list[float]) -> CommandOutcome:
-        view = self._view()
-        cmd = self.commander
-        finite = [v == v for v in p]
-        if command == mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
-            if not finite[0] or p[0] not in (0.0, 1.0):
-                return CommandOutcome(CommandResult.DENIED, "Arm/disarm: param1 must be 0 or 1")
-            force = finite[1] and int(p[1]) == FORCE_MAGIC
-            return cmd.arm(p[0] == 1.0, force, view)
-        if command == mavlink.MAV_CMD_NAV_TAKEOFF:
-            alt = p[6] - tm.HOME_ALT_AMSL_M if finite[6] else math.nan
-            return cmd.takeoff(alt, view)
-        if command == mavlink.MAV_CMD_NAV_LAND:
-            return cmd.land(view)
-        if command == mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH:
-            return cmd.return_to_launch(view)
-        if command == mavlink.MAV_CMD_DO_SET_MODE:
-            return cmd.set_mode(p[0], p[1], p[2], view)
-        if command == mavlink.MAV_CMD_REQUEST_MESSAGE:
-            return self._request_message(p[0])
-        if command == mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
-            self._after_ack = lambda: self._send_msgs([tm.autopilot_version(self.config.sysid)])
-            return CommandOutcome(CommandResult.ACCEPTED)
-        if command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
-            return self._set_interval(p[0], p[1])
-        if command == MAV_CMD_KESTREL_SIM_RESET:
-            return self._sim_reset(p)
-        return CommandOutcome(CommandResult.UNSUPPORTED)
-
-    def _request_message(self, msg_id: float) -> CommandOutcome:
-        if msg_id != msg_id or msg_id < 0:
-            return CommandOutcome(CommandResult.DENIED, "Request message: invalid id")
-        mid = int(msg_id)
-        if mid in REQUESTABLE_ONCE or mid in DEFAULT_INTERVALS_S:
-            self._after_ack = lambda: self._send_msgs([self._build(mid)])
-            return CommandOutcome(CommandResult.ACCEPTED)
-        return CommandOutcome(CommandResult.UNSUPPORTED)
-
-    def _set_interval(self, msg_id: float, interval_us: float) -> CommandOutcome:
-        if msg_id != msg_id or interval_us != interval_us or not math.isfinite(interval_us):
-            return CommandOutcome(CommandResult.DENIED, "Message interval: invalid params")
-        mid = int(msg_id)
-        if mid not in DEFAULT_INTERVALS_S:
-            return CommandOutcome(CommandResult.UNSUPPORTED)
-        if interval_us == -1:
-            self.intervals_s[mid] = math.inf
-        elif interval_us == 0:
-            self.intervals_s[mid] = DEFAULT_INTERVALS_S[mid]
-        elif interval_us < 0:
-            return CommandOutcome(CommandResult.DENIED, "Message interval: negative")
-        else:
-            self.intervals_s[mid] = max(interval_us * 1e-6, 0.005)
-        return CommandOutcome(CommandResult.ACCEPTED)
-
-    def _sim_reset(self, p: list[float]) -> CommandOutcome:
-        seed_p, start_p, episode_p = p[0], p[1], p[2]
-        if seed_p == seed_p and seed_p >= 0:
-            if seed_p != int(seed_p) or seed_p > 0x7FFFFFFF:
-                return CommandOutcome(CommandResult.DENIED, "Sim reset: seed must be an integer")
-            seed = int(seed_p)
-        else:
-            seed = episode_seed(self.config.seed, self.episode + 1)
-        start_code = 1 if start_p != start_p else int(start_p)
-        try:
-            start = StartState(start_code)
-        except ValueError:
-            return CommandOutcome(CommandResult.DENIED, f"Sim reset: unknown start state {start_code}")
-        self.episode = int(episode_p) if episode_p == episode_p else self.episode + 1
-        self.reset_episode(seed, start)
-        self._after_ack = self._send_step_reply
-        return CommandOutcome(CommandResult.ACCEPTED, None, seed)
-
-    def reset_episode(self, seed: int, start: StartState = StartState.HOVER_HOLD) -> None:
-        """Rebuild the world for ``seed`` and put the vehicle in ``start``."""
-        self.world.reset(seed)
-        self._reset_vehicle(start)
-        self.stats.resets += 1
+        self.flush_events()
+        if reply.then:
+            self._send_msgs([build(mid, self.sim, self.config.sysid) for mid in reply.then])
+        if reply.was_reset:
+            self.stats.resets += 1
+            log.debug("sim reset: episode %d, seed %d", self.sim.episode, outcome.result_param2)
+            self._send_step_reply()
 
     def _on_setpoint(self, msg) -> None:
         if not self._for_me(msg):
             self.stats.ignored += 1
             return
         self.stats.setpoints += 1
-        view = self._view()
+        sim = self.sim
+        view = sim.view()
         try:
-            sp = decode_setpoint(msg, self.commander.limits(), view.position_ned_m, view.yaw_rad)
+            sp = decode_setpoint(msg, sim.commander.limits(), view.position_ned_m, view.yaw_rad)
         except SetpointRejected as exc:
             self.stats.setpoints_rejected += 1
             key = exc.reason.name
             self.stats.rejections_by_reason[key] = self.stats.rejections_by_reason.get(key, 0) + 1
             self._statustext(int(Severity.WARNING), f"Setpoint rejected: {exc.reason.value}", throttle=True)
         else:
-            self.commander.on_setpoint(sp, self.time_s)
-        if self.config.clock is ClockMode.LOCKSTEP:
+            sim.on_setpoint(sp)
+        if self._lockstep:
             self._steps_requested += 1
 
     def _on_param_request_list(self, msg) -> None:
         if not self._for_me(msg):
             return
-        self._send_msgs([self._param_value(name) for name in self.params.names()])
+        self._send_msgs([self._param_value(name) for name in self.sim.params.names()])
 
     def _on_param_request_read(self, msg) -> None:
         if not self._for_me(msg):
             return
-        name = msg.param_id if msg.param_index < 0 else self.params.name_at(msg.param_index)
+        params = self.sim.params
+        name = msg.param_id if msg.param_index < 0 else params.name_at(msg.param_index)
         if isinstance(name, bytes):
             name = name.decode("ascii", "replace")
         name = (name or "").rstrip("\0")
-        if name not in self.params.names():
+        if name not in params.names():
             self._statustext(int(Severity.WARNING), f"Unknown parameter {name[:30]}", throttle=True)
             return
         self._send_msgs([self._param_value(name)])
@@ -516,31 +409,31 @@ class Bridge:
     def _on_param_set(self, msg) -> None:
         if not self._for_me(msg):
             return
+        params = self.sim.params
         name = msg.param_id.rstrip("\0") if isinstance(msg.param_id, str) else msg.param_id.decode().rstrip("\0")
-        if name not in self.params.names():
+        if name not in params.names():
             self._statustext(int(Severity.WARNING), f"Param set: unknown {name[:30]}")
             return
-        spec = self.params.spec(name)
+        spec = params.spec(name)
         try:
             if int(msg.param_type) != int(spec.type):
                 raise ParamError(f"{name}: wrong type {msg.param_type}")
-            self.params.set(name, decode_value(spec, msg.param_value))
+            self.sim.set_param(name, decode_value(spec, msg.param_value))
         except ParamError as exc:
             self._statustext(int(Severity.WARNING), f"Param set: {exc}"[:50])
-        else:
-            self._apply_params()
         self._send_msgs([self._param_value(name)])
 
     def _param_value(self, name: str):
-        spec = self.params.spec(name)
+        params = self.sim.params
+        spec = params.spec(name)
         return mavlink.MAVLink_param_value_message(
-            name.encode("ascii"), encode_value(spec, self.params[name]), int(spec.type),
-            len(self.params), self.params.index_of(name),
+            name.encode("ascii"), encode_value(spec, params[name]), int(spec.type),
+            len(params), params.index_of(name),
         )
 
     def _on_timesync(self, msg) -> None:
         if msg.tc1 == 0:  # a request: answer with the simulated clock in ns, in both clocks
-            now_ns = max(1, int(round(self.time_s * 1e9)))  # (tc1 0 would be a request)
+            now_ns = max(1, int(round(self.sim.time_s * 1e9)))  # (tc1 0 would be a request)
             self._send_msgs([mavlink.MAVLink_timesync_message(now_ns, msg.ts1)])
 
     def _on_mission_request_list(self, msg) -> None:
@@ -565,88 +458,42 @@ class Bridge:
         "SYSTEM_TIME": _on_quiet,
     }
 
-    # ------------------------------------------------------------- simulation
-    def advance(self, duration_s: float) -> None:
-        """Advance the simulation by ``duration_s`` in control updates of 1/control_rate_hz."""
-        dt = 1.0 / self.config.control_rate_hz
-        n = max(1, int(round(duration_s / dt)))
-        for _ in range(n):
-            self._control_update(dt)
+    # ------------------------------------------------- simulation, for the loops
+    @property
+    def steps_requested(self) -> int:
+        """Lockstep: setpoints received whose step has not run yet."""
+        return self._steps_requested
 
-    def _control_update(self, dt: float) -> None:
-        cmd = self.commander
-        before = self._view()
-        target = cmd.update(before)
-        vehicle = self.vehicle
-        vehicle.armed = cmd.armed and not cmd.crashed
-        vehicle.advance(target, dt)
-        self.time_s += dt
-        self.battery.update(dt, cmd.armed)
-        k = vehicle.kinematics()
-        # the world's step and the vehicle's contact (at the CG, NED m) in one call
-        crashed = cmd.crashed
-        hit = self.world.update(dt, (k[0], k[1], k[2]), k[8],
-                                None if crashed else (k[0], k[1], k[2] - CG_HEIGHT_ON_GEAR_M),
-                                self.params["KS_COLL_RADIUS"])
-        if not crashed:
-            self._check_collision(hit, before.velocity_ned_m_s)
+    def step(self) -> None:
+        """Lockstep: run one requested step (``KS_STEP_S`` of simulated time; a parameter, it
+        may change at run time) and send its reply."""
+        t0 = time.perf_counter()
+        self._steps_requested -= 1
+        for crash in self.sim.advance(self.sim.params["KS_STEP_S"]):
+            self._on_crash(crash)
+        self.stats.steps += 1
+        self._send_step_reply()
+        self.stats.step_busy_s += self._reply_ready_t - t0
 
-    def _check_collision(self, hit, velocity_before_m_s: tuple[float, float, float]) -> None:
-        """Obstacles and the person (``hit``: the world's contact at the CG, or None); the
-        ground by the speed just before contact."""
-        what = None
-        if hit is not None:
-            self._collision_id = int(hit.id)
-            what = hit.name
-        elif self.vehicle.on_ground:
-            vx, vy, vz = velocity_before_m_s
-            if vz > GROUND_CRASH_DESCENT_M_S or math.hypot(vx, vy) > GROUND_CRASH_HORIZONTAL_M_S:
-                self._collision_id = 0
-                what = f"ground at {vz:.1f} m/s down, {math.hypot(vx, vy):.1f} m/s across"
-        if what is not None:
-            self.stats.collisions += 1
-            self.commander.crash(what)
-            self.vehicle.kill()
-            self._send_msgs([tm.collision(self._collision_id)])
+    def update(self) -> None:
+        """Real time: one control update of the simulation, and what it said."""
+        crash = self.sim.control_update()
+        if crash is not None:
+            self._on_crash(crash)
+        self.flush_events()
+
+    def _on_crash(self, crash: Crash) -> None:
+        self.stats.collisions += 1
+        log.debug("crash: %s (id %d) at %.2f s", crash.what, crash.collision_id, self.sim.time_s)
+        self._send_msgs([tm.collision(crash.collision_id)])
 
     # ----------------------------------------------------------------- output
-    def _build(self, mid: int):
-        """Message ``mid`` now, stamped with the bridge's simulated clock (``time_s``: since
-        boot, never reset), not the vehicle's (which restarts at every sim reset)."""
-        s = self.vehicle.state
-        t = self.time_s
-        cmd = self.commander
-        if mid == mavlink.MAVLINK_MSG_ID_ATTITUDE:
-            return tm.attitude(s, t)
-        if mid == mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION:
-            return tm.attitude_quaternion(s, t)
-        if mid == mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
-            return tm.local_position_ned(s, t)
-        if mid == mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
-            return tm.global_position_int(s, t)
-        if mid == mavlink.MAVLINK_MSG_ID_ALTITUDE:
-            return tm.altitude(s, t)
-        if mid == mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
-            return tm.extended_sys_state(cmd)
-        if mid == mavlink.MAVLINK_MSG_ID_SYS_STATUS:
-            return tm.sys_status(cmd, self.battery, cmd.prearm_ok(self._view()) is None)
-        if mid == mavlink.MAVLINK_MSG_ID_GPS_RAW_INT:
-            return tm.gps_raw_int(s, t)
-        if mid == mavlink.MAVLINK_MSG_ID_BATTERY_STATUS:
-            return tm.battery_status(self.battery, cmd.armed)
-        if mid == mavlink.MAVLINK_MSG_ID_HOME_POSITION:
-            return tm.home_position(t)
-        if mid == mavlink.MAVLINK_MSG_ID_SYSTEM_TIME:
-            return tm.system_time(t, SIM_EPOCH_US)
-        if mid == mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
-            return tm.autopilot_version(self.config.sysid)
-        raise KeyError(mid)
-
     def _capture_pose(self) -> CapturePose:
-        s = self.vehicle.state
+        s = self.sim.vehicle.state
+        t = self.sim.time_s
         return CapturePose(
-            time_boot_ms=int(round(self.time_s * 1000)),
-            time_utc_us=SIM_EPOCH_US + int(round(self.time_s * 1e6)),
+            time_boot_ms=int(round(t * 1000)),
+            time_utc_us=SIM_EPOCH_US + int(round(t * 1e6)),
             lat_e7=int(round(s.lat_deg * 1e7)),
             lon_e7=int(round(s.lon_deg * 1e7)),
             alt_mm=int(round(s.alt_amsl_m * 1000)),
@@ -658,11 +505,9 @@ class Bridge:
         """Render and pack the depth and the RGB frame at the current pose: each frame's
         packets back to back (a lockstep step-reply part; real time packs them into datagrams
         within the endpoint's limit)."""
-        s = self.vehicle.state
-        pos, q = s.position_ned_m, s.quaternion_wxyz
         pose = self._capture_pose()
         cfg = self.config.camera
-        frame = self.camera.render(self.world, pos, q)  # both streams from one pose and scene
+        frame = self.sim.render()  # both streams from one pose and scene
         out = [
             self._pack_frame(FrameStream.DEPTH, FrameEncoding.PNG16,
                              encode_depth_png(frame.depth_m, cfg.max_depth_m, cfg.depth_unit_m),
@@ -683,6 +528,9 @@ class Bridge:
         datagram = pack_frame(self.codec, stream, idx, encoding, w, h, data, pose, scale_m, quality)
         if len(datagram) > UdpEndpoint.MAX_DATAGRAM:
             self.stats.frames_too_large += 1
+            if self.stats.frames_too_large == 1:
+                log.warning("%s frame of %d bytes does not fit a UDP datagram: dropped (a "
+                            "smaller camera or JPEG quality fixes it)", stream.name, len(datagram))
             self._statustext(int(Severity.WARNING),
                              f"{stream.name} frame {len(datagram) // 1024} KiB > UDP: dropped",
                              throttle=True)
@@ -693,16 +541,17 @@ class Bridge:
     def _send_step_reply(self) -> None:
         """The step reply (lockstep, and a sim reset's in either clock): events, telemetry,
         frames, then SYSTEM_TIME (end of step)."""
-        self._flush_events()
+        self.flush_events()
+        sim = self.sim
+        sysid = self.config.sysid
         # a stream turned off (SET_MESSAGE_INTERVAL −1) is off in the step reply too
-        intervals = self.intervals_s
-        msgs = [self._build(mid) for mid in STEP_REPLY_IDS if intervals[mid] != math.inf]
-        if self.commander.crashed and self._collision_id is not None:
-            msgs.insert(0, tm.collision(self._collision_id))
+        msgs = [build(mid, sim, sysid) for mid in self.streams.step_reply_ids()]
+        if sim.crashed and sim.collision_id is not None:
+            msgs.insert(0, tm.collision(sim.collision_id))
         out = [b"".join(self.codec.pack(m) for m in msgs)]
         if self.config.camera_enabled:
             out.extend(self.frames())
-        out.append(self.codec.pack(tm.system_time(self.time_s, SIM_EPOCH_US)))
+        out.append(self.codec.pack(tm.system_time(sim.time_s, SIM_EPOCH_US)))
         self._reply_ready_t = time.perf_counter()
         # Sent once the whole reply is built (a datagram sent earlier wakes the client, which
         # then competes for the cores with the rest of this step: 72.6× incremental vs 74.8×
@@ -711,94 +560,48 @@ class Bridge:
         # step 1.91 vs 1.96 ms). Frames never span datagrams in a lockstep reply either way.
         # In real time (a sim reset's reply) the endpoints' datagram limit applies, as for all
         # real-time traffic.
-        if self.config.clock is not ClockMode.LOCKSTEP:
+        if not self._lockstep:
             self._send(b"".join(out))
             return
         for datagram in reply_datagrams(out):
             for ep in self.endpoints:
                 ep.send_whole(datagram)
 
-    def _stream_telemetry(self) -> None:
-        due = []
-        for mid, interval in self.intervals_s.items():
-            if interval == math.inf:
-                continue
-            last = self._last_sent_s.get(mid, -math.inf)
-            if self.time_s - last >= interval - 1e-9:
-                self._last_sent_s[mid] = self.time_s
-                due.append(self._build(mid))
-        if self.commander.crashed and self._collision_id is not None:
-            last = self._last_sent_s.get(-1, -math.inf)
-            if self.time_s - last >= 1.0:
-                self._last_sent_s[-1] = self.time_s
-                due.append(tm.collision(self._collision_id))
+    def stream_telemetry(self) -> None:
+        """Real time: the telemetry due now, then the frames when the camera is due."""
+        sim = self.sim
+        now = sim.time_s
+        sysid = self.config.sysid
+        due = [build(mid, sim, sysid) for mid in self.streams.due(now)]
+        if sim.crashed and sim.collision_id is not None and self.streams.collision_due(now):
+            due.append(tm.collision(sim.collision_id))
         self._send_msgs(due)  # before the render: telemetry does not wait for the camera
-        rate = self.params["KS_CAM_RATE"]
-        if self.config.camera_enabled and rate > 0 and self.time_s - self._last_frame_s >= 1.0 / rate - 1e-9:
-            self._last_frame_s = self.time_s
+        rate = sim.params["KS_CAM_RATE"]
+        if self.config.camera_enabled and rate > 0 and now - self._last_frame_s >= 1.0 / rate - 1e-9:
+            self._last_frame_s = now
             frames = self.frames()
             if frames:  # both frames packed into datagrams within each endpoint's limit
                 self._send(b"".join(frames))
 
-    def _wall_heartbeat(self) -> None:
+    def wall_heartbeat(self) -> None:
+        """The 1 Hz heartbeats (autopilot and camera) on the wall clock, in either clock."""
         now = time.monotonic()
         if now - self._last_heartbeat_wall >= 1.0:
             self._last_heartbeat_wall = now
             self._send(self._heartbeats())
 
     # ------------------------------------------------------------------ loops
+    @property
+    def stopping(self) -> bool:
+        """:meth:`stop` was called: the loop ends."""
+        return self._stop.is_set()
+
     def run(self) -> None:
         """Run until :meth:`stop` (or Ctrl-C in the caller)."""
-        if self.config.clock is ClockMode.LOCKSTEP:
-            self._run_lockstep()
+        if self._lockstep:
+            loops.run_lockstep(self)
         else:
-            self._run_realtime()
-
-    def _run_lockstep(self) -> None:
-        self._wall_heartbeat()
-        while not self._stop.is_set():
-            self.poll(0.0 if self._steps_requested else 0.1)
-            self._flush_events()
-            while self._steps_requested > 0:
-                t0 = time.perf_counter()
-                self._steps_requested -= 1
-                self.advance(self.params["KS_STEP_S"])  # a parameter: may change at run time
-                self.stats.steps += 1
-                self._send_step_reply()
-                self.stats.step_busy_s += self._reply_ready_t - t0
-            self._wall_heartbeat()
-            if not self.vehicle.reset_prepared:
-                # The client is busy with a reply: load what the next reset needs (≈ 2.7 ms
-                # out of every reset), unless input is already waiting.
-                self.poll(0.0)
-                if self._steps_requested == 0:
-                    self.vehicle.prepare_reset()
-
-    def _run_realtime(self) -> None:
-        dt = 1.0 / self.config.control_rate_hz
-        speed = max(self.config.speed, 1e-3)
-        t0_wall = time.monotonic()
-        t0_sim = self.time_s
-        self._wall_heartbeat()
-        while not self._stop.is_set():
-            target_sim = t0_sim + (time.monotonic() - t0_wall) * speed
-            behind = 0
-            while self.time_s + dt <= target_sim + 1e-9:
-                self._control_update(dt)
-                self._flush_events()
-                behind += 1
-                if behind > 20 * speed + 20:  # far behind (debugger, suspend): skip, don't spiral
-                    t0_sim, t0_wall = self.time_s, time.monotonic()
-                    break
-            if behind:
-                self._stream_telemetry()
-            self._wall_heartbeat()
-            next_sim = self.time_s + dt
-            wait = (next_sim - t0_sim) / speed - (time.monotonic() - t0_wall)
-            if wait > SPARE_LOAD_WALL_S and self.vehicle.prepare_reset():
-                continue  # idle time went to the next reset's JSBSim load
-            self.poll(min(max(wait, 0.0), 0.05))
-            self._flush_events()
+            loops.run_realtime(self, self.config.speed)
 
     def start(self) -> "Bridge":
         """Run in a background thread (for embedding and tests)."""
@@ -815,3 +618,12 @@ class Bridge:
         self.stop()
         for ep in self.endpoints:
             ep.close()
+
+
+def _describe(msg) -> str:
+    """A message for a log line: its type and fields, cut to 300 characters."""
+    try:
+        text = str(msg)
+    except Exception:  # noqa: BLE001 - a message too broken to print
+        text = msg.get_type()
+    return text if len(text) <= 300 else text[:297] + "..."

@@ -1,10 +1,18 @@
-"""``kestrel bridge``: run the simulated vehicle behind MAVLink until Ctrl-C."""
+"""``kestrel bridge``: run the simulated vehicle behind MAVLink until Ctrl-C.
+
+Output: one line on stdout when it listens (``kestrel bridge: world …; MAVLink …``), one when
+it stops (``kestrel bridge: stopped; {counters as JSON}``), config errors as
+``kestrel bridge: …`` on stderr (exit 2); everything else is :mod:`logging` (loggers
+``sim_bridge.*``) on stderr at ``--log-level`` (default info): unexpected exceptions with their
+traceback, partners, ignored senders, JSBSim's own messages (at debug).
+"""
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
 import json
+import logging
 import signal
 import sys
 
@@ -60,6 +68,21 @@ def _max_datagram(text: str) -> int:
         raise argparse.ArgumentTypeError(str(exc)) from None
 
 
+LOG_LEVELS = ("debug", "info", "warning", "error")
+LOG_FORMAT = "%(asctime)s %(levelname)s %(name)s: %(message)s"
+
+
+def configure_logging(level: str) -> None:
+    """The bridge process' log: ``sim_bridge.*`` loggers at ``level`` to stderr (which
+    ``kestrel fly``'s runner keeps in its bridge log file)."""
+    handler = logging.StreamHandler(sys.stderr)
+    handler.setFormatter(logging.Formatter(LOG_FORMAT))
+    root = logging.getLogger("sim_bridge")
+    root.handlers[:] = [handler]
+    root.setLevel(getattr(logging, level.upper()))
+    root.propagate = False
+
+
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--world", default="simple", help="empty | simple | complex | path to a TOML/JSON world file (default: simple)")
     p.add_argument("--seed", type=int, default=0, help="world seed (default 0)")
@@ -89,6 +112,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--signing-key", metavar="FILE", help="MAVLink 2 signing key (32 bytes or 64 hex chars)")
     p.add_argument("--airborne", action="store_true", help="start hovering, armed, in Hold")
     p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE", help="PX4 parameter override")
+    p.add_argument("--log-level", choices=LOG_LEVELS, default="info",
+                   help="what the bridge logs to stderr (default info: unexpected errors with "
+                        "their traceback, warnings, partners; debug adds resets, crashes and "
+                        "JSBSim's messages)")
 
 
 def config_from_args(args: argparse.Namespace) -> BridgeConfig:
@@ -139,6 +166,7 @@ def run(args: argparse.Namespace) -> int:
     from sim_bridge.bridge import Bridge
     from sim_bridge.world import WorldFileError
 
+    configure_logging(getattr(args, "log_level", "info"))
     try:
         config = config_from_args(args)
     except SystemExit as exc:  # a config error: its message, exit 2 like the others

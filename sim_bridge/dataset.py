@@ -22,8 +22,10 @@ Ground-truth rule (``status`` field of each label):
   2–15 m range). Evaluation neither rewards nor penalises detections of it.
 * ``"none"`` — no person pixels in the frame (a negative).
 
-Run: ``python -m sim_bridge.dataset --out DIR --frames N --seed S``. This module imports
-nothing from ``agent``.
+Each layout is a :class:`~sim_bridge.simulation.Simulation` (its world and camera; the
+vehicle is not flown: poses are drawn, not simulated). Run:
+``python -m sim_bridge.dataset --out DIR --frames N --seed S``. This module imports nothing
+from ``agent``.
 """
 
 from __future__ import annotations
@@ -36,9 +38,9 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from .camera import Camera, CameraConfig, CameraFrame, decode_rgb_jpeg, encode_rgb_jpeg
-from .camera import euler_to_quaternion
-from .world import World, load_world
+from .camera import CameraConfig, CameraFrame, decode_rgb_jpeg, encode_rgb_jpeg, euler_to_quaternion
+from .simulation import Simulation, SimulationConfig
+from .world import World
 
 
 @dataclass(frozen=True)
@@ -148,12 +150,13 @@ def jpeg_round_trip(rgb: np.ndarray, quality: int) -> tuple[bytes, np.ndarray]:
     return data, decode_rgb_jpeg(data)
 
 
-def render_labelled(world: World, camera: Camera, rng: np.random.Generator, mode: str,
+def render_labelled(sim: Simulation, rng: np.random.Generator, mode: str,
                     sampling: PoseSampling = PoseSampling()) -> tuple[bytes, CameraFrame]:
-    """Sample a pose, render, JPEG-encode; returns (jpeg bytes, the camera frame)."""
-    p, q = sample_pose(world, rng, mode, sampling)
-    frame = camera.render(world, p, q)
-    data = encode_rgb_jpeg(frame.rgb, camera.config.jpeg_quality)
+    """Sample a pose in ``sim``'s world, render it with ``sim``'s camera, JPEG-encode;
+    returns (jpeg bytes, the camera frame)."""
+    p, q = sample_pose(sim.world, rng, mode, sampling)
+    frame = sim.render(p, q)
+    data = encode_rgb_jpeg(frame.rgb, sim.camera.config.jpeg_quality)
     return data, frame
 
 
@@ -176,27 +179,30 @@ def export_person_dataset(out_dir: str | os.PathLike, n_frames: int,
     """
     out = os.fspath(out_dir)
     os.makedirs(os.path.join(out, "images"), exist_ok=True)
-    cam = Camera(camera_config or CameraConfig())
+    cam_config = camera_config or CameraConfig()
     rng = np.random.default_rng([int(seed) & 0xFFFFFFFF, 77])
     counts = {"person": 0, "ignore": 0, "none": 0}
     bar = None
     if progress:
         from tqdm import tqdm
         bar = tqdm(total=n_frames, desc="render", unit="frame")
-    world = None
+    sim = world = None
     with open(os.path.join(out, "labels.jsonl"), "w") as fh:
         for i in range(n_frames):
             layout = i // sampling.frames_per_layout
             if i % sampling.frames_per_layout == 0:
                 name = worlds[layout % len(worlds)]
                 wseed = int(seed) * 100003 + layout
-                world = World(load_world(name, wseed), seed=0)
+                sim = Simulation(SimulationConfig(world=name, seed=wseed, camera=cam_config))
+                world = sim.world
             ep_seed = int(seed) * 1000003 + i
+            # the world's episode alone (lighting, person): the vehicle is not flown, so the
+            # simulation's full reset (a fresh JSBSim instance, ≈ 3 ms) is not needed
             world.reset(ep_seed)
             u = rng.uniform()
             mode = ("toward" if u < sampling.toward_fraction else
                     "away" if u < sampling.toward_fraction + sampling.away_fraction else "random")
-            data, fr = render_labelled(world, cam, rng, mode, sampling)
+            data, fr = render_labelled(sim, rng, mode, sampling)
             box = None if fr.person_box_rgb_px is None else [int(v) for v in fr.person_box_rgb_px]
             status = rule.status(box, fr.person_distance_m, fr.person_visible_fraction,
                                  fr.rgb.shape[0])

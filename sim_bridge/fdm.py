@@ -40,10 +40,9 @@ vehicle starts hovering with its rotors already at speed.
 
 from __future__ import annotations
 
-import io
+import logging
 import math
-import os
-import sys
+import threading
 from dataclasses import dataclass, field
 from enum import IntEnum
 
@@ -131,58 +130,69 @@ class VehicleState:
     """Free-form diagnostics (not part of the contract)."""
 
 
-def _flush_c_stdio() -> None:
-    """``fflush(NULL)`` in the C runtime (buffered C/C++ output would otherwise surface after
-    the file descriptors are restored, e.g. when stdout is a pipe or file)."""
-    global _LIBC
-    try:
-        if _LIBC is None:
-            import ctypes
+_JSBSIM_LOG = logging.getLogger("sim_bridge.fdm.jsbsim")
+_JSBSIM_LEVELS = {
+    jsbsim.LogLevel.BULK: logging.DEBUG,
+    jsbsim.LogLevel.DEBUG: logging.DEBUG,
+    jsbsim.LogLevel.INFO: logging.DEBUG,
+    jsbsim.LogLevel.STDOUT: logging.DEBUG,
+    jsbsim.LogLevel.WARN: logging.WARNING,
+    jsbsim.LogLevel.ERROR: logging.ERROR,
+    jsbsim.LogLevel.FATAL: logging.CRITICAL,
+}
+F450_LOAD_NOISE = (
+    "YOU HAVE AN INCOMPATIBLE CFG FILE FOR THIS AIRCRAFT",
+    "Failed to tie property fcs/",
+)
+"""What JSBSim says, as ERROR, on every load of the F450 shipped in the ``jsbsim`` wheel (a
+version-3.0 file and the sensor properties its systems declare twice): known and harmless for
+this model, so logged at DEBUG like JSBSim's banner."""
 
-            _LIBC = ctypes.CDLL(None)
-        _LIBC.fflush(None)
-    except Exception:  # noqa: BLE001 - best effort only
+
+class _JSBSimToLogging(jsbsim.FGLogger):
+    """JSBSim's log records (its banner, warnings, errors) to :mod:`logging`, logger
+    ``sim_bridge.fdm.jsbsim``, instead of the process' stdout: nothing of the process is
+    swapped or silenced. JSBSim keeps its logger per thread (``jsbsim.set_logger``), so
+    :func:`_install_jsbsim_logger` runs in every thread that loads a model."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self._level = logging.DEBUG
+        self._parts: list[str] = []
+
+    def set_level(self, level) -> None:
+        self._level = _JSBSIM_LEVELS.get(level, logging.WARNING)
+        self._parts = []
+
+    def file_location(self, filename: str, line: int) -> None:
+        self._parts.append(f"{filename}:{line}: ")
+
+    def message(self, message: str) -> None:
+        self._parts.append(message)
+
+    def format(self, format) -> None:  # colours and emphasis: not for a log file
         pass
 
+    def flush(self) -> None:
+        text = "".join(self._parts).strip()
+        self._parts = []
+        if not text:
+            return
+        level = self._level
+        if level > logging.DEBUG and any(n in text for n in F450_LOAD_NOISE):
+            level = logging.DEBUG
+        if _JSBSIM_LOG.isEnabledFor(level):
+            _JSBSIM_LOG.log(level, "%s", text)
 
-_LIBC = None
+
+_THREAD = threading.local()
 
 
-class _Silenced:
-    """Silence JSBSim inside a ``with`` block: fd 1/2 → /dev/null (restored afterwards, also on
-    error) and Python's ``sys.stdout``/``sys.stderr`` swapped for throw-away buffers."""
-
-    def __enter__(self):
-        for stream in (sys.stdout, sys.stderr):
-            try:
-                stream.flush()
-            except Exception:  # noqa: BLE001 - a closed/odd stream must not stop the load
-                pass
-        # The jsbsim module forwards C++ output to Python's sys.stdout when that is not the
-        # process' own stdout (pytest, notebooks): swap the Python streams too.
-        self._py_streams = (sys.stdout, sys.stderr)
-        sys.stdout = io.StringIO()
-        sys.stderr = io.StringIO()
-        self._saved = []
-        self._devnull = os.open(os.devnull, os.O_WRONLY)
-        for fd in (1, 2):
-            try:
-                self._saved.append((fd, os.dup(fd)))
-                os.dup2(self._devnull, fd)
-            except OSError:
-                pass
-        return self
-
-    def __exit__(self, *exc):
-        _flush_c_stdio()  # JSBSim writes through C stdio: flush while fds still point to null
-        for fd, saved in self._saved:
-            try:
-                os.dup2(saved, fd)
-            finally:
-                os.close(saved)
-        os.close(self._devnull)
-        sys.stdout, sys.stderr = self._py_streams
-        return False
+def _install_jsbsim_logger() -> None:
+    """Route this thread's JSBSim output to :mod:`logging` (once per thread)."""
+    if getattr(_THREAD, "jsbsim_logger", None) is None:
+        _THREAD.jsbsim_logger = _JSBSimToLogging()  # kept alive here, used by JSBSim
+        jsbsim.set_logger(_THREAD.jsbsim_logger)
 
 
 class FlightDynamics:
@@ -217,11 +227,13 @@ class FlightDynamics:
     # ------------------------------------------------------------------ reset / kill
     @staticmethod
     def _load() -> "jsbsim.FGFDMExec":
-        """A freshly loaded F450 (≈ 2.7 ms here, holding the GIL), not yet touched."""
-        with _Silenced():
-            fdm = jsbsim.FGFDMExec(None)
-            fdm.set_debug_level(0)
-            fdm.load_model("F450")
+        """A freshly loaded F450 (≈ 2.7 ms here, holding the GIL), not yet touched. What
+        JSBSim says goes to :mod:`logging` (see :class:`_JSBSimToLogging`); debug level 0
+        after the banner."""
+        _install_jsbsim_logger()
+        fdm = jsbsim.FGFDMExec(None)
+        fdm.set_debug_level(0)
+        fdm.load_model("F450")
         return fdm
 
     @property
@@ -338,8 +350,7 @@ class FlightDynamics:
                   "ic/r-rad_sec", "ic/phi-rad", "ic/theta-rad"):
             f[k] = 0.0
         f["ic/psi-true-rad"] = float(yaw_rad) % (2.0 * math.pi)
-        with _Silenced():
-            f.run_ic()
+        f.run_ic()
 
     def kill(self) -> None:
         """Cut all motors for good (crash): the vehicle falls, and once on the ground it is

@@ -113,7 +113,9 @@ class Vehicle:
     # ------------------------------------------------------------------ arming / config
     @property
     def armed(self) -> bool:
-        """Motors enabled. Setting True is refused (stays False) after :meth:`kill`."""
+        """Motors enabled. Setting True is refused (stays False) after :meth:`kill`. The
+        vehicle owns this state: the autopilot's commander reads it and arms and disarms
+        through it (:class:`sim_bridge.autopilot.commander.Motors`)."""
         return self._armed
 
     @armed.setter

@@ -11,9 +11,9 @@ import pytest
 
 from agent.perception import DetectorConfig, DetectorWeightsError, PersonDetector
 from agent.perception.eval_detector import iou
-from sim_bridge.camera import Camera, CameraConfig, euler_to_quaternion
+from sim_bridge.camera import euler_to_quaternion
 from sim_bridge.dataset import LabelRule, jpeg_round_trip, place_person
-from sim_bridge.world import World, load_world
+from sim_bridge.simulation import Simulation, SimulationConfig
 
 DISTANCES_M = (3.0, 6.0, 9.0, 12.0, 14.0)
 
@@ -23,14 +23,16 @@ def detector():
     return PersonDetector()
 
 
-@pytest.fixture(scope="module")
-def camera():
-    return Camera(CameraConfig())
+def _sim(world_name: str, seed: int) -> Simulation:
+    """The world and the bridge's default camera, as one simulation (the vehicle unflown:
+    frames are rendered at drawn poses)."""
+    return Simulation(SimulationConfig(world=world_name, seed=seed))
 
 
-def _frame_ahead(world, camera, rng, dist):
+def _frame_ahead(sim, rng, dist):
     """A frame with the person unoccluded ``dist`` m straight ahead (None if none found)."""
     rule = LabelRule()
+    world = sim.world
     for _ in range(80):
         b = world.spec.bounds_half_extent_m - 2.0
         p = np.array([*rng.uniform(-b, b, 2), -1.5])
@@ -39,23 +41,24 @@ def _frame_ahead(world, camera, rng, dist):
         yaw = rng.uniform(-math.pi, math.pi)
         if not place_person(world, rng, p, yaw, dist):
             continue
-        fr = camera.render(world, p, euler_to_quaternion(0.0, 0.0, yaw + rng.uniform(-.3, .3)))
+        fr = sim.render(p, euler_to_quaternion(0.0, 0.0, yaw + rng.uniform(-.3, .3)))
         box = fr.person_box_rgb_px
         if (rule.status(box, fr.person_distance_m, fr.person_visible_fraction,
                         fr.rgb.shape[0]) == "person"
                 and fr.person_visible_fraction > 0.9):
-            return jpeg_round_trip(fr.rgb, camera.config.jpeg_quality)[1], box
+            return jpeg_round_trip(fr.rgb, sim.camera.config.jpeg_quality)[1], box
     return None
 
 
 @pytest.mark.parametrize("world_name", ["simple", "complex"])
-def test_detects_person_ahead(detector, camera, world_name):
-    world = World(load_world(world_name, 4242), seed=0)
+def test_detects_person_ahead(detector, world_name):
+    sim = _sim(world_name, 4242)
+    world = sim.world
     rng = np.random.default_rng(7)
     hits, total = 0, 0
     for k, dist in enumerate(DISTANCES_M):
         world.reset(9000 + k)
-        got = _frame_ahead(world, camera, rng, dist)
+        got = _frame_ahead(sim, rng, dist)
         if got is None:
             continue
         rgb, box = got
@@ -69,8 +72,9 @@ def test_detects_person_ahead(detector, camera, world_name):
 # The complex world has thin, person-sized clutter: on the held-out set ~2 % of its
 # person-free frames get a (small) false detection, 0 % in the simple world (docs/perception.md).
 @pytest.mark.parametrize("world_name,max_false", [("simple", 0), ("complex", 1)])
-def test_no_detection_without_person(detector, camera, world_name, max_false):
-    world = World(load_world(world_name, 4343), seed=0)
+def test_no_detection_without_person(detector, world_name, max_false):
+    sim = _sim(world_name, 4343)
+    world = sim.world
     rng = np.random.default_rng(11)
     checked = false = 0
     for k in range(6):
@@ -81,10 +85,10 @@ def test_no_detection_without_person(detector, camera, world_name, max_false):
             continue
         yaw = rng.uniform(-math.pi, math.pi)
         place_person(world, rng, p, yaw + math.pi, 5.0)  # behind the camera
-        fr = camera.render(world, p, euler_to_quaternion(0.0, 0.0, yaw))
+        fr = sim.render(p, euler_to_quaternion(0.0, 0.0, yaw))
         if fr.person_box_rgb_px is not None:
             continue
-        rgb = jpeg_round_trip(fr.rgb, camera.config.jpeg_quality)[1]
+        rgb = jpeg_round_trip(fr.rgb, sim.camera.config.jpeg_quality)[1]
         false += int(detector.detect(rgb) != [])
         checked += 1
     assert checked >= 4
@@ -117,19 +121,20 @@ def test_label_rule_means_the_same_at_every_resolution():
     assert rule.status((0, 0, 3, 40), 8.0, 0.3, 160) == "ignore"  # mostly occluded
 
 
-def test_compiled_network_matches_eager(detector, camera):
+def test_compiled_network_matches_eager(detector):
     """The traced, frozen, channels-last network ``detect`` runs gives the eager network's
     heads on real rendered frames (within float rounding)."""
     import torch
 
     from agent.perception.detector import preprocess
 
-    world = World(load_world("simple", 4242), seed=0)
+    sim = _sim("simple", 4242)
+    world = sim.world
     rng = np.random.default_rng(3)
     frames = []
     for k in range(6):
         world.reset(500 + k)
-        got = _frame_ahead(world, camera, rng, 4.0 + k)
+        got = _frame_ahead(sim, rng, 4.0 + k)
         if got is not None:
             frames.append(got[0])
     assert len(frames) >= 3

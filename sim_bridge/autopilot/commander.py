@@ -4,6 +4,10 @@ It decides *what* the vehicle should do — a :class:`ControlTarget` for the con
 ``None`` for "motors idle / off" — from commands, setpoints and the vehicle's state. It never
 touches MAVLink encoding (that is :mod:`sim_bridge.mavlink_io`) nor physics
 (:mod:`sim_bridge.vehicle`). Positions NED in metres, yaw in radians, times in simulated seconds.
+
+Armed and crashed are not the commander's to keep: the vehicle owns them (its motors are
+enabled or not, cut for good after a crash). The commander reads them from, and arms, disarms
+and terminates through, its :class:`Motors` (the vehicle) — one owner, nothing copied per tick.
 """
 
 from __future__ import annotations
@@ -11,9 +15,9 @@ from __future__ import annotations
 import enum
 import math
 from dataclasses import dataclass, field
-from typing import NamedTuple
+from typing import NamedTuple, Protocol
 
-from sim_bridge.autopilot.modes import FlightMode, LandedState, PX4MainMode, PX4AutoSubMode
+from sim_bridge.autopilot.modes import FlightMode, LandedState, PX4AutoSubMode, PX4MainMode
 from sim_bridge.autopilot.params import ParamStore
 from sim_bridge.autopilot.setpoints import OffboardSetpoint, SetpointLimits
 from sim_bridge.controller import ControlTarget
@@ -78,6 +82,23 @@ class StartState(enum.IntEnum):
     HOVER_OFFBOARD = 2
 
 
+class Motors(Protocol):
+    """The vehicle's arming and termination switch, as the commander uses it
+    (:class:`sim_bridge.vehicle.Vehicle` is one). The vehicle owns the state."""
+
+    armed: bool
+    """Motors enabled; setting it arms or disarms (refused after :meth:`kill`)."""
+
+    @property
+    def killed(self) -> bool:
+        """Motors cut for good (a crash) until the vehicle's next reset."""
+        ...
+
+    def kill(self) -> None:
+        """Cut the motors for good (flight termination)."""
+        ...
+
+
 @dataclass
 class _Failsafe:
     hold_since_s: float = NAN
@@ -86,12 +107,14 @@ class _Failsafe:
 
 @dataclass
 class Commander:
-    """PX4-like mode logic. Call :meth:`update` once per control update."""
+    """PX4-like mode logic. Call :meth:`update` once per control update.
+
+    ``motors``: the vehicle's arming switch (see :class:`Motors`); :attr:`armed` and
+    :attr:`crashed` are read from it."""
 
     params: ParamStore
-    armed: bool = False
+    motors: Motors
     mode: FlightMode = FlightMode.HOLD
-    crashed: bool = False
     landed_state: LandedState = LandedState.ON_GROUND
     setpoint: OffboardSetpoint | None = None
     setpoint_time_s: float = -math.inf
@@ -104,6 +127,17 @@ class Commander:
     _rtl_phase: int = 0
     _was_airborne: bool = False
     _failsafe: _Failsafe = field(default_factory=_Failsafe)
+
+    @property
+    def armed(self) -> bool:
+        """The vehicle's motors are enabled (owned by :attr:`motors`)."""
+        return self.motors.armed
+
+    @property
+    def crashed(self) -> bool:
+        """The vehicle crashed: motors cut, FLIGHT_TERMINATION until a reset (owned by
+        :attr:`motors`)."""
+        return self.motors.killed
 
     # ---------------------------------------------------------------- helpers
     def _say(self, severity: Severity, text: str) -> None:
@@ -123,8 +157,8 @@ class Commander:
             self._failsafe.hold_since_s = NAN
 
     def _set_armed(self, armed: bool) -> None:
-        if armed != self.armed:
-            self.armed = armed
+        if armed != self.motors.armed:
+            self.motors.armed = armed
             self.changed = True
 
     def limits(self) -> SetpointLimits:
@@ -246,16 +280,18 @@ class Commander:
         self.setpoint_time_s = now_s
 
     def crash(self, text: str) -> None:
-        """A collision: motors off, disarmed, FLIGHT_TERMINATION until reset."""
+        """A collision: flight termination — the motors cut for good (disarmed),
+        FLIGHT_TERMINATION until the vehicle's reset."""
         if not self.crashed:
-            self.crashed = True
             self.changed = True
             self._say(Severity.CRITICAL, f"Collision: {text}")
-        self._set_armed(False)
+        elif self.armed:
+            self.changed = True
+        self.motors.kill()
 
     def reset(self, start: StartState, view: VehicleView) -> None:
-        """Back to a fresh vehicle in ``start`` (after a simulator reset)."""
-        self.crashed = False
+        """Back to a fresh vehicle in ``start``, after the vehicle itself was reset (which
+        clears its crash and arms it for a start in the air)."""
         self.setpoint = None
         self.setpoint_time_s = -math.inf
         self._failsafe.hold_since_s = NAN

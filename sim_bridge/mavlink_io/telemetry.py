@@ -11,12 +11,12 @@ reset, the clock of SYSTEM_TIME, camera captures and TIMESYNC) — never from th
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import common as mavlink
 
 from sim_bridge.autopilot.commander import Commander
 from sim_bridge.autopilot.modes import FlightMode
+from sim_bridge.battery import Battery
 
 HOME_LAT_DEG = 47.397742
 HOME_LON_DEG = 8.545594
@@ -36,31 +36,6 @@ SENSORS = (
     | mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
 )
 PREARM_CHECK = mavlink.MAV_SYS_STATUS_PREARM_CHECK
-
-
-@dataclass
-class Battery:
-    """A 4S LiPo discharged by flight time (for BATTERY_STATUS and SYS_STATUS)."""
-
-    capacity_mah: float = 5000.0
-    """Capacity."""
-    hover_current_a: float = 12.0
-    """Current drawn in flight."""
-    consumed_mah: float = 0.0
-    """Charge used so far."""
-
-    def update(self, dt_s: float, armed: bool) -> None:
-        if armed:
-            self.consumed_mah += self.hover_current_a * dt_s / 3.6
-
-    @property
-    def remaining(self) -> float:
-        """State of charge, 0…1."""
-        return max(0.0, 1.0 - self.consumed_mah / self.capacity_mah)
-
-    @property
-    def voltage_v(self) -> float:
-        return 4 * (3.5 + 0.7 * self.remaining)
 
 
 def _base_mode(cmd: Commander) -> int:
