@@ -1,7 +1,9 @@
 """``kestrel fly``: fly episodes of the avoidance env with a policy and record the results.
 
-Without ``--connect`` a lockstep bridge is started (``BridgeRunner``) and supervised: if it
-crashes, the episode is marked ``bridge_restarted`` and the run goes on with a new bridge.
+Without ``--connect`` a lockstep bridge is started (``BridgeRunner``; ``--clock realtime``: a
+real-time one) and supervised: if it crashes, the episode is marked ``bridge_restarted`` and the
+run goes on with a new bridge. ``--clock realtime`` flies a vehicle in real time (each step
+0.2 s of its clock while the setpoint streams; ``kestrel proxy`` makes its link lossy).
 Writes ``OUT/episodes.csv`` (episode, steps, reward, status, sim_s, wall_s, world_seed; the
 header before anything flies, each row as its episode ends) and ``OUT/summary.json`` (also
 after an interruption, with ``complete`` false); prints a summary table. SIGTERM stops the
@@ -50,7 +52,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--episodes", type=int, default=3, help="number of episodes (default 3)")
     p.add_argument("--max-steps", type=int, default=500, help="steps per episode (default 500)")
     p.add_argument("--connect", metavar="URL", default=None,
-                   help="fly an already running lockstep bridge at URL (e.g. udpout:127.0.0.1:14540)")
+                   help="fly an already running bridge (or vehicle) at URL (e.g. "
+                        "udpout:127.0.0.1:14540), lockstep unless --clock realtime")
+    p.add_argument("--clock", choices=("lockstep", "realtime"), default="lockstep",
+                   help="the vehicle's clock: lockstep (default; one step per setpoint) or "
+                        "realtime (a bridge with --clock realtime, PX4 SITL: setpoints stream, "
+                        "each step waits 0.2 s of the vehicle's clock); without --connect, the "
+                        "clock of the bridge started")
     p.add_argument("--out", metavar="DIR", default=None, help="output folder (default runs/fly-<timestamp>)")
     p.add_argument("--video", metavar="FILE", default=None, help="record a video (.mp4 or .gif)")
     p.add_argument("--no-detector", action="store_true", help="fly without the person detector")
@@ -142,7 +150,7 @@ def mp4_available() -> bool:
 # ------------------------------------------------------------------ flying
 def _env_config(args):
     from agent.env import EnvConfig
-    return EnvConfig(max_steps=args.max_steps)
+    return EnvConfig(max_steps=args.max_steps, clock=getattr(args, "clock", "lockstep"))
 
 
 def _load_detector(args):
@@ -202,7 +210,31 @@ def fly_episode(env, policy, seed: int, episode: int, video=None, pbar=None) -> 
             "world_seed": world_seed}
 
 
-def summarise(rows: list[dict], args, restarts: int) -> dict:
+def link_counters(env) -> dict:
+    """What the env's link counted (frames whole and dropped by reason, packets lost, stale,
+    reordered and bad ones): the numbers behind "no frame that failed its checks was used"."""
+    link = getattr(getattr(env, "unwrapped", env), "link", None)
+    try:
+        h = link.health()
+    except Exception:  # noqa: BLE001 - no link, or a closed one
+        return {}
+    out = {"frames_ok": sum(h.frames_ok.values()),
+           "frames_dropped": sum(h.frame_drops.values()),
+           "packets_lost": h.sequence_total.lost,
+           "packets_duplicated": h.sequence_total.duplicates,
+           "packets_reordered": h.sequence_total.reordered,
+           "heartbeat_losses": h.heartbeat_losses}
+    out.update({f"frame_drops.{k.value}": v for k, v in h.frame_drops.items()})
+    out.update({f"parser.{k}": v for k, v in vars(h.parser).items() if v})
+    return out
+
+
+def _add_counters(total: dict, env) -> None:
+    for k, v in link_counters(env).items():
+        total[k] = total.get(k, 0) + v
+
+
+def summarise(rows: list[dict], args, restarts: int, link: dict | None = None) -> dict:
     statuses: dict[str, int] = {}
     for r in rows:
         statuses[r["status"]] = statuses.get(r["status"], 0) + 1
@@ -213,7 +245,8 @@ def summarise(rows: list[dict], args, restarts: int) -> dict:
             "mean_reward": statistics.fmean(rewards), "mean_steps": statistics.fmean(steps),
             "max_steps": args.max_steps, "statuses": statuses,
             "steps_per_s": (sum(steps) / wall) if wall > 0 else 0.0,
-            "bridge_restarts": restarts}
+            "bridge_restarts": restarts, "clock": getattr(args, "clock", "lockstep"),
+            "link": dict(sorted((link or {}).items()))}
 
 
 def print_summary(console: Console, s: dict, out: Path) -> None:
@@ -345,9 +378,11 @@ def _run(args, console: Console) -> int:
     rows: list[dict] = []
     env = None
     flew = False
+    link_total: dict = {}  # the link counters of every env of the run
     try:
         if args.connect is None:
-            runner = BridgeRunner(args.world, seed=args.seed, log_path=out / "bridge.log")
+            runner = BridgeRunner(args.world, seed=args.seed, log_path=out / "bridge.log",
+                                  clock=args.clock)
             try:
                 runner.start()
             except BridgeStartError as exc:
@@ -374,6 +409,7 @@ def _run(args, console: Console) -> int:
                     # a dead bridge is restarted (episode marked); a live one is reconnected
                     if runner is not None and not runner.alive():
                         row["status"] = EpisodeStatus.BRIDGE_RESTARTED.value
+                    _add_counters(link_total, env)
                     env.close()
                     env = None
                     try:
@@ -390,19 +426,24 @@ def _run(args, console: Console) -> int:
                 f.flush()
         pbar.close()
     except BaseException:
+        if env is not None:
+            _add_counters(link_total, env)
+            env.close()
+            env = None
         if flew:  # interrupted or failed mid-run: the summary of the episodes flown so far
-            _write_summary(out, summarise(rows, args, runner.restarts if runner else 0),
-                           complete=False)
+            _write_summary(out, summarise(rows, args, runner.restarts if runner else 0,
+                                          link_total), complete=False)
         raise
     finally:
         if env is not None:
+            _add_counters(link_total, env)
             env.close()
         if video is not None:
             video.close()
             console.print(f"video: {video.path}")
         if runner is not None:
             runner.stop()
-    s = summarise(rows, args, runner.restarts if runner else 0)
+    s = summarise(rows, args, runner.restarts if runner else 0, link_total)
     _write_summary(out, s, complete=True)
     print_summary(console, s, out)
     return 0

@@ -249,9 +249,10 @@ class Bridge:
             if ep.sock not in ready:
                 continue
             now_wall = time.monotonic()
-            for n, (datagram, sender) in enumerate(ep.receive()):
-                if n & 63 == 63:
-                    self.wall_heartbeat()  # a long backlog (a flood) does not stop heartbeats
+            for datagram, sender in ep.receive():
+                # per datagram (one clock read): a flood of costly garbage cannot hold the
+                # 1 Hz heartbeats back by more than one datagram's parse
+                self.wall_heartbeat()
                 role = ep.sender_role(sender, now_wall)
                 if role is Admission.STRANGER:  # dropped unread: a flood costs no parsing
                     self._stranger(sender, now_wall)

@@ -4,6 +4,8 @@ from __future__ import annotations
 import enum
 from dataclasses import dataclass
 
+from agent.link.config import ClockMode
+
 from .actions import ActionTable
 
 
@@ -96,7 +98,15 @@ class EnvConfig:
     """End the episode (MODE_LOST, truncated) when the autopilot leaves OFFBOARD."""
 
     step_timeout_s: float = 5.0
-    """Seconds one lockstep step may wait for the bridge before LINK_LOST."""
+    """Seconds one step may wait for the vehicle before LINK_LOST (lockstep: its step reply;
+    real time: its clock advancing ``step_s``)."""
+
+    clock: ClockMode = ClockMode.LOCKSTEP
+    """The vehicle's clock (``kestrel bridge --clock``), for the link the env opens itself:
+    LOCKSTEP — each step advances the simulation ``step_s`` (= KS_STEP_S) and waits for its
+    reply (deterministic); REALTIME — a vehicle in real time (``--clock realtime``, PX4 SITL, a
+    real one): the action's setpoint streams while each step waits for ``step_s`` of the
+    vehicle's clock, and the step sees the frames and events that arrived meanwhile."""
 
     seed: int | None = None
     """Seed of the world-seed sequence when ``reset()`` gets none (None: nondeterministic)."""
@@ -108,6 +118,8 @@ class EnvConfig:
             self.action_table = ActionTable(self.action_table)
         if isinstance(self.geofence_shape, str):
             self.geofence_shape = GeofenceShape(self.geofence_shape)
+        if isinstance(self.clock, str):
+            self.clock = ClockMode(self.clock)
         for name in ("step_s", "max_depth_m", "step_timeout_s"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be > 0")

@@ -2,7 +2,10 @@
 
 One ``step(a)`` = one lockstep step of the vehicle: action ``a``'s body-frame setpoint goes out
 through ``link.step`` (the bridge advances ``KS_STEP_S`` = δt of sim time and answers with
-telemetry, COLLISION if any, a depth and an RGB frame). The agent-side pipeline then runs:
+telemetry, COLLISION if any, a depth and an RGB frame). Against a vehicle in real time
+(``EnvConfig.clock`` REALTIME) ``link.step`` streams the setpoint for δt of the vehicle's clock
+and returns what arrived meanwhile; a step without a whole new depth frame (lost on the way)
+repeats the newest state, as a dropped frame does in lockstep. The agent-side pipeline then runs:
 person detection on RGB → box scaled to depth pixels → depth shaping → normalised 84×84
 state → reward (equation 2) and status.
 
@@ -23,7 +26,7 @@ import cv2
 import gymnasium as gym
 import numpy as np
 
-from agent.link import (ClockMode, FlightMode, LinkConfig, LinkError, ParamError,
+from agent.link import (FlightMode, LinkConfig, LinkError, ParamError,
                         SimResetUnsupported, StartState, Stream, open_link)
 
 from .actions import action_table
@@ -139,8 +142,9 @@ class KestrelAvoidEnv(gym.Env):
                    connect_timeout_s: float):
         """Open and connect the env's own lockstep link (closed on a failed connect)."""
         if link_config is None:
-            link_config = LinkConfig(url=url, clock=ClockMode.LOCKSTEP,
-                                     step_timeout_s=self.config.step_timeout_s)
+            link_config = LinkConfig(url=url, clock=self.config.clock,
+                                     step_timeout_s=self.config.step_timeout_s,
+                                     step_s=self.config.step_s)
         link = open_link(link_config)
         try:
             link.connect(timeout_s=connect_timeout_s)
@@ -301,7 +305,9 @@ class KestrelAvoidEnv(gym.Env):
                 return EpisodeStatus.OUT_OF_BOUNDS
         if cfg.max_altitude_m > 0 and math.isfinite(lp.z_m) and -lp.z_m > cfg.max_altitude_m:
             return EpisodeStatus.OUT_OF_BOUNDS
-        if cfg.end_on_mode_loss and tm.flight_mode is not FlightMode.OFFBOARD:
+        # UNKNOWN: no heartbeat since the sim reset yet (real time: it may have been lost)
+        if cfg.end_on_mode_loss and tm.flight_mode not in (FlightMode.OFFBOARD,
+                                                           FlightMode.UNKNOWN):
             return EpisodeStatus.MODE_LOST
         if self._steps >= cfg.max_steps:
             return EpisodeStatus.TIME_LIMIT

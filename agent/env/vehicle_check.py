@@ -13,7 +13,7 @@ from __future__ import annotations
 import logging
 import math
 
-from agent.link import NotSupportedByBackend, ParamError
+from agent.link import ClockMode, NotSupportedByBackend, ParamError
 
 from .config import EnvConfig
 from .errors import EnvConfigMismatch
@@ -61,6 +61,8 @@ def check_max_depth(config: EnvConfig, cam_max_m: float | None) -> None:
 
 def check_vehicle(link, config: EnvConfig) -> None:
     """Refuse (EnvConfigMismatch) a ``config`` that disagrees with the vehicle behind
-    ``link``: ``step_s`` vs KS_STEP_S, ``max_depth_m`` vs KS_CAM_MAX_M."""
-    check_step_s(config, read_param(link, "KS_STEP_S"))
+    ``link``: ``step_s`` vs KS_STEP_S (lockstep only: in real time the env's ``step_s``
+    decides how long a step is), ``max_depth_m`` vs KS_CAM_MAX_M."""
+    if config.clock is ClockMode.LOCKSTEP:
+        check_step_s(config, read_param(link, "KS_STEP_S"))
     check_max_depth(config, read_param(link, "KS_CAM_MAX_M"))

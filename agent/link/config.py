@@ -48,7 +48,10 @@ class LinkConfig:
     """Seconds ``connect()`` waits for the autopilot's first HEARTBEAT."""
 
     heartbeat_timeout_s: float = 3.0
-    """Seconds without an autopilot HEARTBEAT after which the link is declared lost."""
+    """Seconds without a packet from the autopilot — its HEARTBEAT or anything else it sends
+    (telemetry, acks) — after which the link is declared lost. Heartbeats alone come at 1 Hz:
+    on a link that loses 20 % of its datagrams, three in a row go missing about once every
+    two minutes, which is not a lost vehicle."""
 
     heartbeat_period_s: float = 1.0
     """Seconds between this companion's own HEARTBEATs (MAVLink asks for 1 Hz)."""
@@ -66,10 +69,22 @@ class LinkConfig:
     """Extra attempts of a command after the first one timed out (total = 1 + retries)."""
 
     sim_reset_timeout_s: float = 10.0
-    """Seconds to wait for the ACK of a Kestrel sim reset (rebuilding a world takes time)."""
+    """Seconds to wait for the ACK of a Kestrel sim reset (rebuilding a world takes time), all
+    attempts together."""
+
+    sim_reset_retries: int = 4
+    """Extra attempts of a sim reset that names its world (a seed), evenly spread over
+    ``sim_reset_timeout_s``: a lost command or ACK is resent (the same reset twice is the same
+    world). A reset without a seed is sent once (again, it would draw another world)."""
 
     step_timeout_s: float = 2.0
-    """Seconds a lockstep ``step()`` waits for the end-of-step SYSTEM_TIME before LinkLost."""
+    """Seconds a ``step()`` may take before LinkLost: lockstep, the wait for the end-of-step
+    SYSTEM_TIME (a lost reply ends here, never in a hang); real time, the wait for the
+    vehicle's clock to advance ``step_s``."""
+
+    step_s: float = 0.2
+    """REALTIME: vehicle seconds one ``step()`` spans (the env's ``step_s``; in lockstep the
+    vehicle's KS_STEP_S decides)."""
 
     param_timeout_s: float = 1.0
     """Seconds to wait for the PARAM_VALUE answering one PARAM_REQUEST_READ / PARAM_SET."""
@@ -111,10 +126,10 @@ class LinkConfig:
             raise ValueError("target_system_id must be 0..255")
         for name in ("connect_timeout_s", "heartbeat_timeout_s", "heartbeat_period_s",
                      "setpoint_rate_hz", "command_timeout_s", "step_timeout_s",
-                     "param_timeout_s", "sim_reset_timeout_s"):
+                     "param_timeout_s", "sim_reset_timeout_s", "step_s"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be > 0")
-        if self.command_retries < 0 or self.param_retries < 0:
+        if self.command_retries < 0 or self.param_retries < 0 or self.sim_reset_retries < 0:
             raise ValueError("retries must be >= 0")
         if not self.url:
             raise ValueError("url is empty")

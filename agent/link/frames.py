@@ -7,7 +7,8 @@ The assembler follows the packet sequence across datagrams; a lost datagram show
 seqnr, a frame cut short by another message, or a CRC-32 mismatch (chunks of the next frame
 filling a lost tail), and the frame is dropped. A frame is handed out only when every check passed:
 URL index = image_index, handshake size/width/height/packets/payload/type match the URL,
-every seqnr arrived exactly once and in order, CRC-32 of the encoded bytes matches, and the
+every seqnr arrived exactly once and in order, CRC-32 of the encoded bytes matches, the frame
+is newer than the last one of its stream (and not captured before the last sim reset), and the
 image decodes to the announced shape. Anything else is dropped and counted by reason.
 
 Images: depth → float32 metres, shape (h, w) (PNG16 units × ``scale``); RGB → uint8,
@@ -73,6 +74,17 @@ class FrameDropReason(enum.Enum):
     DECODE_ERROR = "decode_error"  #: the image codec refused the bytes
     SHAPE_MISMATCH = "shape_mismatch"  #: decoded image is not (h, w[, 3]) of the right type
     DUPLICATE_FRAME = "duplicate_frame"  #: same stream and index as the previous frame
+    #: older than the newest frame of its stream (a reordering link), or captured before the
+    #: last sim reset (the previous episode's, delivered late)
+    STALE_FRAME = "stale_frame"
+
+
+STALE_INDEX_WINDOW = 64
+"""A whole frame whose index is 1…this many behind the newest of its stream is stale (a
+reordering link delivered it late); further behind is a vehicle that restarted (indices begin
+again at 0): taken."""
+REBOOT_MS = 10_000
+"""A capture this much (ms) or more before ``min_capture_ms`` is a restarted vehicle's: taken."""
 
 
 @dataclass(frozen=True)
@@ -184,6 +196,9 @@ class FrameAssembler:
         self._completed: deque[tuple[int, CameraFrame]] = deque(maxlen=history)
         self.completed_count = 0  #: number of frames handed out so far (a sequence counter)
         self._last_index: dict[Stream, int] = {}
+        self.min_capture_ms: int | None = None
+        """Frames captured before this vehicle time (ms) are stale: the link sets it at a sim
+        reset's ACK to the newest vehicle time it had seen (the reset came after it)."""
         self._reset_pending()
 
     # -- public queries
@@ -317,13 +332,19 @@ class FrameAssembler:
         blob = blob[:u.size]
         if zlib.crc32(blob) != u.crc:
             return self._drop_pending(FrameDropReason.CRC_MISMATCH)
+        c = self._cap
+        last = self._last_index.get(u.stream)
+        if last == u.index:
+            return self._drop_pending(FrameDropReason.DUPLICATE_FRAME)
+        if last is not None and 0 < last - u.index <= STALE_INDEX_WINDOW:
+            return self._drop_pending(FrameDropReason.STALE_FRAME)
+        floor = self.min_capture_ms
+        if floor is not None and 0 < floor - c.time_boot_ms < REBOOT_MS:
+            return self._drop_pending(FrameDropReason.STALE_FRAME)
         decoded = decode_image(u.stream, blob, u.w, u.h, u.scale)
         if isinstance(decoded, FrameDropReason):
             return self._drop_pending(decoded)
         img, raw = decoded
-        if self._last_index.get(u.stream) == u.index:
-            return self._drop_pending(FrameDropReason.DUPLICATE_FRAME)
-        c = self._cap
         pose = CapturePose(c.lat * 1e-7, c.lon * 1e-7, c.alt / 1000.0, c.relative_alt / 1000.0,
                            tuple(float(x) for x in c.q))
         self._staged = CameraFrame(u.stream, u.index, c.time_boot_ms, u.w, u.h, img, u.size,

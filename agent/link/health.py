@@ -157,6 +157,11 @@ class ParserStats:
     unsigned_rejected: int = 0
     replayed: int = 0  #: signed packets whose timestamp did not increase
     decode_errors: int = 0
+    #: packets the autopilot sent before a sim reset's ACK that arrived after it (late, over a
+    #: reordering link): the previous episode's, dropped
+    stale_after_reset: int = 0
+    #: timestamped telemetry older than the newest of its kind (reordered), dropped
+    out_of_order: int = 0
 
 
 @dataclass(frozen=True)
@@ -164,8 +169,8 @@ class LinkHealth:
     """A snapshot of the link's health."""
 
     connected: bool = False  #: an autopilot heartbeat was seen
-    link_lost: bool = False  #: no autopilot heartbeat for ``heartbeat_timeout_s``
-    heartbeat_age_s: float = float("inf")  #: since the last autopilot HEARTBEAT
+    link_lost: bool = False  #: nothing from the autopilot for ``heartbeat_timeout_s``
+    heartbeat_age_s: float = float("inf")  #: since the last autopilot packet (heartbeat or other)
     heartbeat_losses: int = 0  #: how many times the link was declared lost
     heartbeats_received: int = 0  #: autopilot heartbeats
     sequence: dict[tuple[int, int], SequenceStats] = field(default_factory=dict)
@@ -188,7 +193,9 @@ class LinkHealth:
 
 
 class HeartbeatMonitor:
-    """Age of the autopilot's heartbeat and loss detection (time.monotonic seconds)."""
+    """Liveness of the autopilot (time.monotonic seconds): refreshed by its heartbeats
+    (:meth:`beat`, counted) and by any other packet of it (:meth:`alive`); lost after
+    ``timeout_s`` of silence."""
 
     def __init__(self, timeout_s: float) -> None:
         self.timeout_s = timeout_s
@@ -200,6 +207,14 @@ class HeartbeatMonitor:
     def beat(self, t_s: float | None = None) -> None:
         self.last_s = time.monotonic() if t_s is None else t_s
         self.received += 1
+        self.lost = False
+
+    def alive(self, t_s: float | None = None) -> None:
+        """A packet other than a heartbeat came from the autopilot: it is alive (a link that
+        loses datagrams loses heartbeats too; telemetry at 20 Hz says more)."""
+        if self.last_s is None:
+            return  # connected only by a heartbeat
+        self.last_s = time.monotonic() if t_s is None else t_s
         self.lost = False
 
     def age_s(self, now_s: float | None = None) -> float:

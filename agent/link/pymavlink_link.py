@@ -47,6 +47,15 @@ MSG_COLLISION = 247
 MSG_STATUSTEXT = 253
 MSG_CAMERA_IMAGE_CAPTURED = 263
 
+_TIMED = frozenset({MSG_SYSTEM_TIME, 30, 31, 32, 33})
+"""Messages stamped with the vehicle's ``time_boot_ms`` (SYSTEM_TIME, ATTITUDE,
+ATTITUDE_QUATERNION, LOCAL_POSITION_NED, GLOBAL_POSITION_INT): one older than the newest of its
+kind (a link that reorders) is dropped, counted ``out_of_order``, so that telemetry never goes
+back in time."""
+REBOOT_MS = 10_000
+"""A timestamp this much (ms) or more behind the newest is a vehicle that restarted, not a
+reordered packet: taken, and the clock starts again from it."""
+
 MAV_CMD_NAV_RETURN_TO_LAUNCH = 20
 MAV_CMD_NAV_LAND = 21
 MAV_CMD_NAV_TAKEOFF = 22
@@ -248,7 +257,12 @@ class PymavlinkLink:
         self._tm = TelemetryTracker(cfg.max_statustexts)
         self._frames = FrameAssembler()
         self._pstats = dict(packets_ok=0, bad_crc=0, unparsed_bytes=0, bad_signature=0,
-                            unsigned_rejected=0, replayed=0, decode_errors=0)
+                            unsigned_rejected=0, replayed=0, decode_errors=0,
+                            stale_after_reset=0, out_of_order=0)
+        self._reset_seq: int | None = None  # seq of the last sim reset's ACK (see _stale)
+        self._newest_ms: dict[int, int] = {}  # msgid → newest time_boot_ms taken (see _dispatch)
+        self._sim_ms: int | None = None  # the vehicle's newest time_boot_ms seen
+        self._rt_target_ms: int | None = None  # real-time step(): where the last one ended
         self._sig_ts: dict[tuple[int, int, int], int] = {}
         self.target_system: int | None = cfg.target_system_id or None
         self.target_component: int | None = None
@@ -265,6 +279,7 @@ class PymavlinkLink:
         self._events: deque = deque(maxlen=256)  # (n, CollisionEvent | StatusText)
         self._last_marker_ms: int | None = None
         self._pump = False  # True: no reader thread, waits receive (lockstep over UDP)
+        self._step_timed_out = False  # lockstep: the last step() timed out
         # send side
         self._mav = None
         self._setpoint = VelocitySetpoint()
@@ -382,6 +397,7 @@ class PymavlinkLink:
         seq_obs = self._seq.observe
         target = self.target_system
         src_ok = None
+        alive = False
         while i < n:
             b0 = data[i]
             if b0 == 0xFD:
@@ -424,6 +440,11 @@ class PymavlinkLink:
                 ps["packets_ok"] += 1
                 if target is None or sysid == target:
                     src_ok = sysid
+                    if compid == self.target_component:
+                        alive = True
+                        if self._reset_seq is not None and self._stale(data[i + 4]):
+                            i = end
+                            continue
                     if msgid == MSG_ENCAPSULATED_DATA:
                         if plen >= 2:
                             frames.on_chunk(data[i + 10] | (data[i + 11] << 8),
@@ -472,6 +493,11 @@ class PymavlinkLink:
                 ps["packets_ok"] += 1
                 if target is None or sysid == target:
                     src_ok = sysid
+                    if compid == self.target_component:
+                        alive = True
+                        if self._reset_seq is not None and self._stale(data[i + 2]):
+                            i = end
+                            continue
                     if msgid == MSG_ENCAPSULATED_DATA:
                         frames.on_chunk(data[i + 6] | (data[i + 7] << 8), mv[i + 8:end_crc])
                     else:
@@ -486,7 +512,23 @@ class PymavlinkLink:
                 i = j
         if datagram:
             frames.end_of_datagram()
+        if alive:
+            self._hb.alive()
         return src_ok
+
+    def _stale(self, seq: int) -> bool:
+        """After a sim reset's COMMAND_ACK (sequence number ``_reset_seq``): True for a packet
+        the autopilot sent *before* that ACK (up to 64 packets before it, mod 256), which a
+        delaying or reordering link delivered late — it describes the previous episode
+        (its COLLISION, its mode, its position) and is dropped, counted. The window closes
+        once packets 64 or more after the ACK arrive (the 8-bit sequence would wrap)."""
+        d = (seq - self._reset_seq) & 0xFF
+        if d >= 192:
+            self._pstats["stale_after_reset"] += 1
+            return True
+        if d >= 64:
+            self._reset_seq = None
+        return False
 
     def _check_signature(self, mv, i, end, signed, sysid, compid) -> bool:
         ps = self._pstats
@@ -543,6 +585,12 @@ class PymavlinkLink:
             ts = getattr(m, "target_system", 0)
             if ts in (0, self.config.source_system_id) and m.command == self._pending_cmd:
                 self._ack = (m, self._systime_n, frames.completed_count, self._event_n)
+                if m.command == MAV_CMD_USER_1 and m.result == CommandResult.ACCEPTED:
+                    # what the autopilot sent before this ACK is the previous episode's
+                    self._reset_seq = pkt[4] if pkt[0] == 0xFD else pkt[2]
+                    if self._sim_ms is not None:
+                        frames.min_capture_ms = self._sim_ms
+                    self._tm.forget_mode()  # until the reset vehicle's first heartbeat
             return
         if msgid == MSG_PARAM_VALUE:
             name = m.param_id if isinstance(m.param_id, str) else m.param_id.decode()
@@ -551,6 +599,16 @@ class PymavlinkLink:
             self._param_types[name] = m.param_type
             self._param_gen += 1
             return
+        if msgid in _TIMED:
+            t = m.time_boot_ms
+            last = self._newest_ms.get(msgid)
+            if last is not None and 0 < last - t < REBOOT_MS:
+                self._pstats["out_of_order"] += 1  # older than what we have: reordered
+                return
+            self._newest_ms[msgid] = t
+            sim = self._sim_ms
+            if sim is None or t > sim or sim - t >= REBOOT_MS:
+                self._sim_ms = t
         self._tm.update(m)
         if msgid == MSG_SYSTEM_TIME:
             self._systime_n += 1
@@ -832,15 +890,33 @@ class PymavlinkLink:
     # ------------------------------------------------------------------ lockstep
     def step(self, setpoint: VelocitySetpoint | None = None,
              timeout_s: float | None = None) -> StepResult:
-        """Lockstep: send exactly one setpoint and block until the end-of-step SYSTEM_TIME
-        (a SYSTEM_TIME whose time differs from the previous marker's). Raises LinkLost
-        on timeout or heartbeat loss."""
-        if self.config.clock is not ClockMode.LOCKSTEP:
-            raise LinkError("step() needs ClockMode.LOCKSTEP (the bridge's --clock lockstep)")
+        """One step of the vehicle with ``setpoint`` (default: the current one).
+
+        Lockstep: send exactly one setpoint and block until the end-of-step SYSTEM_TIME (a
+        SYSTEM_TIME whose time differs from the previous marker's). A reply that never comes
+        (lost, or the vehicle stopped) raises LinkLost after ``timeout_s`` (default
+        ``step_timeout_s``) naming the timeout — never a hang; the next step first drops what
+        is still waiting, so that a late reply is not taken for its own.
+
+        Real time: make ``setpoint`` the streamed one (sent now, then at
+        ``setpoint_rate_hz``) and wait until the vehicle's clock (the newest ``time_boot_ms``
+        of its telemetry) has advanced ``step_s`` past the previous step's end — the steps
+        keep a ``step_s`` grid of vehicle time, at any ``--speed``; a step that starts after
+        its end re-phases the grid — then return the telemetry at that moment with the frames
+        completed and the COLLISIONs / STATUSTEXTs received during the step. A vehicle clock
+        that does not get there within ``timeout_s`` raises LinkLost.
+
+        Raises LinkLost on timeout or when the autopilot has been silent for
+        ``heartbeat_timeout_s``."""
+        if self.config.clock is ClockMode.REALTIME:
+            return self._step_realtime(setpoint, timeout_s)
         sp = setpoint or self._setpoint
         self._setpoint = sp
         timeout = self.config.step_timeout_s if timeout_s is None else timeout_s
         with self._cv:
+            if self._step_timed_out:
+                self._drain()  # a reply that came after its step timed out is not this one's
+                self._step_timed_out = False
             mark_n = self._systime_n
             mark_f = self._frames.completed_count
             mark_e = self._event_n
@@ -855,8 +931,45 @@ class PymavlinkLink:
                 return None
             e = self._wait(marker, timeout)
             if e is None:
-                raise LinkLost(f"no end-of-step SYSTEM_TIME within {timeout} s")
+                self._step_timed_out = True
+                raise LinkLost(f"lockstep step: no reply (end-of-step SYSTEM_TIME) within "
+                               f"{timeout:g} s (step_timeout_s): the setpoint or its reply was "
+                               f"lost, or the vehicle stopped stepping")
             return self._result(e, mark_f, mark_e, time.perf_counter() - t0)
+
+    def _step_realtime(self, setpoint: VelocitySetpoint | None,
+                       timeout_s: float | None) -> StepResult:
+        sp = setpoint or self._setpoint
+        timeout = self.config.step_timeout_s if timeout_s is None else timeout_s
+        step_ms = int(round(self.config.step_s * 1000))
+        with self._cv:
+            self._raise_if_lost()
+            now = self._sim_ms
+            if now is None:  # nothing timestamped from the vehicle yet: wait for it
+                self._wait(lambda: self._sim_ms is not None, timeout)
+                now = self._sim_ms
+                if now is None:
+                    raise LinkLost(f"real-time step: no timestamped telemetry within "
+                                   f"{timeout:g} s")
+            prev = self._rt_target_ms
+            target = prev + step_ms if prev is not None and prev + step_ms > now else now + step_ms
+            mark_f = self._frames.completed_count
+            mark_e = self._event_n
+        t0 = time.perf_counter()
+        self._set_setpoint(sp)
+        with self._cv:
+            ok = self._wait(lambda: self._sim_ms >= target, timeout)
+            if not ok:
+                raise LinkLost(f"real-time step: the vehicle's clock did not reach "
+                               f"{target / 1000:.3f} s within {timeout:g} s (at "
+                               f"{self._sim_ms / 1000:.3f} s): telemetry stopped")
+            self._rt_target_ms = target
+            frames = tuple(self._frames.completed_since(mark_f))
+            evs = [ev for n, ev in self._events if n > mark_e]
+            return StepResult(self._tm.snapshot(), frames,
+                              tuple(ev for ev in evs if not hasattr(ev, "severity")),
+                              tuple(ev for ev in evs if hasattr(ev, "severity")),
+                              self._sim_ms / 1000.0, time.perf_counter() - t0)
 
     def _result(self, e, mark_f: int, mark_e: int, wall_s: float, seed=None) -> StepResult:
         self._last_marker_ms = e[1]
@@ -872,13 +985,23 @@ class PymavlinkLink:
         of the sequence), put the vehicle in ``start_state``; returns the first observation
         (telemetry + one frame per stream, up to the SYSTEM_TIME after the ACK).
         Raises SimResetUnsupported on a real autopilot."""
+        cfg = self.config
         p1 = float(seed) if seed is not None else NAN
         p3 = float(episode) if episode is not None else NAN
+        # a resent reset is the same reset only when it names its world (seed); without one it
+        # would draw the next world of the sequence again: one attempt then
+        retries = cfg.sim_reset_retries if seed is not None else 0
+        realtime = cfg.clock is ClockMode.REALTIME
+        if realtime and start_state is StartState.HOVER_OFFBOARD:
+            # the vehicle is in OFFBOARD from the reset on: the stream must not pause (PX4
+            # leaves OFFBOARD after COM_OF_LOSS_T without setpoints); it holds still
+            self.start_setpoint_stream(VelocitySetpoint())
         t0 = time.perf_counter()
         try:
             ack, got = self._command(MAV_CMD_USER_1, (p1, float(int(start_state)), p3, NAN,
                                                       NAN, NAN, NAN),
-                                     timeout_s=self.config.sim_reset_timeout_s, retries=0)
+                                     timeout_s=cfg.sim_reset_timeout_s / (1 + retries),
+                                     retries=retries)
         except CommandRejected as exc:
             if exc.result in (CommandResult.UNSUPPORTED, CommandResult.UNKNOWN):
                 raise SimResetUnsupported() from exc
@@ -893,6 +1016,8 @@ class PymavlinkLink:
             r = self._result(e, mark_f, mark_e, time.perf_counter() - t0, ack.result_param2)
         if start_state is StartState.HOVER_OFFBOARD:
             self._setpoint = VelocitySetpoint()
+        with self._cv:
+            self._rt_target_ms = None  # real time: the next step starts a new grid
         return r
 
     # ------------------------------------------------------------------ params

@@ -294,6 +294,12 @@ class TelemetryTracker:
             self._d = {}
         return self._s
 
+    def forget_mode(self) -> None:
+        """The vehicle's mode is unknown until its next HEARTBEAT (after a sim reset: the
+        heartbeat that said the old mode is no longer true, and the one with the new mode may
+        have been lost on the way)."""
+        self._d["flight_mode"] = FlightMode.UNKNOWN
+
     def clear_collision(self) -> None:
         """Forget the collision state (after a sim reset)."""
         self._d["collided"] = False

@@ -70,6 +70,14 @@ def _signing_timestamp() -> int:
     return int((time.time() - SIGNING_EPOCH_S) * 100_000)
 
 
+MAX_SIGNING_STREAMS = 64
+"""The most signing streams (link id, sysid, compid) the replay table holds; a packet that
+would open another one is refused (counted as ``streams_full``), as the MAVLink C library
+does with its fixed table (``MAVLINK_MAX_SIGNING_STREAMS``, 16). Without a bound, a key holder
+sending from random ids grew the table — and the bridge — without end (bench/fuzz.py: 2²⁴
+possible streams per link id)."""
+
+
 class ReplayGuard:
     """The receive side of MAVLink 2 signing for one bridge: the last accepted timestamp of
     each stream (link id, sysid, compid) and the local timestamp.
@@ -78,16 +86,19 @@ class ReplayGuard:
     error), so a packet accepted once is refused everywhere afterwards. A stream's timestamp is
     recorded only after its signature verified: a forged packet changes nothing. The local
     timestamp is the clock's (never behind the newest accepted timestamp): a new stream older
-    than :data:`NEW_STREAM_MAX_AGE` — a replay from an earlier run — is refused.
+    than :data:`NEW_STREAM_MAX_AGE` — a replay from an earlier run — is refused. The table holds
+    at most ``max_streams`` streams; a packet that would open one more is refused.
     """
 
-    def __init__(self, key: bytes) -> None:
+    def __init__(self, key: bytes, max_streams: int = MAX_SIGNING_STREAMS) -> None:
         self.key = key
         self.streams: dict[tuple[int, int, int], int] = {}
+        self.max_streams = max_streams
         self.newest = 0
         self.bad_signature = 0
         self.replayed = 0
         self.stale_stream = 0
+        self.streams_full = 0
 
     def local_timestamp(self) -> int:
         return max(_signing_timestamp(), self.newest)
@@ -109,6 +120,9 @@ class ReplayGuard:
         if last is None:
             if timestamp + NEW_STREAM_MAX_AGE < self.local_timestamp():
                 self.stale_stream += 1
+                return False
+            if len(self.streams) >= self.max_streams:
+                self.streams_full += 1
                 return False
         elif timestamp <= last:
             self.replayed += 1

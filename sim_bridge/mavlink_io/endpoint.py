@@ -51,6 +51,12 @@ MIN_MAX_DATAGRAM = 280
 2 CRC + 13 signature bytes), so that every packet fits a datagram."""
 
 
+RECEIVE_BATCH_BYTES = 64 << 10
+""":meth:`UdpEndpoint.receive` hands out at most this many bytes per call (and at least one
+datagram). Parsing costs about 2 µs per byte of garbage (pymavlink's parser, byte by byte):
+a batch of 1,024 datagrams of 64 KiB would hold the loop, heartbeats included, for minutes;
+a batch of 64 KiB holds it for about 0.1 s (fuzz: bench/fuzz.py)."""
+
 DEFAULT_PARTNER_TIMEOUT_S = 10.0
 """How long (wall seconds) a ``udpin`` partner must be silent before another sender of valid
 MAVLink may become the partner."""
@@ -114,6 +120,29 @@ class EndpointKind(enum.Enum):
 
 class EndpointUrlError(ValueError):
     """A malformed ``--mavlink`` URL; the message says what is wrong."""
+
+
+class EndpointBindError(OSError):
+    """A ``udpin`` endpoint could not bind its address: the port is in use (another bridge,
+    PX4 SITL, a ground station on that port), the host is not an address of this machine, or
+    the port is privileged. The message names the URL, the host and the port."""
+
+    def __init__(self, url: "EndpointUrl", exc: OSError) -> None:
+        if exc.errno == errno.EADDRINUSE:
+            why = (f"UDP port {url.port} on {url.host} is already in use (another kestrel "
+                   f"bridge, PX4 SITL or a ground station holds it); stop it or choose "
+                   f"another port")
+        elif exc.errno == errno.EADDRNOTAVAIL:
+            why = f"{url.host} is not an address of this machine (port {url.port})"
+        elif exc.errno == errno.EACCES:
+            why = f"no permission to bind port {url.port} on {url.host}"
+        else:
+            why = f"cannot bind port {url.port} on {url.host}: {exc.strerror or exc}"
+        super().__init__(exc.errno, f"--mavlink {url}: {why}")
+        self.url = url
+
+    def __str__(self) -> str:  # the message alone, not "[Errno 98] ..."
+        return self.strerror
 
 
 @dataclass(frozen=True)
@@ -225,8 +254,14 @@ class UdpEndpoint:
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, 4 << 20)
         self._recverr = False
         if url.kind is EndpointKind.UDP_IN:
-            self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-            self.sock.bind((url.host, url.port))
+            # No SO_REUSEADDR: with it a second bridge (or any program) binding the same port
+            # starts without complaint and the kernel hands it the traffic. UDP has no
+            # TIME_WAIT, so a bridge restarted on its port needs no reuse either.
+            try:
+                self.sock.bind((url.host, url.port))
+            except OSError as exc:
+                self.sock.close()
+                raise EndpointBindError(url, exc) from None
             self.peer: tuple[str, int] | None = None
             """Where datagrams go: the partner (udpin), the URL's address (udpout)."""
             self.partner: tuple[str, int] | None = None
@@ -365,13 +400,16 @@ class UdpEndpoint:
                 if self.peer is None:
                     return
 
-    def receive(self, limit: int = 1024) -> list[tuple[bytes, tuple[str, int]]]:
-        """The datagrams waiting now (non-blocking, at most ``limit``: a flood is taken in
-        bounded batches), with their senders. Whether one is read at all is
-        :meth:`sender_role`'s decision; only valid MAVLink makes a partner (:meth:`latch`),
-        so that garbage cannot take the link over."""
+    def receive(self, limit: int = 1024,
+                max_bytes: int = RECEIVE_BATCH_BYTES) -> list[tuple[bytes, tuple[str, int]]]:
+        """The datagrams waiting now (non-blocking, at most ``limit`` of them and, past the
+        first, at most ``max_bytes`` in all: a flood is taken in bounded batches, and the loop
+        gets back to its heartbeat between them), with their senders. Whether one is read at
+        all is :meth:`sender_role`'s decision; only valid MAVLink makes a partner
+        (:meth:`latch`), so that garbage cannot take the link over."""
         out = []
-        while len(out) < limit:
+        total = 0
+        while len(out) < limit and total < max_bytes:
             try:
                 data, addr = self.sock.recvfrom(self.MAX_DATAGRAM)
             except (BlockingIOError, InterruptedError):
@@ -381,6 +419,7 @@ class UdpEndpoint:
                     self._read_errors()
                 continue
             self.bytes_received += len(data)
+            total += len(data)
             out.append((data, addr))
         if not out and self._recverr:
             self._read_errors()  # woken by a queued error alone
