@@ -2,6 +2,7 @@
 #   docker build -f docker/Dockerfile -t kestrel .
 #   docker run --rm -it --network host kestrel kestrel bridge      # PX4 SITL ports 14540/14550
 #   docker run --rm kestrel python -m pytest -q
+#   docker compose -f docker/compose.yaml up --build     # bridge + agent (endurance) + tensorboard
 FROM python:3.11-slim
 RUN apt-get update && apt-get install -y --no-install-recommends libgl1 libglib2.0-0 && rm -rf /var/lib/apt/lists/*
 WORKDIR /opt/kestrel
@@ -21,5 +22,7 @@ COPY docs docs
 RUN pip install --no-cache-dir -e ".[dev]"
 # Warm numba's on-disk cache so the first render does not pay the JIT.
 RUN python -c "from sim_bridge.camera import Camera; from sim_bridge.world import World, load_world; w=World(load_world('simple',0),0); Camera().render(w, w.start.position_ned_m, (1.0,0.0,0.0,0.0))"
-EXPOSE 14540/udp 14550/udp
+# Results (kestrel fly/train/endurance write under runs/; compose mounts a volume there).
+RUN mkdir -p runs
+EXPOSE 14540/udp 14550/udp 6006/tcp
 CMD ["kestrel", "bridge"]

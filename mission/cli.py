@@ -20,7 +20,7 @@ COMMANDS = (
     ("fly", "mission.fly", "fly a policy (random, reactive or a checkpoint) and write episodes.csv"),
     ("train", "mission.train", "train D3QN (epsilon | convergence | guidance exploration)"),
     ("report", "mission.report", "curves per block and a table from training runs"),
-    ("endurance", "mission.endurance", "long real-time runs: link statistics, memory, CPU, failsafes"),
+    ("endurance", "mission.endurance", "long real-time runs: link, memory, CPU, failsafes"),
     ("compare", "mission.compare", "the paper's comparison: the three explorations over seeds, with baselines"),
     ("proxy", "mission.udp_proxy", "a lossy, duplicating, reordering, delaying UDP link (seeded)"),
 )
