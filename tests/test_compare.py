@@ -98,6 +98,7 @@ def test_two_jobs_then_nothing_rerun(tmp_path):
     assert (out / "trials" / "epsilon-s0" / "episodes.csv").stat().st_mtime_ns == before
 
 
+@pytest.mark.slow  # ~60 s; trial resume itself is tested in test_train.py
 def test_sigint_stops_cleanly_and_the_rerun_resumes(tmp_path):
     out = tmp_path / "out"
     mission = _mission(tmp_path, explorations='["epsilon"]', jobs=1, episodes=400)

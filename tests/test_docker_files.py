@@ -171,6 +171,7 @@ def test_the_bridge_and_agent_services_fly_without_docker(tmp_path):
     assert rows and int(rows[0]["steps"]) >= 1
 
 
+@pytest.mark.slow  # ~30 s; the bridge+agent services test above runs by default
 @pytest.mark.timeout(120)
 def test_the_px4_profile_agent_command_against_a_px4_like_sender(tmp_path):
     """PX4 SITL sends MAVLink to the API port (14540); Kestrel's bridge does the same with

@@ -101,6 +101,7 @@ def _bridge_child(pid: int) -> int | None:
 
 
 @pytest.mark.skipif(not child.supported(), reason="PR_SET_PDEATHSIG is Linux only")
+@pytest.mark.slow  # ~25 s each; the short run above covers the CLI path
 @pytest.mark.timeout(120)
 @pytest.mark.parametrize("signum,code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
 def test_a_signal_stops_the_run_cleanly_with_its_files(tmp_path, signum, code):
