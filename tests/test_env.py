@@ -272,7 +272,16 @@ def test_link_lost_ends_the_episode_without_hanging(tmp_path):
             assert trunc and not term and r == 0.0 and lost.shape == (4, 84, 84)
             # no new frame: the newest state is repeated, like a dropped depth frame
             assert np.array_equal(lost[:3], obs[1:]) and np.array_equal(lost[3], obs[3])
-            assert br.ensure_running() and br.restarts == 1
+        finally:
+            env.close()
+        # as kestrel fly and the trainer do: close the lost link, restart, connect anew (a
+        # link still sending would be latched as the new bridge's partner before the probe)
+        assert br.ensure_running() and br.restarts == 1
+        env = make_avoid_env(br.url, config=cfg, detector=False)
+        try:
+            env.reset(seed=0)
+            _, _, _, _, info = env.step(0)
+            assert info["status"] is not EpisodeStatus.LINK_LOST
         finally:
             env.close()
 
