@@ -21,7 +21,6 @@ import json
 import os
 import platform
 import re
-import signal
 import subprocess
 import sys
 import tempfile
@@ -31,6 +30,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from mission import child  # noqa: E402
 from mission.runner import free_udp_port, wait_for_heartbeat  # noqa: E402
 
 FLIGHT_REASONS = ("collision", "time_limit", "out_of_bounds")
@@ -43,14 +43,7 @@ def _popen(*args: str, log=None) -> subprocess.Popen:
 
 
 def _stop(p: subprocess.Popen) -> str:
-    if p.poll() is None:
-        p.send_signal(signal.SIGTERM)
-    try:
-        out, _ = p.communicate(timeout=20)
-    except subprocess.TimeoutExpired:
-        p.kill()
-        out, _ = p.communicate()
-    return out or ""
+    return child.stop(p, 20.0)
 
 
 def run_condition(name: str, proxy_args: list[str], a, out_dir: Path) -> dict:

@@ -44,6 +44,21 @@ def command(module: str, args: list[str] | tuple[str, ...], signum: int) -> list
             *args]
 
 
+def stop(proc, timeout_s: float = 20.0) -> str:
+    """SIGTERM ``proc`` (a ``subprocess.Popen`` with text pipes) if it still runs, collect its
+    output, SIGKILL it if it has not ended within ``timeout_s``; returns the output ("" if none)."""
+    import signal
+    import subprocess
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGTERM)
+    try:
+        out, _ = proc.communicate(timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        out, _ = proc.communicate()
+    return out or ""
+
+
 def main(argv: list[str]) -> int:
     if len(argv) < 3:
         print("usage: python -m mission.child PARENT_PID SIGNAL MODULE [ARG ...]",

@@ -156,6 +156,7 @@ def run_local(jobs: list[Job], n_jobs: int, console: Console, stop, quiet: bool)
     free = list(range(n_jobs))
     pending = list(jobs)
     running: dict[int, tuple[Job, subprocess.Popen, object]] = {}
+    told: set[int] = set()  # pids already sent SIGTERM on a stop request
     bar = tqdm(total=len(jobs), desc="compare", unit="job", disable=quiet)
     try:
         while pending or running:
@@ -176,9 +177,9 @@ def run_local(jobs: list[Job], n_jobs: int, console: Console, stop, quiet: bool)
                 break
             time.sleep(0.5)
             for slot, (job, proc, logf) in list(running.items()):
-                if stop.requested and proc.poll() is None and not getattr(proc, "_told", False):
+                if stop.requested and proc.poll() is None and proc.pid not in told:
                     proc.send_signal(signal.SIGTERM)  # a clean stop with a checkpoint
-                    proc._told = True  # type: ignore[attr-defined]
+                    told.add(proc.pid)
                 rc = proc.poll()
                 if rc is None:
                     continue

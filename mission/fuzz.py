@@ -32,7 +32,6 @@ import json
 import math
 import os
 import random
-import signal
 import socket
 import struct
 import subprocess
@@ -43,6 +42,8 @@ from pathlib import Path
 
 from fastcrc.crc16 import mcrf4xx
 from pymavlink.dialects.v20 import common as mavlink
+
+from mission import child
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -635,13 +636,7 @@ def fuzz_bridge(datagrams: int, *, bridge_args: tuple[str, ...] = (), seed: int 
         rep = run_fuzz(port, datagrams, pid=proc.pid, seed=seed, key=key, **kw)
         rep.alive = rep.alive and proc.poll() is None
     finally:
-        if proc.poll() is None:
-            proc.send_signal(signal.SIGTERM)
-        try:
-            out, _ = proc.communicate(timeout=20)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            out, _ = proc.communicate()
+        out = child.stop(proc, 20.0)
         if key_file is not None:
             key_file.unlink(missing_ok=True)
     rep.exit_code = proc.returncode

@@ -18,7 +18,6 @@ import json
 import os
 import random
 import re
-import signal
 import socket
 import struct
 import subprocess
@@ -37,6 +36,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from agent.link import ClockMode, FrameDropReason, LinkConfig, LinkLost, StartState, Stream
 from agent.link import VelocitySetpoint
 from agent.link.pymavlink_link import PymavlinkLink
+from mission import child
 from mission.runner import free_udp_port, wait_for_heartbeat
 from mission.udp_proxy import Impairment, UdpProxy, _Direction
 from tests.gcs import BridgeProcess
@@ -121,14 +121,7 @@ def _popen(*args: str) -> subprocess.Popen:
 
 
 def _stop(p: subprocess.Popen) -> str:
-    if p.poll() is None:
-        p.send_signal(signal.SIGTERM)
-    try:
-        out, _ = p.communicate(timeout=15)
-    except subprocess.TimeoutExpired:
-        p.kill()
-        out, _ = p.communicate()
-    return out
+    return child.stop(p, 15.0)
 
 
 @pytest.mark.timeout(180)
