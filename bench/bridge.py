@@ -22,13 +22,11 @@ Usage: ``python bench/bridge.py [--steps N] [--repeats R]``.
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import os
 import platform
 import socket
 import statistics
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -38,7 +36,7 @@ sys.path.insert(0, str(ROOT))
 
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
-from mission.runner import free_udp_port  # noqa: E402
+from mission.launch import BridgeProcess, Endpoint, LaunchConfig  # noqa: E402
 
 STEP_S = 0.2
 
@@ -94,31 +92,27 @@ class _Client:
         return self.until("SYSTEM_TIME")
 
 
-def _start_bridge(port: int, mode: str, rgb: str, camera: bool = True,
-                  extra: tuple[str, ...] = ()) -> subprocess.Popen:
-    args = ([sys.executable, "-m", "sim_bridge", "--world", "simple", "--clock", "lockstep",
-             "--mavlink", f"{mode}:127.0.0.1:{port}", "--rgb", rgb]
-            + ([] if camera else ["--no-camera"]) + list(extra))
-    return subprocess.Popen(args, cwd=ROOT, env=dict(os.environ, PYTHONPATH=str(ROOT)),
-                            stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+def _start_bridge(endpoint: Endpoint, rgb: str, camera: bool = True,
+                  extra: tuple[str, ...] = ()) -> BridgeProcess:
+    """A lockstep bridge on the simple world, launched without waiting: the client's own
+    hello is its first contact (it becomes the partner)."""
+    args = (("--world", "simple", "--clock", "lockstep", "--rgb", rgb)
+            + (() if camera else ("--no-camera",)) + tuple(extra))
+    return BridgeProcess(LaunchConfig(args=args, endpoint=endpoint)).start(wait=False)
 
 
-def _stop_bridge(proc: subprocess.Popen) -> dict:
+def _stop_bridge(bridge: BridgeProcess) -> dict:
     """Stop the bridge (SIGTERM) and return the counters it prints on exit."""
-    proc.terminate()
-    out, _ = proc.communicate(timeout=10)
-    for line in reversed(out.splitlines()):
-        if line.startswith("kestrel bridge: stopped; "):
-            return json.loads(line.split("; ", 1)[1])
-    return {}
+    bridge.stop()
+    return bridge.stats()
 
 
 def bench_lockstep(steps: int, repeats: int, camera: bool, rgb: str = "160x160",
                    extra: tuple[str, ...] = ()) -> dict:
     """Plain pymavlink client. Median steps/s, mean messages and bytes per step reply, and
     the bridge's own busy ms per step. ``extra``: more ``kestrel bridge`` flags."""
-    port = free_udp_port()
-    proc = _start_bridge(port, "udpin", rgb, camera, extra)
+    proc = _start_bridge(Endpoint.UDPIN, rgb, camera, extra)
+    port = proc.port
     rates, msgs, nbytes, step_s, resets = [], [], [], [], 0
     try:
         c = _Client(port)
@@ -156,11 +150,10 @@ def bench_lockstep_link(steps: int, repeats: int, rgb: str = "160x160") -> dict:
     from agent.link import ClockMode, LinkConfig, StartState, VelocitySetpoint
     from agent.link.pymavlink_link import PymavlinkLink
 
-    port = free_udp_port()
-    proc = _start_bridge(port, "udpout", rgb)
+    proc = _start_bridge(Endpoint.UDPOUT, rgb)
     rates, cpu = [], []
     try:
-        link = PymavlinkLink(LinkConfig(url=f"udpin:127.0.0.1:{port}", clock=ClockMode.LOCKSTEP))
+        link = PymavlinkLink(LinkConfig(url=proc.client_url, clock=ClockMode.LOCKSTEP))
         try:
             link.connect(60)
             link.sim_reset(1, StartState.HOVER_OFFBOARD)

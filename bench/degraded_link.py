@@ -31,7 +31,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from mission import child  # noqa: E402
-from mission.runner import free_udp_port, wait_for_heartbeat  # noqa: E402
+from mission.launch import BridgeProcess, LaunchConfig, free_udp_port  # noqa: E402
 
 FLIGHT_REASONS = ("collision", "time_limit", "out_of_bounds")
 
@@ -47,13 +47,14 @@ def _stop(p: subprocess.Popen) -> str:
 
 
 def run_condition(name: str, proxy_args: list[str], a, out_dir: Path) -> dict:
-    port, proxy_port = free_udp_port(), free_udp_port()
-    bridge = _popen("bridge", "--world", a.world, "--clock", "realtime", "--render-threads", "1",
-                    "--mavlink", f"udpin:127.0.0.1:{port}")
+    proxy_port = free_udp_port()
+    bridge = BridgeProcess(LaunchConfig(
+        args=("--world", a.world, "--clock", "realtime", "--render-threads", "1"),
+        start_timeout_s=120.0, stop_timeout_s=20.0))
+    port = bridge.port
     proxy = None
     try:
-        if not wait_for_heartbeat(port, 120.0, bridge):
-            raise RuntimeError(f"bridge did not start: {_stop(bridge)}")
+        bridge.start()
         proxy = _popen("proxy", "--listen", f"udpin:127.0.0.1:{proxy_port}",
                        "--to", f"udpout:127.0.0.1:{port}", "--seed", str(a.seed), *proxy_args)
         out = out_dir / name
@@ -70,7 +71,7 @@ def run_condition(name: str, proxy_args: list[str], a, out_dir: Path) -> dict:
             raise RuntimeError(f"kestrel fly exited {fly.returncode}: {fly.stdout}{fly.stderr}")
     finally:
         proxy_out = _stop(proxy) if proxy is not None else ""
-        _stop(bridge)
+        bridge.stop()
     rows = list(csv.DictReader(open(out / "episodes.csv")))
     summary = json.loads((out / "summary.json").read_text())
     m = re.search(r"kestrel proxy: stopped; (\{.*\})", proxy_out)

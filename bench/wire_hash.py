@@ -29,10 +29,8 @@ from __future__ import annotations
 import argparse
 import hashlib
 import math
-import os
 import socket
 import struct
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -42,7 +40,7 @@ sys.path.insert(0, str(ROOT))
 
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
-from mission.runner import free_udp_port  # noqa: E402
+from mission.launch import BridgeProcess, LaunchConfig  # noqa: E402
 
 try:
     from fastcrc.crc16 import mcrf4xx as _crc16
@@ -305,20 +303,19 @@ def main(argv=None) -> int:
     ap.add_argument("--texts", action="store_true", help="list the STATUSTEXTs received")
     args = ap.parse_args(argv)
     root = Path(args.root).resolve()
-    port = free_udp_port()
-    cmd = [sys.executable, "-m", "sim_bridge", "--world", args.world, "--seed", str(args.seed),
-           "--clock", "lockstep", "--mavlink", f"udpin:127.0.0.1:{port}"]
-    proc = subprocess.Popen(cmd, cwd=root, env=dict(os.environ, PYTHONPATH=str(root)),
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    rec = Recorder(port)
+    # another checkout may predate mission.child: run its bridge plainly
+    bridge = BridgeProcess(LaunchConfig(
+        args=("--world", args.world, "--seed", str(args.seed), "--clock", "lockstep"),
+        root=root, die_with_parent=False, stop_timeout_s=20.0)).start(wait=False)
+    rec = Recorder(bridge.port)
     t0 = time.perf_counter()
     try:
         rec.hello()
         fly(rec, args.steps)
     finally:
         rec.sock.close()
-        proc.terminate()
-        out, _ = proc.communicate(timeout=20)
+        bridge.stop()
+    out = bridge.output
     wall = time.perf_counter() - t0
     if "Traceback" in out:
         print(out, file=sys.stderr)

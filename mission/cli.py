@@ -6,6 +6,7 @@
 - ``kestrel report`` — per-block curves over seeds and a table from training runs.
 - ``kestrel proxy`` — a degraded UDP link (loss, duplicates, reordering, jitter) between a
   client and a vehicle.
+- ``kestrel check`` — MAVLink message tests against any vehicle: table, JSON, JUnit XML.
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ COMMANDS = (
     ("endurance", "mission.endurance", "long real-time runs: link, memory, CPU, failsafes"),
     ("compare", "mission.compare", "the paper's comparison: the three explorations over seeds, with baselines"),
     ("proxy", "mission.udp_proxy", "a lossy, duplicating, reordering, delaying UDP link (seeded)"),
+    ("check", "mission.check.cli", "MAVLink message tests against any vehicle (bridge, PX4/ArduPilot SITL, real)"),
 )
 """Subcommands: (name, module with add_arguments(parser) and run(args), help)."""
 

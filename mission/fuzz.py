@@ -28,14 +28,11 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
-import json
 import math
 import os
 import random
 import socket
 import struct
-import subprocess
-import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -43,21 +40,23 @@ from pathlib import Path
 from fastcrc.crc16 import mcrf4xx
 from pymavlink.dialects.v20 import common as mavlink
 
-from mission import child
 
 ROOT = Path(__file__).resolve().parents[1]
 
 HANDLED_MESSAGES = (
     "COMMAND_LONG", "COMMAND_INT", "SET_POSITION_TARGET_LOCAL_NED", "PARAM_REQUEST_LIST",
     "PARAM_REQUEST_READ", "PARAM_SET", "TIMESYNC", "MISSION_REQUEST_LIST", "HEARTBEAT",
-    "REQUEST_DATA_STREAM", "SYSTEM_TIME",
+    "REQUEST_DATA_STREAM", "SYSTEM_TIME", "MISSION_COUNT", "MISSION_ITEM_INT", "MISSION_ITEM",
+    "MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK", "MISSION_CLEAR_ALL",
+    "MISSION_SET_CURRENT",
 )
 """The messages the bridge dispatches to a handler (its dispatch table; tests/test_fuzz.py
 checks that this list covers it)."""
 
-EXECUTED_COMMANDS = (400, 22, 21, 20, 176, 512, 520, 511, 31010)
+EXECUTED_COMMANDS = (400, 22, 21, 20, 176, 512, 520, 511, 31010, 300, 224, 178, 192, 34, 193)
 """MAV_CMDs the bridge executes (arm/disarm, takeoff, land, RTL, set mode, request message,
-autopilot capabilities, message interval, Kestrel sim reset)."""
+autopilot capabilities, message interval, Kestrel sim reset, mission start, set mission
+current, change speed, reposition, orbit, pause/continue)."""
 
 PROBE_COMMAND = 31337
 """The partner's probe: a command no autopilot supports (answered UNSUPPORTED); the fuzz never
@@ -615,7 +614,7 @@ def fuzz_bridge(datagrams: int, *, bridge_args: tuple[str, ...] = (), seed: int 
     """Start ``python -m sim_bridge --mavlink udpin:127.0.0.1:PORT *bridge_args`` (with a
     fresh signing key when ``signing``), fuzz it (:func:`run_fuzz`), stop it with SIGTERM and
     read its counters. The report says whether it lived, its exit code and its counters."""
-    from mission.runner import free_udp_port
+    from mission.launch import BridgeProcess, LaunchConfig, free_udp_port
     port = free_udp_port()
     args = list(bridge_args)
     key = None
@@ -626,20 +625,18 @@ def fuzz_bridge(datagrams: int, *, bridge_args: tuple[str, ...] = (), seed: int 
         key_file = d / f"kestrel-fuzz-key-{port}.hex"
         key_file.write_text(key.hex())
         args += ["--signing-key", str(key_file)]
-    env = dict(os.environ)
-    env["PYTHONPATH"] = os.pathsep.join(p for p in (str(ROOT), env.get("PYTHONPATH")) if p)
-    proc = subprocess.Popen([sys.executable, "-m", "sim_bridge", "--mavlink",
-                             f"udpin:127.0.0.1:{port}", *args], cwd=ROOT, env=env,
-                            stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
-                            stderr=subprocess.STDOUT, text=True)
+    # no wait for a heartbeat: the fuzzer's own hello is the bridge's first contact
+    bridge = BridgeProcess(LaunchConfig(args=tuple(args), port=port, stop_timeout_s=20.0))
+    bridge.start(wait=False)
     try:
-        rep = run_fuzz(port, datagrams, pid=proc.pid, seed=seed, key=key, **kw)
-        rep.alive = rep.alive and proc.poll() is None
+        rep = run_fuzz(port, datagrams, pid=bridge.proc.pid, seed=seed, key=key, **kw)
+        rep.alive = rep.alive and bridge.alive()
     finally:
-        out = child.stop(proc, 20.0)
+        code = bridge.stop()
+        out = bridge.output
         if key_file is not None:
             key_file.unlink(missing_ok=True)
-    rep.exit_code = proc.returncode
+    rep.exit_code = code
     rep.stats = bridge_stats(out)
     rep.stats.setdefault("_output_tail", out[-3000:] if not rep.stats else "")
     return rep
@@ -647,7 +644,5 @@ def fuzz_bridge(datagrams: int, *, bridge_args: tuple[str, ...] = (), seed: int 
 
 def bridge_stats(output: str) -> dict:
     """The counters a bridge prints when it stops (``kestrel bridge: stopped; {json}``)."""
-    lines = [ln for ln in output.splitlines() if ln.startswith("kestrel bridge: stopped; ")]
-    if not lines:
-        return {}
-    return json.loads(lines[-1].split("stopped; ", 1)[1])
+    from mission.launch import bridge_stats as parse
+    return parse(output)

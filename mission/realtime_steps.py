@@ -126,7 +126,7 @@ class RealtimeStepper:
         self._age: list[float] = []
 
     # ------------------------------------------------------------------ what the env calls
-    def sim_reset(self, seed: int | None = None, start_state: StartState = StartState.HOVER,
+    def sim_reset(self, seed: int | None = None, start_state: StartState = StartState.HOVER_HOLD,
                   episode: int | None = None) -> StepResult:
         self.link.start_setpoint_stream(ZERO)
         try:

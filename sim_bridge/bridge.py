@@ -29,6 +29,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from sim_bridge import loops
 from sim_bridge.autopilot.commander import CommandOutcome, CommandResult, Severity, StartState
+from sim_bridge.autopilot.navigator import MissionEvent
 from sim_bridge.autopilot.params import ParamError, decode_value, encode_value
 from sim_bridge.autopilot.setpoints import SetpointRejected, decode_setpoint
 from sim_bridge.camera import encode_depth_png, encode_rgb_jpeg
@@ -38,6 +39,8 @@ from sim_bridge.mavlink_io.codec import AUTOPILOT_COMPID, Codec, load_signing_ke
 from sim_bridge.mavlink_io.commands import MAV_CMD_KESTREL_SIM_RESET, CommandReply, execute
 from sim_bridge.mavlink_io.endpoint import Admission, EndpointUrl, UdpEndpoint
 from sim_bridge.mavlink_io.frames import CapturePose, FrameEncoding, FrameStream, pack_frame
+from sim_bridge.mavlink_io.mission_protocol import HANDLED as MISSION_MESSAGES
+from sim_bridge.mavlink_io.mission_protocol import MissionProtocol, mission_current
 from sim_bridge.mavlink_io.streams import (
     DEFAULT_INTERVALS_S,
     REQUESTABLE_ONCE,
@@ -63,6 +66,9 @@ __all__ = [
 
 log = logging.getLogger(__name__)
 
+NAN = float("nan")
+MISSION_PLANNER_COMPID = mavlink.MAV_COMP_ID_MISSIONPLANNER
+"""Mission-protocol messages may also address this component (190), as PX4 allows."""
 STRANGER_NOTICE_WALL_S = 10.0
 """At most one STATUSTEXT (and one log line) per this many wall seconds says that a
 stranger's MAVLink (not the endpoint's partner) was ignored."""
@@ -178,6 +184,8 @@ class Bridge:
         self.stats = BridgeStats()
         self.sim = Simulation(simulation_config(config))
         self.streams = MessageStreams()
+        self.missions = MissionProtocol(self.sim)
+        """The mission microservice (uploads, downloads, current item) of the vehicle."""
         self._frame_index = {FrameStream.DEPTH: 0, FrameStream.RGB: 0}
         self._last_frame_s = -math.inf
         self._last_heartbeat_wall = -math.inf
@@ -220,14 +228,30 @@ class Bridge:
         )
 
     def flush_events(self) -> None:
-        """STATUSTEXTs the commander produced, and a heartbeat right after any state change."""
+        """STATUSTEXTs the commander produced, the mission's progress (MISSION_ITEM_REACHED,
+        MISSION_CURRENT), and a heartbeat right after any state change."""
         cmd = self.sim.commander
         if cmd.events:
             self._send_msgs([tm.statustext(int(sev), text) for sev, text in cmd.events])
             cmd.events.clear()
+        nav = cmd.navigator
+        if nav is not None and nav.events:
+            self._send_msgs(self._mission_progress(nav.events))
+            nav.events.clear()
         if cmd.changed:
             cmd.changed = False
             self._send(self.codec.pack(tm.heartbeat(cmd, not self.sim.vehicle.landed)))
+
+    def _mission_progress(self, events) -> list:
+        """The messages for the navigator's reports, in order: MISSION_ITEM_REACHED for an
+        item done, MISSION_CURRENT (the state now) after each change of the current item."""
+        out = []
+        for kind, seq in events:
+            if kind is MissionEvent.REACHED:
+                out.append(mavlink.MAVLink_mission_item_reached_message(seq))
+            else:
+                out.append(mission_current(self.sim))
+        return out
 
     def _log_error(self, count: int, what: str, *args) -> None:
         """Log the exception being handled with its traceback (``count``: how many of its
@@ -335,7 +359,10 @@ class Bridge:
         if not self._for_me(msg):
             self.stats.ignored += 1
             return
-        params = [msg.param1, msg.param2, msg.param3, msg.param4, float(msg.x), float(msg.y), msg.z]
+        # As PX4: x and y are degrees × 10⁷ whatever the frame (INT32_MAX: not given), and z
+        # goes to param 7 as it is (the frame is not used).
+        x, y = (NAN if v == 0x7FFFFFFF else v * 1e-7 for v in (msg.x, msg.y))
+        params = [msg.param1, msg.param2, msg.param3, msg.param4, x, y, msg.z]
         self._command(msg, msg.command, params)
 
     def _command(self, msg, command: int, p: list[float]) -> None:
@@ -437,10 +464,23 @@ class Bridge:
             now_ns = max(1, int(round(self.sim.time_s * 1e9)))  # (tc1 0 would be a request)
             self._send_msgs([mavlink.MAVLink_timesync_message(now_ns, msg.ts1)])
 
-    def _on_mission_request_list(self, msg) -> None:
-        if self._for_me(msg):
-            self._send_msgs([mavlink.MAVLink_mission_count_message(
-                msg.get_srcSystem(), msg.get_srcComponent(), 0, getattr(msg, "mission_type", 0))])
+    def _on_mission(self, msg) -> None:
+        """The mission microservice (:mod:`sim_bridge.mavlink_io.mission_protocol`); also for
+        component 190 (MAV_COMP_ID_MISSIONPLANNER), as PX4."""
+        ts = getattr(msg, "target_system", 0)
+        tc = getattr(msg, "target_component", 0)
+        if ts not in (0, self.config.sysid) or tc not in (0, AUTOPILOT_COMPID, MISSION_PLANNER_COMPID):
+            self.stats.ignored += 1
+            return
+        self._send_msgs(self.missions.handle(msg))
+        self.flush_events()
+
+    def tick_protocols(self) -> None:
+        """The mission protocol's timeouts (wall clock: a request repeated, a transfer
+        given up); the loops call this between their other work."""
+        out = self.missions.tick()
+        if out:
+            self._send_msgs(out)
 
     def _on_quiet(self, msg) -> None:
         """Messages that need no answer (heartbeats of peers, legacy stream requests)."""
@@ -453,7 +493,7 @@ class Bridge:
         "PARAM_REQUEST_READ": _on_param_request_read,
         "PARAM_SET": _on_param_set,
         "TIMESYNC": _on_timesync,
-        "MISSION_REQUEST_LIST": _on_mission_request_list,
+        **dict.fromkeys(MISSION_MESSAGES, _on_mission),
         "HEARTBEAT": _on_quiet,
         "REQUEST_DATA_STREAM": _on_quiet,
         "SYSTEM_TIME": _on_quiet,
@@ -546,7 +586,7 @@ class Bridge:
         sim = self.sim
         sysid = self.config.sysid
         # a stream turned off (SET_MESSAGE_INTERVAL −1) is off in the step reply too
-        msgs = [build(mid, sim, sysid) for mid in self.streams.step_reply_ids()]
+        msgs = [build(mid, sim, sysid) for mid in self.streams.step_reply_ids(sim)]
         if sim.crashed and sim.collision_id is not None:
             msgs.insert(0, tm.collision(sim.collision_id))
         out = [b"".join(self.codec.pack(m) for m in msgs)]
@@ -555,10 +595,9 @@ class Bridge:
         out.append(self.codec.pack(tm.system_time(sim.time_s, SIM_EPOCH_US)))
         self._reply_ready_t = time.perf_counter()
         # Sent once the whole reply is built (a datagram sent earlier wakes the client, which
-        # then competes for the cores with the rest of this step: 72.6× incremental vs 74.8×
-        # batched), and as one datagram when it fits: each datagram is a wake-up of the client
-        # and two context switches (18 interleaved pairs: one datagram faster in 12, median
-        # step 1.91 vs 1.96 ms). Frames never span datagrams in a lockstep reply either way.
+        # then competes for the cores with the rest of this step), and as one datagram when it
+        # fits (each datagram is a wake-up of the client): BENCHMARKS.md, "The bridge's
+        # lockstep loop". Frames never span datagrams in a lockstep reply either way.
         # In real time (a sim reset's reply) the endpoints' datagram limit applies, as for all
         # real-time traffic.
         if not self._lockstep:

@@ -2,22 +2,13 @@
 
 from __future__ import annotations
 
-import enum
 from dataclasses import dataclass, field
 
+from mavlink_contract.clock import ClockMode
 from sim_bridge.camera import CameraConfig
 from sim_bridge.mavlink_io.endpoint import DEFAULT_MAX_DATAGRAM, DEFAULT_PARTNER_TIMEOUT_S
 
 PX4_SITL_URLS = ("udpout:127.0.0.1:14540", "udpout:127.0.0.1:14550")
-
-
-class ClockMode(enum.Enum):
-    """How simulated time advances."""
-
-    REALTIME = "realtime"
-    """Simulated time follows wall time × ``speed``; what MAVSDK, MAVProxy and QGC expect."""
-    LOCKSTEP = "lockstep"
-    """Simulated time advances ``KS_STEP_S`` per received setpoint; deterministic for a seed."""
 
 
 @dataclass

@@ -14,7 +14,7 @@ The rate loop is our own (``fcs/ScasEngage`` = 0 in :mod:`sim_bridge.fdm`), not 
 built-in SCAS: it tracks better than the SCAS-based probe did (2 m/s velocity step: 90 % rise
 0.63 s, 2.9 % overshoot, < 0.01 m/s steady error vs. ~1 s / 4 % / 0.02 m/s). The loops are
 compiled with numba over a float64 state vector (same arithmetic as the plain-Python version
-they replaced, bit for bit: ≈ 1 µs instead of 3.5–5 µs per step; bench/physics.py). JSBSim
+they replaced, bit for bit, several times faster: bench/physics.py, BENCHMARKS.md). JSBSim
 runs the physics at 120 Hz, so the attitude
 and rate loops run at 120 Hz too (PX4 runs them faster on real hardware; here nothing happens
 between physics steps). Position and velocity run at ``120 / outer_loop_divider`` Hz

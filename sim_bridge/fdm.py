@@ -358,6 +358,18 @@ class FlightDynamics:
         self._killed = True
         self.set_motors(0.0, 0.0, 0.0, 0.0)
 
+    def geodetic_from_ned(self, north_m: float, east_m: float) -> tuple[float, float]:
+        """(latitude, longitude) in degrees of a point ``north_m``, ``east_m`` from home: the
+        local tangent plane at home that :attr:`state` reports positions in."""
+        return (math.degrees(self._lat0 + north_m / self._m_per_rad_lat),
+                math.degrees(self._lon0 + east_m / self._m_per_rad_lon))
+
+    def ned_from_geodetic(self, lat_deg: float, lon_deg: float) -> tuple[float, float]:
+        """(north, east) in m from home of a latitude and longitude (degrees): the inverse of
+        :meth:`geodetic_from_ned` (a flat tangent plane: metre-accurate within kilometres)."""
+        return ((math.radians(lat_deg) - self._lat0) * self._m_per_rad_lat,
+                (math.radians(lon_deg) - self._lon0) * self._m_per_rad_lon)
+
     @property
     def killed(self) -> bool:
         """True after :meth:`kill` until the next :meth:`reset`."""
@@ -493,8 +505,7 @@ class FlightDynamics:
             cr * sp * cy + sr * cp * sy,
             cr * cp * sy - sr * sp * cy,
         ))
-        lat = math.degrees(self._lat0 + n / self._m_per_rad_lat)
-        lon = math.degrees(self._lon0 + e / self._m_per_rad_lon)
+        lat, lon = self.geodetic_from_ned(n, e)
         return VehicleState(
             time_s=self._time_s,
             position_ned_m=np.array((n, e, d)),

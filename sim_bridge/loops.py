@@ -38,6 +38,7 @@ def run_lockstep(bridge: "Bridge") -> None:
         while bridge.steps_requested > 0:
             bridge.step()
         bridge.wall_heartbeat()
+        bridge.tick_protocols()
         if not sim.reset_prepared:
             # The client is busy with a reply: load what the next reset needs (≈ 2.7 ms
             # out of every reset), unless input is already waiting.
@@ -66,6 +67,7 @@ def run_realtime(bridge: "Bridge", speed: float) -> None:
         if behind:
             bridge.stream_telemetry()
         bridge.wall_heartbeat()
+        bridge.tick_protocols()
         next_sim = sim.time_s + dt
         wait = (next_sim - t0_sim) / speed - (time.monotonic() - t0_wall)
         if wait > SPARE_LOAD_WALL_S and sim.prepare_reset():

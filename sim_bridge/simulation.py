@@ -7,8 +7,10 @@ What it owns, each piece of state in one place:
   parameters; :meth:`Simulation.set_param` applies a change;
 - ``vehicle`` (:class:`~sim_bridge.vehicle.Vehicle`: JSBSim F450, controller, land detector):
   the physical state, and whether the motors are armed or cut for good (crashed);
+- ``missions`` (:class:`~sim_bridge.autopilot.mission_store.MissionStore`): the uploaded
+  mission, geofence and rally lists;
 - ``commander`` (:class:`~sim_bridge.autopilot.commander.Commander`): modes, PX4's rules and
-  failsafes; it reads armed/crashed from the vehicle and arms, disarms and terminates through
+  failsafes, with the mission's navigator; it reads armed/crashed from the vehicle and arms, disarms and terminates through
   it (nothing is copied between the two);
 - ``world`` (:class:`~sim_bridge.world.World`): obstacles and the walking person;
 - ``camera`` (:class:`~sim_bridge.camera.Camera`): depth and RGB at the vehicle's pose;
@@ -33,6 +35,8 @@ import math
 from dataclasses import dataclass, field
 
 from sim_bridge.autopilot.commander import Commander, StartState, VehicleView
+from sim_bridge.autopilot.mission_store import MissionStore
+from sim_bridge.autopilot.navigator import MissionNavigator
 from sim_bridge.autopilot.params import ParamStore
 from sim_bridge.autopilot.setpoints import OffboardSetpoint
 from sim_bridge.battery import Battery
@@ -112,7 +116,11 @@ class Simulation:
         self.config = config = config or SimulationConfig()
         self.params = ParamStore(config.params)
         self.vehicle = Vehicle()
-        self.commander = Commander(self.params, self.vehicle)
+        self.missions = MissionStore()
+        """The uploaded mission, geofence and rally lists (kept across resets, as PX4 keeps
+        them across reboots)."""
+        self.commander = Commander(self.params, self.vehicle, navigator=MissionNavigator(
+            self.params, self.missions, self.ne_from_geodetic, self.home_alt_amsl_m))
         self.world = World(load_world(config.world, config.seed), config.seed)
         self.camera = Camera(config.camera)
         self.battery = Battery()
@@ -135,8 +143,7 @@ class Simulation:
     # ------------------------------------------------------------------ setup
     def warm_up(self) -> None:
         """Compile every numba kernel of a step now (seconds on a cold cache): a compile
-        inside a loop would stall it (measured on a fresh clone: 1.1 s for the first step
-        without this). Side-effect free: queries only, a throwaway controller, frames rendered
+        inside a loop would stall its first step. Side-effect free: queries only, a throwaway controller, frames rendered
         and encoded but not kept."""
         Controller().update(self.vehicle.kinematics())
         s = self.vehicle.state
@@ -209,6 +216,16 @@ class Simulation:
             yaw_rad=k[8],
             landed=bool(self.vehicle.landed),
         )
+
+    def ne_from_geodetic(self, lat_deg: float, lon_deg: float) -> tuple[float, float]:
+        """(north, east) m from home of a latitude and longitude in degrees (the vehicle's own
+        local tangent plane, the one GLOBAL_POSITION_INT reports)."""
+        return self.vehicle.fdm.ned_from_geodetic(lat_deg, lon_deg)
+
+    @property
+    def home_alt_amsl_m(self) -> float:
+        """Home's (and the ground's) altitude above mean sea level, m."""
+        return self.vehicle.fdm.home.alt_amsl_m
 
     @property
     def state(self) -> VehicleState:

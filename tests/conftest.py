@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import sys
 
 import pytest
 
@@ -18,7 +19,7 @@ def bridge_with_gcs(*args: str):
         try:
             gcs.hello()
         except TimeoutError:
-            raise TimeoutError(f"no heartbeat from the bridge; its output:\n{bridge.stop()}") from None
+            raise bridge.start_error("sent no heartbeat to the ground station") from None
         yield bridge, gcs
     finally:
         gcs.close()
@@ -37,6 +38,17 @@ def realtime_bridge():
     """A real-time bridge (×4 speed) on the empty world."""
     with bridge_with_gcs("--world", "empty", "--clock", "realtime", "--speed", "4") as pair:
         yield pair
+
+
+@pytest.fixture(scope="session", autouse=True)
+def one_torch_thread():
+    """One torch thread in the test process, as the agent runs (EnvConfig.detector_threads):
+    on a 2-core machine with bridges beside it, torch's default threads mostly wait for each
+    other (a small D3QN update: 5x slower with 2 threads under load)."""
+    torch = sys.modules.get("torch")  # imported by the collected tests that need it
+    if torch is not None:
+        torch.set_num_threads(1)
+    yield
 
 
 @pytest.fixture(scope="session", autouse=True)

@@ -8,15 +8,14 @@ from __future__ import annotations
 
 import math
 import os
-import subprocess
-import sys
 import time
 from pathlib import Path
 
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
 
-from mission.runner import free_udp_port
+from mission import launch
+from mission.launch import Endpoint, LaunchConfig, free_udp_port  # noqa: F401 - tests import it here
 
 ROOT = Path(__file__).resolve().parents[1]
 NAN = float("nan")
@@ -24,24 +23,46 @@ VELOCITY_MASK = 0x05C7  # ignore position, accel, yaw; use velocity and yaw rate
 
 
 class BridgeProcess:
-    """``python -m sim_bridge`` on a free loopback port (udpin), stopped with SIGTERM."""
+    """``python -m sim_bridge *args`` on a free loopback port, through the one launcher
+    (:class:`mission.launch.BridgeProcess`), started at once without waiting: the test's own
+    client says hello (and becomes the bridge's partner). ``stop()`` (SIGTERM, then SIGKILL)
+    returns the bridge's output."""
 
-    def __init__(self, *args: str, port: int | None = None) -> None:
-        self.port = port or free_udp_port()
-        cmd = [sys.executable, "-m", "sim_bridge", "--mavlink", f"udpin:127.0.0.1:{self.port}", *args]
-        env = dict(os.environ, PYTHONPATH=str(ROOT))
-        self.proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-        self.output = ""
+    def __init__(self, *args: str, port: int | None = None,
+                 endpoint: Endpoint = Endpoint.UDPIN) -> None:
+        self.launch = launch.BridgeProcess(LaunchConfig(args=tuple(args), port=port,
+                                                        endpoint=endpoint))
+        self.port = self.launch.port
+        self.launch.start(wait=False)
+        self.proc = self.launch.proc
+
+    @property
+    def client_url(self) -> str:
+        """The URL a pymavlink client connects with (``udpout:`` for a udpin bridge)."""
+        return self.launch.client_url
+
+    @property
+    def output(self) -> str:
+        """What the bridge printed so far."""
+        return self.launch.output
+
+    def start_error(self, what: str = "did not answer") -> launch.BridgeStartError:
+        """Stop the bridge; an error naming ``what`` went wrong and the bridge's output."""
+        return self.launch.start_error(what)
+
+    def stats(self) -> dict:
+        """The counters the bridge printed when it stopped."""
+        return self.launch.stats()
 
     def stop(self) -> str:
-        if self.proc.poll() is None:
-            self.proc.terminate()
-            try:
-                self.proc.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-        self.output = self.proc.stdout.read() if self.proc.stdout else ""
+        self.launch.stop()
         return self.output
+
+    def __enter__(self) -> "BridgeProcess":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
 
 
 class Gcs:

@@ -157,24 +157,35 @@ def test_takeoff_to_an_amsl_altitude_then_return_to_launch(realtime_bridge):
     for _ in range(5):
         gcs.send_velocity(0.0, 0.0, 0.0)
     assert gcs.command(mavlink.MAV_CMD_DO_SET_MODE, 1, 6, 0).result == ACCEPTED
-    deadline = time.monotonic() + 3
-    while time.monotonic() < deadline:
+    # 6 s of the vehicle's own time (LOCAL_POSITION_NED.time_boot_ms) at 2.2 m/s, the wall
+    # clock a bound only: ≈ 12 m away
+    t0_ms = _local(gcs).time_boot_ms
+    deadline = time.monotonic() + 60
+    while (lp := _local(gcs)).time_boot_ms - t0_ms < 6000:
+        assert time.monotonic() < deadline, "the vehicle's clock did not advance 6 s"
         gcs.send_velocity(2.0, 1.0, 0.0)
         time.sleep(0.05)
-    lp = _local(gcs)
     assert math.hypot(lp.x, lp.y) > 5.0
     assert gcs.command(mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH).result == ACCEPTED
-    min_z = 0.0
-    deadline = time.monotonic() + 30
-    while time.monotonic() < deadline:
-        lp = gcs.recv("LOCAL_POSITION_NED", timeout_s=1)
-        hb = gcs.recv("HEARTBEAT", timeout_s=0.01, condition="HEARTBEAT.get_srcComponent()==1")
-        if lp is not None:
+    # the RTL is given 60 s of the vehicle's time; the wall clock only bounds a stuck bridge
+    min_z, t_rtl_ms, hb = 0.0, lp.time_boot_ms, None
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and lp.time_boot_ms - t_rtl_ms < 60_000:
+        msg = gcs.recv(["LOCAL_POSITION_NED", "HEARTBEAT"], timeout_s=1)
+        if msg is None:
+            continue
+        if msg.get_type() == "LOCAL_POSITION_NED":
+            lp = msg
             min_z = min(min_z, lp.z)
-        if hb is not None and not hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED:
-            break
+        elif msg.get_srcComponent() == 1:
+            hb = msg
+            if not hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED:
+                break
     else:
-        raise AssertionError("RTL did not end in a landed, disarmed vehicle")
+        raise AssertionError(
+            f"RTL did not end in a landed, disarmed vehicle within 60 s of vehicle time "
+            f"({(lp.time_boot_ms - t_rtl_ms) / 1e3:.1f} s passed; at {lp.x:.1f}, {lp.y:.1f}, "
+            f"{lp.z:.1f} m, mode {_mode(hb) if hb else None})")
     assert min_z < -5.7  # climbed to the return altitude first
     lp = _local(gcs)
     assert math.hypot(lp.x, lp.y) < 0.5 and abs(lp.z) < 0.15

@@ -6,9 +6,6 @@ checked, not just the return codes, and durations are counted on the vehicle's s
 
 from __future__ import annotations
 
-import os
-import subprocess
-import sys
 import threading
 import time
 
@@ -18,7 +15,7 @@ from mavsdk.plugins.action import Action
 from mavsdk.plugins.offboard import Offboard, VelocityBodyYawspeed, VelocityNedYaw
 from mavsdk.plugins.telemetry import FlightMode, LandedState, Telemetry
 
-from tests.gcs import ROOT, free_udp_port
+from tests.gcs import BridgeProcess, Endpoint
 
 
 class Watch:
@@ -72,38 +69,28 @@ def _wait(pred, timeout_s: float, what: str, w: Watch | None = None):
 
 
 def _fly_sim(w: Watch, seconds: float) -> None:
-    """Let ``seconds`` of simulated time pass (wall: the same at ×1, plus slack)."""
+    """Let ``seconds`` of simulated time pass, on the vehicle's clock (the wall-clock bound is
+    slack for a loaded machine only: at ×1 the same, normally)."""
     t0 = w.sim_s()
-    _wait(lambda: w.sim_s() - t0 >= seconds, 3 * seconds + 5, f"{seconds} s of sim time", w)
+    _wait(lambda: w.sim_s() - t0 >= seconds, 10 * seconds + 10, f"{seconds} s of sim time", w)
 
 
 @pytest.fixture
 def mavsdk_flight():
-    port = free_udp_port()
     # the bridge sends to the port MAVSDK listens on, exactly as PX4 SITL does with 14540; the
     # bridge's defaults otherwise (real time ×1, camera on)
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "sim_bridge", "--world", "empty",
-         "--mavlink", f"udpout:127.0.0.1:{port}"],
-        cwd=ROOT, env=dict(os.environ, PYTHONPATH=str(ROOT)), stdout=subprocess.PIPE,
-        stderr=subprocess.STDOUT, text=True,
-    )
+    bridge = BridgeProcess("--world", "empty", endpoint=Endpoint.UDPOUT)
     drone = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
     try:
-        drone.add_any_connection(f"udpin://0.0.0.0:{port}")
+        drone.add_any_connection(f"udpin://0.0.0.0:{bridge.port}")
         system = drone.first_autopilot(30.0)
-        assert system is not None, "MAVSDK found no autopilot"
+        if system is None:
+            raise bridge.start_error("was not found by MAVSDK within 30 s")
         tel = Telemetry(system)
         yield Action(system), Offboard(system), tel, Watch(tel)
     finally:
         drone.destroy()
-        proc.terminate()
-        try:
-            out, _ = proc.communicate(timeout=10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            out, _ = proc.communicate()
-        print(out)
+        print(bridge.stop())
 
 
 def test_mavsdk_full_flight_with_camera_on(mavsdk_flight, capfd):

@@ -78,7 +78,8 @@ def test_trial_state(tmp_path):
     assert trial_state(d) == "done"
 
 
-def test_two_jobs_then_nothing_rerun(tmp_path):
+def test_two_jobs_then_nothing_rerun(tmp_path, capsys):
+    from mission import cli
     out = tmp_path / "out"
     p = _compare("--mission", str(_mission(tmp_path)), "--out", str(out))
     assert p.returncode == 0, p.stdout + p.stderr
@@ -93,8 +94,11 @@ def test_two_jobs_then_nothing_rerun(tmp_path):
     numbers = json.loads((out / "summary.json").read_text())
     assert numbers["epsilon"]["ratio_to_epsilon"] == "1.00"
     before = (out / "trials" / "epsilon-s0" / "episodes.csv").stat().st_mtime_ns
-    p = _compare("--mission", str(_mission(tmp_path)), "--out", str(out))
-    assert p.returncode == 0 and "0 trial(s)" in p.stdout, p.stdout
+    # the rerun in this process: it has nothing to start (the CLI process: the run above)
+    code = cli.main(["compare", "--mission", str(_mission(tmp_path)), "--out", str(out),
+                     "--quiet"])
+    text = capsys.readouterr().out
+    assert code == 0 and "0 trial(s)" in text, text
     assert (out / "trials" / "epsilon-s0" / "episodes.csv").stat().st_mtime_ns == before
 
 

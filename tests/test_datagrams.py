@@ -213,8 +213,11 @@ def test_a_realtime_bridge_with_the_camera_on_sends_mtu_datagrams():
         link.connect(timeout_s=30.0)
         small.datagrams.clear()
         big.datagrams.clear()
-        end = time.monotonic() + 3.0  # ≈ 30 frames per stream at KS_CAM_RATE 10 Hz
-        while time.monotonic() < end:
+        # until the link has 15 frames of each stream (1.5 s of simulated time at KS_CAM_RATE
+        # 10 Hz): counted frames, not a wall-clock interval, so a loaded machine is no matter
+        end = time.monotonic() + 60.0
+        while min(link.health().frames_ok.get(s, 0) for s in (Stream.DEPTH, Stream.RGB)) < 15:
+            assert time.monotonic() < end, f"frames did not come: {link.health()}"
             time.sleep(0.05)
             small.drain()
             big.drain()

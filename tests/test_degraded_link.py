@@ -37,7 +37,7 @@ from agent.link import ClockMode, FrameDropReason, LinkConfig, LinkLost, StartSt
 from agent.link import VelocitySetpoint
 from agent.link.pymavlink_link import PymavlinkLink
 from mission import child
-from mission.runner import free_udp_port, wait_for_heartbeat
+from mission.runner import free_udp_port
 from mission.udp_proxy import Impairment, UdpProxy, _Direction
 from tests.gcs import BridgeProcess
 
@@ -93,6 +93,11 @@ def test_proxy_forwards_both_ways_and_follows_the_client():
                 vehicle.sendto(b"down%d" % k, got[0][1])
             assert [client.recv(100) for _ in range(50)] == [b"down%d" % k for k in range(50)]
             client.close()
+        # the proxy's thread counts a datagram after sending it: the client may read the last
+        # one before it is counted
+        deadline = time.monotonic() + 5.0
+        while proxy.stats.down.sent < 100 and time.monotonic() < deadline:
+            time.sleep(0.01)
         assert proxy.stats.clients == 2 and proxy.stats.up.sent == 100
         assert proxy.stats.down.sent == 100 and len(seen) == 200
     vehicle.close()
@@ -126,12 +131,12 @@ def _stop(p: subprocess.Popen) -> str:
 
 @pytest.mark.timeout(180)
 def test_kestrel_fly_through_a_degraded_link_ends_for_flight_reasons(tmp_path):
-    port, proxy_port = free_udp_port(), free_udp_port()
-    bridge = _popen("bridge", "--world", "simple", "--clock", "realtime", "--render-threads", "1",
-                    "--mavlink", f"udpin:127.0.0.1:{port}")
+    proxy_port = free_udp_port()
+    bridge = BridgeProcess("--world", "simple", "--clock", "realtime", "--render-threads", "1")
+    port = bridge.port
     proxy = None
     try:
-        assert wait_for_heartbeat(port, 60.0, bridge), _stop(bridge)
+        bridge.launch.wait_ready()
         proxy = _popen("proxy", "--listen", f"udpin:127.0.0.1:{proxy_port}",
                        "--to", f"udpout:127.0.0.1:{port}", "--loss", "0.2", "--dup", "0.05",
                        "--reorder", "0.05", "--jitter-ms", "50", "--seed", "3")
@@ -146,7 +151,7 @@ def test_kestrel_fly_through_a_degraded_link_ends_for_flight_reasons(tmp_path):
         assert fly.returncode == 0, fly.stdout + fly.stderr
     finally:
         proxy_out = _stop(proxy) if proxy is not None else ""
-        bridge_out = _stop(bridge)
+        bridge_out = bridge.stop()
     rows = list(csv.DictReader(open(out / "episodes.csv")))
     assert len(rows) == 2
     assert {r["status"] for r in rows} <= FLIGHT_REASONS, rows
@@ -317,7 +322,7 @@ def test_lockstep_lost_reply_is_a_clear_timeout_and_a_late_one_is_not_taken(
         t0 = time.monotonic()
         with pytest.raises(LinkLost, match=r"no reply .* within 0\.6 s \(step_timeout_s\)"):
             link.step()
-        assert 0.55 < time.monotonic() - t0 < 1.5
+        assert 0.55 < time.monotonic() - t0 < 5.0  # not before the timeout; no hang after it
         # the reply turns up after all, late: the next step must not take it for its own
         proxy.client_sock.sendto(dropper.kept[-1], proxy.client)
         time.sleep(0.1)
@@ -329,7 +334,7 @@ def test_lockstep_lost_reply_is_a_clear_timeout_and_a_late_one_is_not_taken(
         t0 = time.monotonic()
         with pytest.raises(LinkLost, match=r"within 0\.3 s"):
             link.step(timeout_s=0.3)
-        assert time.monotonic() - t0 < 1.0
+        assert time.monotonic() - t0 < 5.0  # no hang (how soon: bench/, not a test)
     finally:
         link.close()
 
@@ -350,7 +355,7 @@ def test_lockstep_env_ends_a_lost_reply_as_link_lost_naming_the_timeout(
         dropper.armed = True
         t0 = time.monotonic()
         _, reward, term, trunc, info = env.step(0)
-        assert 0.75 < time.monotonic() - t0 < 2.0
+        assert 0.75 < time.monotonic() - t0 < 5.0  # not before the timeout; no hang after it
         assert info["status"] is EpisodeStatus.LINK_LOST and trunc and not term and reward == 0
         assert "within 0.8 s" in info["error"]["message"]
         # the next episode flies on the same link

@@ -325,3 +325,43 @@ def test_real_detector_finds_the_person_where_the_world_put_them(person_bridge):
         assert found >= 7 and sides == {"left", "right"}
     finally:
         env.close()
+
+
+def _bearing_column(info, width_px: int = 160, hfov_deg: float = 90.0) -> float:
+    """The image column (RGB pixels) of the person's standing axis from its bearing relative
+    to the vehicle's heading (pinhole: u = cx + f·tan(bearing), f = (W/2)/tan(HFOV/2)), from
+    the vehicle's own telemetry in ``info`` (NED position, yaw); right of the heading > cx."""
+    n, e, _ = info["position_ned_m"]
+    bearing = math.atan2(PERSON_NE_M[1] - e, PERSON_NE_M[0] - n) - info["yaw_rad"]
+    bearing = (bearing + math.pi) % (2 * math.pi) - math.pi
+    f = 0.5 * width_px / math.tan(math.radians(hfov_deg) / 2)
+    return 0.5 * width_px + f * math.tan(bearing)
+
+
+def test_closer_person_is_a_larger_box_on_the_bearing_side(person_bridge):
+    """Flying straight at the person's side of the world: the real detector's box stays on
+    the column the person's bearing gives (right of centre: the world put them 2 m right),
+    it grows as the range shrinks (height ~ 1/range), and BB_penalty grows with it while
+    BB_distance grows as the bearing opens."""
+    env = KestrelAvoidEnv(url=person_bridge.url, config=EnvConfig(max_steps=20))
+    try:
+        _, info = env.reset(seed=1)
+        seen = []
+        for _ in range(12):  # 12 × 0.2 s at up to 1.2 m/s: from ~7.3 m to ~4.7 m range
+            _, _, term, trunc, info = env.step(action_index("forward_fast"))
+            assert not (term or trunc), info["status"]
+            box = info["detection_box_px"]
+            if box is None:  # a frame may be missed while the vehicle pitches to accelerate
+                continue
+            u = _bearing_column(info)
+            assert u > 90 and abs(0.5 * (box[0] + box[2]) - u) < 5.0, (box, u)
+            n, e, _ = info["position_ned_m"]
+            seen.append((math.hypot(PERSON_NE_M[0] - n, PERSON_NE_M[1] - e), box[3] - box[1],
+                         info["bb_penalty"], info["bb_distance"]))
+        assert len(seen) >= 10, f"the person in front was detected in {len(seen)} of 12 frames"
+        (r0, h0, p0, d0), (r1, h1, p1, d1) = seen[0], seen[-1]
+        assert r1 < r0 - 1.5, seen  # it did get closer
+        assert h1 * r1 == pytest.approx(h0 * r0, rel=0.2), seen  # height ∝ 1/range
+        assert p1 > p0 * (r0 / r1) * 0.8 and d1 > d0, seen
+    finally:
+        env.close()

@@ -2,46 +2,47 @@
 from __future__ import annotations
 
 import contextlib
-import subprocess
-import sys
 import threading
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
 
 from agent.link import ClockMode, LinkConfig, StartState, Stream, VelocitySetpoint
 from agent.link.pymavlink_link import PymavlinkLink
-from mission.runner import free_udp_port
+from tests.gcs import BridgeProcess, Endpoint
 
-ROOT = Path(__file__).resolve().parents[1]
+
+def _lockstep_bridge(*bridge_args: str) -> BridgeProcess:
+    """``python -m sim_bridge`` in lockstep, sending to the port a link listens on (udpin)."""
+    return BridgeProcess("--clock", "lockstep", *bridge_args, endpoint=Endpoint.UDPOUT)
+
+
+@pytest.fixture(scope="module")
+def bridge():
+    """The default lockstep bridge, shared: each test connects a new link and resets first."""
+    with _lockstep_bridge() as b:
+        yield b
 
 
 @contextlib.contextmanager
-def _bridge_and_link(bridge_args=(), **link_config):
-    """``python -m sim_bridge`` in lockstep sending to a link that listens (udpin), connected."""
-    port = free_udp_port()
-    proc = subprocess.Popen([sys.executable, "-m", "sim_bridge", "--clock", "lockstep",
-                             "--mavlink", f"udpout:127.0.0.1:{port}", *bridge_args], cwd=ROOT,
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    link = PymavlinkLink(LinkConfig(url=f"udpin:127.0.0.1:{port}", clock=ClockMode.LOCKSTEP,
+def _linked(bridge: BridgeProcess, **link_config):
+    """A connected link (udpin) to ``bridge``; closed on exit, leaving the port free."""
+    link = PymavlinkLink(LinkConfig(url=bridge.client_url, clock=ClockMode.LOCKSTEP,
                                     step_timeout_s=5.0, **link_config))
     try:
-        link.connect(timeout_s=60.0)
+        try:
+            link.connect(timeout_s=60.0)
+        except Exception as exc:
+            raise bridge.start_error(f"was not heard by the link ({exc})") from exc
         yield link
     finally:
         link.close()
-        proc.terminate()
-        try:
-            proc.wait(5)
-        except subprocess.TimeoutExpired:
-            proc.kill()
 
 
 @pytest.mark.timeout(120)
-def test_lockstep_reset_and_steps_against_the_bridge():
-    with _bridge_and_link() as link:
+def test_lockstep_reset_and_steps_against_the_bridge(bridge):
+    with _linked(bridge) as link:
         assert (link.target_system, link.target_component) == (1, 1)
         obs = link.sim_reset(seed=1, start_state=StartState.HOVER_OFFBOARD)
         assert obs.seed == 1
@@ -57,11 +58,11 @@ def test_lockstep_reset_and_steps_against_the_bridge():
 
 
 @pytest.mark.timeout(120)
-def test_lockstep_link_receives_in_the_callers_thread_and_survives_idle_time():
+def test_lockstep_link_receives_in_the_callers_thread_and_survives_idle_time(bridge):
     """In lockstep over UDP the link runs no reader thread: waits receive. Heartbeats that
     queued while the agent was busy for longer than the heartbeat timeout are read before the
     link judges the heartbeat, so an idle agent does not see a false LinkLost."""
-    with _bridge_and_link(heartbeat_timeout_s=1.5) as link:
+    with _linked(bridge, heartbeat_timeout_s=1.5) as link:
         assert [t.name for t in threading.enumerate() if t.name == "kestrel-link-reader"] == []
         link.sim_reset(seed=3, start_state=StartState.HOVER_OFFBOARD)
         hb_before = link.health().heartbeats_received
@@ -80,7 +81,7 @@ def test_lockstep_link_receives_in_the_callers_thread_and_survives_idle_time():
 def test_depth_unit_option_reaches_the_link_through_the_frame_scale():
     """``--depth-unit-mm 5``: the depth PNG carries 5 mm units, the frame's URL says so, and the
     link's metres are units × 0.005 (sky and far pixels at the 20 m clip read 4000 units)."""
-    with _bridge_and_link(bridge_args=("--depth-unit-mm", "5")) as link:
+    with _lockstep_bridge("--depth-unit-mm", "5") as coarse, _linked(coarse) as link:
         link.sim_reset(seed=3, start_state=StartState.HOVER_OFFBOARD)
         r = link.step(VelocitySetpoint.body(0.5, 0.0, 0.0))
         depth = r.frame(Stream.DEPTH)

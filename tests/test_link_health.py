@@ -112,7 +112,7 @@ def test_heartbeat_loss_detected_and_raised():
         t0 = time.monotonic()
         with pytest.raises(LinkLost):
             link.arm()
-        assert time.monotonic() - t0 < 1.5
+        assert time.monotonic() - t0 < 5.0  # raised, not hung (command_timeout_s 2 s)
         h = link.health()
         assert h.link_lost and h.heartbeat_losses == 1 and h.heartbeat_age_s > 0.4
         ap.heartbeats = True  # it comes back

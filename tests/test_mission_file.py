@@ -1,16 +1,11 @@
 """Mission files: every shipped mission loads, a bad file names its key, before anything runs."""
 from __future__ import annotations
 
-import subprocess
-import sys
-from pathlib import Path
+import logging
 
 import pytest
 
 from mission.mission_file import MISSIONS_DIR, MissionError, load_mission
-
-ROOT = Path(__file__).resolve().parents[1]
-KESTREL = [sys.executable, "-m", "mission.cli"]
 
 
 @pytest.mark.parametrize("name", ["quickstart", "paper-simple", "paper-complex", "endurance"])
@@ -64,13 +59,23 @@ def test_unknown_mission_name_lists_the_shipped_ones():
 
 
 @pytest.mark.parametrize("cmd", ["train", "compare"])
-def test_cli_refuses_a_bad_mission_before_starting(tmp_path, cmd):
+def test_cli_refuses_a_bad_mission_before_starting(tmp_path, cmd, capsys):
+    """Through the CLI's own entry point, in this process (the refusal comes before any
+    process is started; the exit code of a real ``kestrel`` process is checked elsewhere)."""
+    from mission import cli
     f = tmp_path / "bad.toml"
     f.write_text("[mission]\nname='x'\n[train.d3qn]\nbatch_size=0\n")
     out = tmp_path / "out"
-    args = [*KESTREL, cmd, "--mission", str(f)]
+    args = [cmd, "--mission", str(f)]
     args += ["--run-dir", str(out)] if cmd == "train" else ["--out", str(out)]
-    p = subprocess.run(args, cwd=ROOT, capture_output=True, text=True, timeout=60)
-    assert p.returncode == 2, p.stdout + p.stderr
-    assert "d3qn.batch_size" in p.stdout + p.stderr
+    root = logging.getLogger()
+    handlers, level = root.handlers[:], root.level  # `kestrel train` configures logging
+    try:
+        code = cli.main(args)
+    finally:
+        root.handlers[:] = handlers
+        root.setLevel(level)
+    text = "".join(capsys.readouterr())
+    assert code == 2, text
+    assert "d3qn.batch_size" in text
     assert not (out / "episodes.csv").exists() and not (out / "trials").exists()

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import csv
 import json
+import logging
 import os
 import signal
 import subprocess
@@ -97,28 +98,38 @@ def test_run_directory_contents(tmp_path):
 
 def test_resume_after_kill_9_matches_a_straight_run(tmp_path):
     """N episodes straight vs killed (SIGKILL) after a checkpoint, then --resume: the same
-    episodes (none lost or counted twice) and bit-identical weights on CPU."""
-    args = ["train", "--env-id", "CartPole-v1", "--explore", "epsilon", "--episodes", "30",
+    episodes (none lost or counted twice) and bit-identical weights on CPU. The straight run
+    goes on beside the one that is killed (two processes, one core each)."""
+    args = ["train", "--env-id", "CartPole-v1", "--explore", "epsilon", "--episodes", "18",
             "--quiet", "--set", "d3qn.learning_starts_steps=100", "--set", "d3qn.hidden=64",
             "--set", "d3qn.mlp_hidden=64", "--set", "replay.capacity=3000",
-            "--set", "explore.epsilon_decay_steps=400", "--set", "eval_every_episodes=10",
+            "--set", "explore.epsilon_decay_steps=400", "--set", "eval_every_episodes=6",
             "--set", "eval_episodes=1", "--set", "checkpoint_every_episodes=3"]
     env = dict(os.environ, PYTHONPATH=str(ROOT))
     straight = tmp_path / "straight"
-    subprocess.run([*KESTREL, *args, "--run-dir", str(straight)], cwd=ROOT, env=env, check=True,
-                   capture_output=True, timeout=600)
+    straight_proc = subprocess.Popen([*KESTREL, *args, "--run-dir", str(straight)], cwd=ROOT,
+                                     env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                                     text=True)
     killed = tmp_path / "killed"
     proc = subprocess.Popen([*KESTREL, *args, "--run-dir", str(killed)], cwd=ROOT, env=env,
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    ckpt = killed / "checkpoints" / "ckpt-000012.pt"
-    deadline = time.monotonic() + 300
-    while not ckpt.exists() and proc.poll() is None and time.monotonic() < deadline:
-        time.sleep(0.01)
-    assert proc.poll() is None, "the run ended before it could be killed"
-    os.kill(proc.pid, signal.SIGKILL)
-    proc.wait(10)
+    try:
+        ckpt = killed / "checkpoints" / "ckpt-000009.pt"
+        deadline = time.monotonic() + 300
+        while not ckpt.exists() and proc.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert proc.poll() is None, "the run ended before it could be killed"
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait(10)
+        out, _ = straight_proc.communicate(timeout=600)
+        assert straight_proc.returncode == 0, out
+    finally:
+        for p in (proc, straight_proc):
+            if p.poll() is None:
+                p.kill()
+                p.wait(10)
     n_before = len(_rows(killed))
-    assert 12 <= n_before < 30
+    assert 9 <= n_before < 18
     r = subprocess.run([*KESTREL, *args, "--run-dir", str(killed), "--resume"], cwd=ROOT,
                        env=env, capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stdout + r.stderr
@@ -171,13 +182,25 @@ def _cli(*args, timeout=600):
     (["--env-id", "NoSuchEnv-v9"], "not a registered gymnasium id"),
     (["--resume"], "--resume needs --run-dir"),
 ])
-def test_cli_bad_values_exit_2_naming_the_field(args, needle, tmp_path):
+def test_cli_bad_values_exit_2_naming_the_field(args, needle, tmp_path, capsys):
+    """In this process (each refusal comes before any training; that the process itself
+    exits 2 is test_cli_cartpole_smoke_and_refuses_to_overwrite's subprocess check)."""
+    from mission import cli
     run = tmp_path / "never"
     extra = [] if "--resume" in args else ["--run-dir", str(run)]
-    r = _cli("train", "--env-id", "CartPole-v1", *args, *extra, timeout=120)
-    assert r.returncode == 2, r.stdout + r.stderr
-    assert needle in " ".join(r.stdout.split())
-    assert "Traceback" not in r.stdout + r.stderr
+    root = logging.getLogger()
+    handlers, level = root.handlers[:], root.level  # `kestrel train` configures logging
+    try:
+        code = cli.main(["train", "--env-id", "CartPole-v1", *args, *extra])
+    except SystemExit as exc:  # argparse's own refusals
+        code = exc.code
+    finally:
+        root.handlers[:] = handlers
+        root.setLevel(level)
+    out = capsys.readouterr()
+    assert code == 2, out.out + out.err
+    assert needle in " ".join(out.out.split())
+    assert "Traceback" not in out.out + out.err
     assert not run.exists()  # nothing written for a refused run
 
 
@@ -196,9 +219,11 @@ def test_cli_cartpole_smoke_and_refuses_to_overwrite(tmp_path):
     assert again.returncode == 2 and "--resume" in again.stdout
 
 
-def test_kestrel_train_and_fly_the_policy(tmp_path):
+def test_kestrel_train_and_fly_the_policy(tmp_path, capsys):
     """The real thing, small: guidance on the simple world through a lockstep bridge, then
-    `kestrel fly --policy RUN_DIR` flies what it learned."""
+    `kestrel fly --policy RUN_DIR` flies what it learned (in this process: the flight is
+    the agent's, its bridge a process of its own either way)."""
+    from mission import fly
     run = tmp_path / "k"
     r = _cli("train", "--episodes", "2", "--run-dir", str(run), "--quiet",
              "--set", "env.max_steps=40", "--set", "d3qn.learning_starts_steps=30",
@@ -210,9 +235,9 @@ def test_kestrel_train_and_fly_the_policy(tmp_path):
     assert {x["status"] for x in rows} <= {"collision", "time_limit", "out_of_bounds"}
     s = json.loads((run / "summary.json").read_text())
     assert s["explore"] == "guidance" and s["stage_s"]["domain"] > 0
-    fly = _cli("fly", "--policy", str(run), "--episodes", "1", "--max-steps", "20",
-               "--out", str(tmp_path / "fly"), "--quiet")
-    assert fly.returncode == 0, fly.stdout + fly.stderr
+    code = fly.main(["--policy", str(run), "--episodes", "1", "--max-steps", "20",
+                     "--out", str(tmp_path / "fly"), "--quiet"])
+    assert code == 0, "".join(capsys.readouterr())
     flown = list(csv.DictReader(open(tmp_path / "fly" / "episodes.csv")))
     assert len(flown) == 1 and int(flown[0]["steps"]) >= 1
 

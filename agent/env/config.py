@@ -78,8 +78,8 @@ class EnvConfig:
 
     detector_threads: int | None = 1
     """torch threads for the default detector (process-wide ``torch.set_num_threads``; None:
-    torch's default). 1 is ~100x faster than the default on a busy 2-core machine where the
-    bridge runs beside the agent (measured 3.7 ms vs 380 ms per 256x256 frame)."""
+    torch's default). 1, because torch's default threads fight the bridge for the cores of
+    a small machine (BENCHMARKS.md, "Person detector")."""
 
     action_table: ActionTable = ActionTable.SLOW_TURNS
     """Which reading of the paper's actions (see docs/env.md)."""

@@ -110,7 +110,7 @@ class DomainNetwork(nn.Module):
         self.input_hw = (config.input_hw if self.is_image and config.input_hw is not None
                          and tuple(config.input_hw) != tuple(obs_shape[1:]) else None)
         if self.is_image:
-            # channels_last: oneDNN's fast path on CPU (measured ~1.5-2x per update at batch 32)
+            # channels_last: oneDNN's fast path on CPU (BENCHMARKS.md, "Optimiser")
             self.encoder = _conv_encoder(obs_shape[0]).to(memory_format=torch.channels_last)
             with torch.no_grad():
                 encoding_dim = self._encode(torch.zeros(1, *obs_shape)).shape[1]

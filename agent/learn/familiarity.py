@@ -79,9 +79,9 @@ class FamiliarityConfig:
     seed: int = 0
     """random_state of the mixture's k-means initialisation (0 <= seed < 2**32)."""
     fit_threads: int | None = 1
-    """BLAS/OpenMP threads during a fit (threadpoolctl); None: the libraries' default. 1 is
-    2-4x faster than the default on a busy 2-core machine (measured 30-80 ms vs 160-350 ms per
-    512 x 256 diag fit)."""
+    """BLAS/OpenMP threads during a fit (threadpoolctl); None: the libraries' default. 1,
+    because more threads fight the bridge and the learner for a small machine's cores
+    (BENCHMARKS.md, "Optimiser")."""
 
     def __post_init__(self):
         try:

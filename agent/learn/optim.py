@@ -6,8 +6,8 @@ import torch
 
 def make_adam(params, lr: float) -> torch.optim.Adam:
     """Adam with the fused kernel where torch has one (CPU and CUDA): one kernel for all
-    parameters instead of a loop over them (bench/train.py: 0.8 vs 5.3 ms per step for the
-    CartPole network on this machine)."""
+    parameters instead of a loop over them (several times faster a step: BENCHMARKS.md,
+    "Optimiser")."""
     try:
         return torch.optim.Adam(params, lr=lr, fused=True)
     except (RuntimeError, TypeError):

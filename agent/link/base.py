@@ -6,7 +6,17 @@ import math
 from dataclasses import dataclass
 from typing import Protocol, runtime_checkable
 
+from pymavlink.dialects.v20 import common as mavlink2
+
+from mavlink_contract.mav_enums import CommandResult
+from mavlink_contract.sim_reset import SIM_RESET_COMMAND, StartState
+
 from .telemetry import CollisionEvent, FlightMode, StatusText, TelemetrySnapshot
+
+__all__ = ["CommandAck", "CommandRejected", "CommandResult", "CommandTimeout", "FlightControl",
+           "LinkError", "LinkLost", "NotSupportedByBackend", "ParamError", "SetpointFrame",
+           "SimResetUnsupported", "StartState", "StepResult", "VELOCITY_YAWRATE_TYPE_MASK",
+           "VelocitySetpoint", "ZERO_BODY"]
 
 
 # --------------------------------------------------------------------------- errors
@@ -27,22 +37,6 @@ class CommandTimeout(LinkError):
         self.attempts = attempts
 
 
-class CommandResult(enum.IntEnum):
-    """MAV_RESULT."""
-
-    ACCEPTED = 0
-    TEMPORARILY_REJECTED = 1
-    DENIED = 2
-    UNSUPPORTED = 3
-    FAILED = 4
-    IN_PROGRESS = 5
-    CANCELLED = 6
-    COMMAND_LONG_ONLY = 7
-    COMMAND_INT_ONLY = 8
-    COMMAND_UNSUPPORTED_MAV_FRAME = 9
-    UNKNOWN = 255  #: a value this table does not know (MAVSDK backend: any other failure)
-
-
 class CommandRejected(LinkError):
     """The autopilot answered a command with something other than ACCEPTED."""
 
@@ -55,11 +49,13 @@ class CommandRejected(LinkError):
 
 
 class SimResetUnsupported(LinkError):
-    """The autopilot is not a Kestrel simulator (MAV_CMD_USER_1 answered UNSUPPORTED)."""
+    """The autopilot is not a Kestrel simulator (the sim reset, MAV_CMD_USER_1, answered
+    UNSUPPORTED)."""
 
     def __init__(self) -> None:
-        super().__init__("this autopilot cannot reset a simulation (MAV_CMD_USER_1 is "
-                         "UNSUPPORTED): it is a real vehicle or a non-Kestrel simulator. "
+        super().__init__(f"this autopilot cannot reset a simulation (MAV_CMD_USER_1 = "
+                         f"{SIM_RESET_COMMAND} is UNSUPPORTED): it is a real vehicle or a "
+                         "non-Kestrel simulator. "
                          "Reposition the vehicle by hand (or fly it back) and start the "
                          "episode without sim_reset().")
 
@@ -76,14 +72,18 @@ class ParamError(LinkError):
 class SetpointFrame(enum.IntEnum):
     """MAV_FRAME of a velocity setpoint."""
 
-    LOCAL_NED = 1  #: north, east, down
-    LOCAL_OFFSET_NED = 7
-    BODY_NED = 8  #: forward, right, down (yaw-rotated; what MAVSDK sends)
-    BODY_OFFSET_NED = 9  #: forward, right, down (what pymavlink users send)
+    LOCAL_NED = mavlink2.MAV_FRAME_LOCAL_NED  #: north, east, down
+    LOCAL_OFFSET_NED = mavlink2.MAV_FRAME_LOCAL_OFFSET_NED
+    BODY_NED = mavlink2.MAV_FRAME_BODY_NED  #: forward, right, down (yaw-rotated; MAVSDK)
+    BODY_OFFSET_NED = mavlink2.MAV_FRAME_BODY_OFFSET_NED  #: forward, right, down (pymavlink users)
 
 
-VELOCITY_YAWRATE_TYPE_MASK = 0x05C7
-"""Ignore position, acceleration, force and yaw; use velocity and yaw rate."""
+VELOCITY_YAWRATE_TYPE_MASK = (
+    mavlink2.POSITION_TARGET_TYPEMASK_X_IGNORE | mavlink2.POSITION_TARGET_TYPEMASK_Y_IGNORE
+    | mavlink2.POSITION_TARGET_TYPEMASK_Z_IGNORE | mavlink2.POSITION_TARGET_TYPEMASK_AX_IGNORE
+    | mavlink2.POSITION_TARGET_TYPEMASK_AY_IGNORE | mavlink2.POSITION_TARGET_TYPEMASK_AZ_IGNORE
+    | mavlink2.POSITION_TARGET_TYPEMASK_YAW_IGNORE)
+"""0x05C7: ignore position, acceleration and yaw (force off); use velocity and yaw rate."""
 
 
 @dataclass(frozen=True)
@@ -114,14 +114,6 @@ class VelocitySetpoint:
 
 
 ZERO_BODY = VelocitySetpoint()
-
-
-class StartState(enum.IntEnum):
-    """Kestrel sim reset p2."""
-
-    GROUND = 0  #: on the ground, disarmed, Hold
-    HOVER = 1  #: hovering armed in Hold at the world's start altitude
-    HOVER_OFFBOARD = 2  #: hovering armed in OFFBOARD with a zero-velocity setpoint
 
 
 @dataclass(frozen=True)

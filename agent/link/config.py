@@ -3,7 +3,11 @@ from __future__ import annotations
 
 import enum
 from dataclasses import dataclass
-from pathlib import Path
+
+from mavlink_contract.clock import ClockMode
+from mavlink_contract.signing import load_signing_key
+
+__all__ = ["Backend", "ClockMode", "LinkConfig"]
 
 
 class Backend(enum.Enum):
@@ -11,13 +15,6 @@ class Backend(enum.Enum):
 
     PYMAVLINK = "pymavlink"  #: full link: flight control, telemetry, camera frames, lockstep
     MAVSDK = "mavsdk"  #: flight-control path only (no frames, no lockstep, no signing)
-
-
-class ClockMode(enum.Enum):
-    """How the vehicle's clock advances (must match the bridge's ``--clock``)."""
-
-    REALTIME = "realtime"  #: setpoints stream from a background thread at ``setpoint_rate_hz``
-    LOCKSTEP = "lockstep"  #: each setpoint is one simulation step; nothing streams
 
 
 @dataclass
@@ -42,7 +39,9 @@ class LinkConfig:
     """System id of the autopilot to fly; 0 = learn it from the first autopilot HEARTBEAT."""
 
     clock: ClockMode = ClockMode.REALTIME
-    """Clock mode of the vehicle: REALTIME streams setpoints; LOCKSTEP sends one per step()."""
+    """Clock mode of the vehicle (must match the bridge's ``--clock``): REALTIME streams
+    setpoints from a background thread at ``setpoint_rate_hz``; LOCKSTEP sends one per
+    ``step()`` (each is one simulation step) and streams nothing."""
 
     connect_timeout_s: float = 10.0
     """Seconds ``connect()`` waits for the autopilot's first HEARTBEAT."""
@@ -135,20 +134,9 @@ class LinkConfig:
             raise ValueError("url is empty")
 
     def load_signing_key(self) -> bytes | None:
-        """The 32-byte signing key from ``signing_key_path`` (raw or hex), or None when off."""
+        """The 32-byte signing key from ``signing_key_path`` (raw or hex), or None when off.
+        Raises ``mavlink_contract.signing.SigningKeyError`` (a ValueError) for a file that
+        cannot be read or holds no key."""
         if not self.signing_key_path:
             return None
-        return parse_signing_key(Path(self.signing_key_path).read_bytes())
-
-
-def parse_signing_key(data: bytes) -> bytes:
-    """A 32-byte MAVLink 2 secret key from a file's content: 32 raw bytes or 64 hex chars."""
-    if len(data) == 32:
-        return bytes(data)
-    text = data.strip()
-    if len(text) == 64:
-        try:
-            return bytes.fromhex(text.decode("ascii"))
-        except (UnicodeDecodeError, ValueError):
-            pass
-    raise ValueError("signing key must be 32 raw bytes or 64 hex characters")
+        return load_signing_key(self.signing_key_path)

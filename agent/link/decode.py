@@ -1,7 +1,7 @@
 """Turning a checked MAVLink packet into a pymavlink message object, without re-checking it.
 
 pymavlink's ``MAVLink.decode`` re-parses the header, re-computes the CRC and re-derives the
-field layout for every packet. The link's own parser (``pymavlink_link._feed``) has already
+field layout for every packet. The link's own parser (:mod:`agent.link.parser`) has already
 framed the packet and checked its CRC (and signature), so :class:`MessageDecoder` only
 unpacks the payload, using a layout planned once per message id. The result is the same
 object pymavlink's decoder builds — same class, fields, string termination, arrays and

@@ -17,42 +17,40 @@ shape (h, w, 3), channel order R, G, B.
 from __future__ import annotations
 
 import enum
-import re
 import time
 import zlib
 from collections import Counter, deque
 from dataclasses import dataclass
-from urllib.parse import parse_qs
 
 import cv2
 import numpy as np
+
+from mavlink_contract.frames import (CHUNK_BYTES, FrameStream, FrameUrl, frame_packets,
+                                     parse_frame_url)
 
 try:  # libjpeg-turbo without OpenCV's overhead: same pixels, half the time (160² q90: 58 vs 119 µs)
     from simplejpeg import decode_jpeg as _decode_jpeg
 except ImportError:  # pragma: no cover - simplejpeg is a dependency
     _decode_jpeg = None
 
-CHUNK_BYTES = 253
-_PLAIN_QUERY = re.compile(r"[A-Za-z0-9_.=&-]+")
-"""ENCAPSULATED_DATA payload bytes per packet."""
-
-HANDSHAKE_TYPE_JPEG = 0
-HANDSHAKE_TYPE_PNG = 5
-
-
 class Stream(enum.Enum):
-    """Camera stream, with its CAMERA_IMAGE_CAPTURED ``camera_id``."""
+    """A camera stream as the agent names it; the value is the frame URL's ``stream=`` name.
+    Its wire identity is ``mavlink_contract.frames.FrameStream`` (``camera_id``)."""
 
-    DEPTH = "depth"
-    RGB = "rgb"
+    DEPTH = FrameStream.DEPTH.url_name
+    RGB = FrameStream.RGB.url_name
+
+    @property
+    def wire(self) -> FrameStream:
+        """The contract's stream (value = CAMERA_IMAGE_CAPTURED.camera_id)."""
+        return FrameStream[self.name]
 
     @property
     def camera_id(self) -> int:
-        return 1 if self is Stream.DEPTH else 2
+        return self.wire.camera_id
 
 
-_ENCODINGS = {Stream.DEPTH: {"png16": HANDSHAKE_TYPE_PNG, "png": HANDSHAKE_TYPE_PNG},
-              Stream.RGB: {"jpeg": HANDSHAKE_TYPE_JPEG, "jpg": HANDSHAKE_TYPE_JPEG}}
+_OF_WIRE = {s.wire: s for s in Stream}
 
 
 class FrameDropReason(enum.Enum):
@@ -123,53 +121,6 @@ class CameraFrame:
         return self.time_boot_ms / 1000.0
 
 
-@dataclass
-class _Url:
-    stream: Stream
-    index: int
-    enc: str
-    w: int
-    h: int
-    size: int
-    crc: int
-    scale: float
-
-
-def parse_frame_url(url: str) -> _Url | None:
-    """Parse ``kestrel:frame?stream=…&index=…&enc=…&w=…&h=…&size=…&crc=…[&scale=…]``;
-    None when malformed."""
-    if not url.startswith("kestrel:frame?"):
-        return None
-    query = url[len("kestrel:frame?"):]
-    try:
-        if _PLAIN_QUERY.fullmatch(query):  # no escapes: a split is what parse_qs would do
-            q = {}
-            for part in query.split("&"):
-                k, sep, v = part.partition("=")
-                if not sep:
-                    return None  # strict parsing: a field without '='
-                if v and k not in q:
-                    q[k] = v
-        else:
-            q = {k: v[0] for k, v in parse_qs(query, strict_parsing=True,
-                                               keep_blank_values=False).items()}
-        stream = Stream(q["stream"])
-        enc = q["enc"]
-        if enc not in _ENCODINGS[stream]:
-            return None
-        crc_s = q["crc"]
-        if len(crc_s) != 8:
-            return None
-        scale = float(q.get("scale", "0.001" if stream is Stream.DEPTH else "1"))
-        u = _Url(stream, int(q["index"]), enc, int(q["w"]), int(q["h"]), int(q["size"]),
-                 int(crc_s, 16), scale)
-    except (KeyError, ValueError):
-        return None
-    if u.index < 0 or u.w <= 0 or u.h <= 0 or u.size <= 0 or not scale > 0:
-        return None
-    return u
-
-
 class _State(enum.Enum):
     IDLE = 0  #: nothing pending; stray chunks are ignored (counted as orphan chunks)
     CAPTURED = 1  #: capture seen, waiting for the handshake
@@ -227,6 +178,7 @@ class FrameAssembler:
         if m.capture_result != 1:
             return self._drop_new(FrameDropReason.CAPTURE_FAILED)
         self._url = u
+        self._stream = _OF_WIRE[u.stream]
         self._cap = m
         self._src = (sysid, compid)
         self._state = _State.CAPTURED
@@ -246,9 +198,10 @@ class FrameAssembler:
         if st is _State.RECEIVING:
             return self._drop_pending(FrameDropReason.DUPLICATE_HANDSHAKE)
         u = self._url
-        packets = -(-u.size // CHUNK_BYTES)
-        if (m.size != u.size or m.width != u.w or m.height != u.h or m.packets != packets
-                or m.payload != CHUNK_BYTES or m.type != _ENCODINGS[u.stream][u.enc]):
+        packets = frame_packets(u.size_bytes)
+        if (m.size != u.size_bytes or m.width != u.width or m.height != u.height
+                or m.packets != packets or m.payload != CHUNK_BYTES
+                or m.type != u.encoding.handshake_type):
             return self._drop_pending(FrameDropReason.HANDSHAKE_MISMATCH)
         self._packets = packets
         self._chunks = []
@@ -288,7 +241,8 @@ class FrameAssembler:
     # -- internals
     def _reset_pending(self) -> None:
         self._state = _State.IDLE
-        self._url = None
+        self._url: FrameUrl | None = None
+        self._stream: Stream | None = None
         self._cap = None
         self._chunks = []
         self._packets = 0
@@ -327,13 +281,14 @@ class FrameAssembler:
             if len(c) < CHUNK_BYTES:
                 chunks[i] = c + bytes(CHUNK_BYTES - len(c))
         blob = b"".join(chunks)
-        if any(blob[u.size:]):  # the padding of the last chunk must be zeros
+        if any(blob[u.size_bytes:]):  # the padding of the last chunk must be zeros
             return self._drop_pending(FrameDropReason.EXTRA_CHUNK)
-        blob = blob[:u.size]
-        if zlib.crc32(blob) != u.crc:
+        blob = blob[:u.size_bytes]
+        if zlib.crc32(blob) != u.crc32:
             return self._drop_pending(FrameDropReason.CRC_MISMATCH)
         c = self._cap
-        last = self._last_index.get(u.stream)
+        stream = self._stream
+        last = self._last_index.get(stream)
         if last == u.index:
             return self._drop_pending(FrameDropReason.DUPLICATE_FRAME)
         if last is not None and 0 < last - u.index <= STALE_INDEX_WINDOW:
@@ -341,14 +296,15 @@ class FrameAssembler:
         floor = self.min_capture_ms
         if floor is not None and 0 < floor - c.time_boot_ms < REBOOT_MS:
             return self._drop_pending(FrameDropReason.STALE_FRAME)
-        decoded = decode_image(u.stream, blob, u.w, u.h, u.scale)
+        decoded = decode_image(stream, blob, u.width, u.height, u.metres_per_unit)
         if isinstance(decoded, FrameDropReason):
             return self._drop_pending(decoded)
         img, raw = decoded
         pose = CapturePose(c.lat * 1e-7, c.lon * 1e-7, c.alt / 1000.0, c.relative_alt / 1000.0,
                            tuple(float(x) for x in c.q))
-        self._staged = CameraFrame(u.stream, u.index, c.time_boot_ms, u.w, u.h, img, u.size,
-                                   u.crc, pose, self._src[0], self._src[1], time.monotonic(), raw)
+        self._staged = CameraFrame(stream, u.index, c.time_boot_ms, u.width, u.height, img,
+                                   u.size_bytes, u.crc32, pose, self._src[0], self._src[1],
+                                   time.monotonic(), raw)
         self._state = _State.STAGED
 
     def _publish(self, f: CameraFrame) -> None:

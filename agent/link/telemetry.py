@@ -12,6 +12,8 @@ import time
 from collections import deque
 from dataclasses import dataclass, field
 
+from mavlink_contract.mav_enums import AutopilotType, LandedState, Severity, SystemStatus
+
 
 # --------------------------------------------------------------------------- enums
 class FlightMode(enum.Enum):
@@ -44,52 +46,6 @@ class FlightMode(enum.Enum):
     GUIDED_NOGPS = "guided_nogps"
     SMART_RTL = "smart_rtl"
     OTHER = "other"  #: a mode number this table does not know
-
-
-class LandedState(enum.IntEnum):
-    """MAV_LANDED_STATE from EXTENDED_SYS_STATE."""
-
-    UNDEFINED = 0
-    ON_GROUND = 1
-    IN_AIR = 2
-    TAKEOFF = 3
-    LANDING = 4
-
-
-class SystemStatus(enum.IntEnum):
-    """MAV_STATE from HEARTBEAT.system_status."""
-
-    UNINIT = 0
-    BOOT = 1
-    CALIBRATING = 2
-    STANDBY = 3
-    ACTIVE = 4
-    CRITICAL = 5
-    EMERGENCY = 6
-    POWEROFF = 7  #: MAVLink's name; the Kestrel contract calls 7 FLIGHT_TERMINATION
-    FLIGHT_TERMINATION = 8
-
-
-class Severity(enum.IntEnum):
-    """MAV_SEVERITY of a STATUSTEXT."""
-
-    EMERGENCY = 0
-    ALERT = 1
-    CRITICAL = 2
-    ERROR = 3
-    WARNING = 4
-    NOTICE = 5
-    INFO = 6
-    DEBUG = 7
-
-
-class AutopilotType(enum.IntEnum):
-    """MAV_AUTOPILOT values the link cares about."""
-
-    GENERIC = 0
-    ARDUPILOTMEGA = 3
-    INVALID = 8
-    PX4 = 12
 
 
 # --------------------------------------------------------------------------- mode tables

@@ -12,41 +12,32 @@ and terminates through, its :class:`Motors` (the vehicle) — one owner, nothing
 
 from __future__ import annotations
 
-import enum
 import math
 from dataclasses import dataclass, field
 from typing import NamedTuple, Protocol
 
+from mavlink_contract.mav_enums import CommandResult, Severity
+from mavlink_contract.sim_reset import StartState
+from sim_bridge.autopilot.geofence import FenceAction, Geofence, zones_from_items
+from sim_bridge.autopilot.mission_store import MissionType
 from sim_bridge.autopilot.modes import FlightMode, LandedState, PX4AutoSubMode, PX4MainMode
+from sim_bridge.autopilot.navigator import LegKind, MissionNavigator
+from sim_bridge.autopilot.orbit import (
+    DEFAULT_RADIUS_M,
+    DEFAULT_SPEED_M_S,
+    RADIUS_MAX_M,
+    RADIUS_MIN_M,
+    Orbit,
+    OrbitYaw,
+    feasible_speed,
+)
 from sim_bridge.autopilot.params import ParamStore
 from sim_bridge.autopilot.setpoints import OffboardSetpoint, SetpointLimits
+from sim_bridge.autopilot.trajectory import PathReference, bearing_rad
 from sim_bridge.controller import ControlTarget
 
 NAN = float("nan")
 FORCE_MAGIC = 21196
-
-
-class CommandResult(enum.IntEnum):
-    """MAV_RESULT values."""
-
-    ACCEPTED = 0
-    TEMPORARILY_REJECTED = 1
-    DENIED = 2
-    UNSUPPORTED = 3
-    FAILED = 4
-    IN_PROGRESS = 5
-
-
-class Severity(enum.IntEnum):
-    """MAV_SEVERITY values used in STATUSTEXT."""
-
-    EMERGENCY = 0
-    ALERT = 1
-    CRITICAL = 2
-    ERROR = 3
-    WARNING = 4
-    NOTICE = 5
-    INFO = 6
 
 
 @dataclass(frozen=True)
@@ -72,14 +63,6 @@ class VehicleView(NamedTuple):
     """Heading, rad in [-π, π)."""
     landed: bool
     """The vehicle's landing detector says it is on the ground."""
-
-
-class StartState(enum.IntEnum):
-    """Start state of a simulator reset (MAV_CMD_USER_1 param 2)."""
-
-    GROUND = 0
-    HOVER_HOLD = 1
-    HOVER_OFFBOARD = 2
 
 
 class Motors(Protocol):
@@ -127,6 +110,15 @@ class Commander:
     _rtl_phase: int = 0
     _was_airborne: bool = False
     _failsafe: _Failsafe = field(default_factory=_Failsafe)
+    navigator: MissionNavigator | None = None
+    """AUTO.MISSION's navigator (it holds the stored mission); None: no missions."""
+    geofence: Geofence = field(default_factory=Geofence)
+    """The uploaded fence zones in force (reloaded when the FENCE list changes)."""
+    _fence_version: int = -1
+    _fence_breached: bool = False
+    _goto: PathReference | None = None  # DO_REPOSITION's path, flown in Hold
+    _orbit: Orbit | None = None
+    _last_update_s: float = NAN
 
     @property
     def armed(self) -> bool:
@@ -155,6 +147,11 @@ class Commander:
             self._hold_yaw_rad = view.yaw_rad
         if mode is not FlightMode.HOLD:
             self._failsafe.hold_since_s = NAN
+        self._goto = None
+        if mode is not FlightMode.ORBIT:
+            self._orbit = None
+        if mode is FlightMode.MISSION and self.navigator is not None:
+            self.navigator.resume()
 
     def _set_armed(self, armed: bool) -> None:
         if armed != self.motors.armed:
@@ -184,6 +181,10 @@ class Commander:
             return f"mode {self.mode.name} is not armable"
         if self.mode is FlightMode.OFFBOARD and not self.setpoint_fresh(view.time_s):
             return "offboard mode without setpoints"
+        if self.mode is FlightMode.MISSION and (self.navigator is None or not self.navigator.items):
+            return "mission mode without a mission"
+        if self.mode is FlightMode.ORBIT:
+            return "mode ORBIT is not armable"
         return None
 
     # --------------------------------------------------------------- commands
@@ -273,7 +274,196 @@ class Commander:
             return self.land(view)
         if sub_mode is PX4AutoSubMode.RTL:
             return self.return_to_launch(view)
-        return CommandOutcome(CommandResult.DENIED, "Mode change denied: no mission loaded")
+        return self.enter_mission(view)
+
+    # ------------------------------------------------ missions, goto and orbit
+    def _mission_missing(self) -> str | None:
+        """Why there is no mission to fly (None: there is one)."""
+        nav = self.navigator
+        if nav is None:
+            return "no mission support"
+        nav.changed()
+        return None if nav.items else "no mission uploaded"
+
+    def enter_mission(self, view: VehicleView) -> CommandOutcome:
+        """AUTO.MISSION (DO_SET_MODE; MAVSDK's start_mission): fly the mission from its current
+        item — at once when armed, else once armed. A finished mission starts over."""
+        if self.crashed:
+            return CommandOutcome(CommandResult.DENIED, "Mission denied: vehicle crashed")
+        why = self._mission_missing()
+        if why is not None:
+            return CommandOutcome(CommandResult.DENIED, f"Mission denied: {why}")
+        nav = self.navigator
+        if nav.finished:
+            nav.restart(nav.store.start_index())
+        self._set_mode(FlightMode.MISSION, view)
+        return CommandOutcome(CommandResult.ACCEPTED)
+
+    def start_mission(self, first: float, view: VehicleView) -> CommandOutcome:
+        """MAV_CMD_MISSION_START: arm if needed and fly the mission, from item ``first`` when
+        given (NaN or −1: the current item), as PX4 does."""
+        why = self._mission_missing()
+        if why is not None:
+            return CommandOutcome(CommandResult.DENIED, f"Mission start denied: {why}")
+        nav = self.navigator
+        if first == first and first != -1:
+            if not (math.isfinite(first) and first == int(first) and nav.set_current(int(first))):
+                return CommandOutcome(CommandResult.DENIED,
+                                      f"Mission start denied: no item {first:g}")
+        elif nav.finished:
+            nav.restart(nav.store.start_index())
+        if not self.armed:
+            armed = self.arm(True, False, view)
+            if armed.result is not CommandResult.ACCEPTED:
+                return armed
+        return self.enter_mission(view)
+
+    def set_mission_current(self, seq: float) -> CommandOutcome:
+        """MAV_CMD_DO_SET_MISSION_CURRENT (and MISSION_SET_CURRENT): item ``seq`` is flown
+        next (−1: the current one again); in AUTO.MISSION at once."""
+        why = self._mission_missing()
+        if why is not None:
+            return CommandOutcome(CommandResult.DENIED, f"Set current denied: {why}")
+        nav = self.navigator
+        if seq == -1:
+            seq = nav.current_seq
+        if not (math.isfinite(seq) and seq == int(seq) and nav.set_current(int(seq))):
+            return CommandOutcome(CommandResult.DENIED,
+                                  f"Set current denied: no item {seq:g} (of {len(nav.items)})")
+        return CommandOutcome(CommandResult.ACCEPTED)
+
+    def change_speed(self, speed_type: float, speed_m_s: float) -> CommandOutcome:
+        """MAV_CMD_DO_CHANGE_SPEED: the horizontal speed of missions and goto, m/s (−1: no
+        change, −2: back to MPC_XY_CRUISE)."""
+        if not (math.isfinite(speed_type) and speed_type in (0.0, 1.0, 2.0, 3.0)):
+            return CommandOutcome(CommandResult.DENIED, "Change speed denied: bad speed type")
+        if speed_m_s == -1.0 or speed_type >= 2.0:  # climb/descent speeds: not changed
+            return CommandOutcome(CommandResult.ACCEPTED)
+        if speed_m_s == -2.0:
+            speed_m_s = NAN
+        elif not (math.isfinite(speed_m_s) and speed_m_s > 0.0):
+            return CommandOutcome(CommandResult.DENIED, "Change speed denied: bad speed")
+        if self.navigator is not None:
+            self.navigator.set_speed(speed_m_s)
+        return CommandOutcome(CommandResult.ACCEPTED)
+
+    def reposition(self, target_ned_m: tuple[float, float, float], speed_m_s: float,
+                   yaw_rad: float, change_mode: bool, view: VehicleView) -> CommandOutcome:
+        """MAV_CMD_DO_REPOSITION (MAVSDK's goto_location): fly to ``target_ned_m`` (m NED) at
+        ``speed_m_s`` (NaN or ≤ 0: MPC_XY_CRUISE) and hold there, in AUTO.LOITER; heading
+        ``yaw_rad`` (NaN: toward the target). ``change_mode``: param2's CHANGE_MODE flag — without
+        it the vehicle must already be in Hold."""
+        if self.crashed or not self.armed or view.landed:
+            return CommandOutcome(CommandResult.DENIED, "Reposition denied: not in the air")
+        if not change_mode and self.mode is not FlightMode.HOLD:
+            return CommandOutcome(CommandResult.DENIED,
+                                  "Reposition denied: not in Hold (param2 bit 0 unset)")
+        if -target_ned_m[2] < 0.3:
+            return CommandOutcome(CommandResult.DENIED, "Reposition denied: altitude below ground")
+        p = self.params
+        speed = speed_m_s if speed_m_s == speed_m_s and speed_m_s > 0.0 else (
+            self.navigator.cruise_m_s if self.navigator is not None else p["MPC_XY_CRUISE"])
+        speed = min(speed, p["MPC_XY_VEL_MAX"])
+        self._set_mode(FlightMode.HOLD, view)
+        if yaw_rad != yaw_rad:
+            yaw_rad = bearing_rad(view.position_ned_m, target_ned_m)
+        self._goto = PathReference(view.position_ned_m, tuple(target_ned_m), speed,
+                                   p["MPC_ACC_HOR"], start_velocity=view.velocity_ned_m_s,
+                                   climb_max_m_s=p["MPC_Z_VEL_MAX_UP"],
+                                   descent_max_m_s=p["MPC_Z_VEL_MAX_DN"])
+        self._hold_position = tuple(target_ned_m)
+        if yaw_rad == yaw_rad:
+            self._hold_yaw_rad = yaw_rad
+        return CommandOutcome(CommandResult.ACCEPTED)
+
+    def orbit(self, radius_m: float, speed_m_s: float, yaw_behaviour: float,
+              center_ne_m: tuple[float, float] | None, down_m: float,
+              view: VehicleView) -> CommandOutcome:
+        """MAV_CMD_DO_ORBIT (MAVSDK's do_orbit): circle ``center_ne_m`` (None: the current
+        centre, or a new one ``radius`` north of the vehicle, as PX4) at ``down_m`` (NaN: the
+        current altitude) with PX4's defaults and limits (:mod:`sim_bridge.autopilot.orbit`).
+        Radius positive: clockwise; NaN values keep the orbit being flown."""
+        if self.crashed or not self.armed or view.landed:
+            return CommandOutcome(CommandResult.DENIED, "Orbit denied: not in the air")
+        now = self._orbit if self.mode is FlightMode.ORBIT else None
+        if not (radius_m != radius_m or math.isfinite(radius_m)) or \
+                not (speed_m_s != speed_m_s or math.isfinite(speed_m_s)):
+            return CommandOutcome(CommandResult.DENIED, "Orbit denied: radius or speed not finite")
+        if yaw_behaviour == yaw_behaviour:
+            try:
+                yaw = OrbitYaw(int(yaw_behaviour)) if math.isfinite(yaw_behaviour) else None
+            except ValueError:
+                yaw = None
+            if yaw is None:
+                return CommandOutcome(CommandResult.DENIED,
+                                      f"Orbit denied: yaw behaviour {yaw_behaviour:g}")
+        else:
+            yaw = OrbitYaw.UNCHANGED
+        if yaw is OrbitYaw.UNCHANGED:
+            yaw = now.yaw if now is not None else OrbitYaw.FRONT_TO_CENTER
+        clockwise = now.speed_m_s >= 0 if now is not None else True
+        text = None
+        if radius_m == radius_m:
+            clockwise = radius_m > 0
+            r = abs(radius_m)
+            if not RADIUS_MIN_M <= r <= RADIUS_MAX_M:
+                r = min(max(r, RADIUS_MIN_M), RADIUS_MAX_M)
+                text = f"Orbit radius clamped to {r:g} m"
+        else:
+            r = now.radius_m if now is not None else DEFAULT_RADIUS_M
+        v = speed_m_s if speed_m_s == speed_m_s else (
+            abs(now.speed_m_s) if now is not None else DEFAULT_SPEED_M_S)
+        v = v if clockwise else -v
+        feasible = feasible_speed(r, v, self.params["MPC_XY_VEL_MAX"])
+        if feasible != v:
+            text = f"Orbit speed limited to {abs(feasible):.1f} m/s"
+        n, e, d = view.position_ned_m
+        if center_ne_m is None:
+            center_ne_m = now.center_ne_m if now is not None else (n - r, e)
+        if down_m != down_m:
+            down_m = now.down_m if now is not None else d
+        if -down_m < 0.3:
+            return CommandOutcome(CommandResult.DENIED, "Orbit denied: altitude below ground")
+        self._set_mode(FlightMode.ORBIT, view)
+        self._orbit = Orbit(center_ne_m, r, feasible, down_m, yaw, view.yaw_rad,
+                            self.navigator.cruise_m_s if self.navigator is not None
+                            else self.params["MPC_XY_CRUISE"], self.params["MPC_ACC_HOR"])
+        return CommandOutcome(CommandResult.ACCEPTED, text)
+
+    def _check_geofence(self, view: VehicleView) -> None:
+        """The fence zones (reloaded when the FENCE list changed) and GF_MAX_HOR/VER_DIST:
+        on leaving them, GF_ACTION once (again only after coming back inside)."""
+        nav = self.navigator
+        if nav is not None and nav.store.version[MissionType.FENCE] != self._fence_version:
+            self._fence_version = nav.store.version[MissionType.FENCE]
+            self.geofence = Geofence(tuple(zones_from_items(
+                nav.store.items(MissionType.FENCE), nav.to_ne)))
+        p = self.params
+        reason = self.geofence.breach(view.position_ned_m, p["GF_MAX_HOR_DIST"],
+                                      p["GF_MAX_VER_DIST"])
+        if reason is None:
+            self._fence_breached = False
+            return
+        if self._fence_breached:
+            return
+        self._fence_breached = True
+        action = FenceAction(int(p["GF_ACTION"]))
+        text = f"Geofence breached: {reason}"
+        if action is FenceAction.WARNING:
+            self._say(Severity.WARNING, text)
+        elif action is FenceAction.HOLD:
+            self._say(Severity.WARNING, text + ", holding")
+            self._set_mode(FlightMode.HOLD, view)
+        elif action is FenceAction.RETURN:
+            self._say(Severity.WARNING, text + ", returning")
+            self._set_mode(FlightMode.RTL, view)
+        elif action is FenceAction.LAND:
+            self._say(Severity.WARNING, text + ", landing")
+            self._set_mode(FlightMode.LAND, view)
+        elif action is FenceAction.TERMINATE:
+            self._say(Severity.CRITICAL, text + ", terminating")
+            self.changed = True
+            self.motors.kill()
 
     def on_setpoint(self, setpoint: OffboardSetpoint, now_s: float) -> None:
         self.setpoint = setpoint
@@ -296,6 +486,10 @@ class Commander:
         self.setpoint_time_s = -math.inf
         self._failsafe.hold_since_s = NAN
         self._landed_since_s = NAN
+        self._fence_breached = False
+        self._last_update_s = NAN
+        if self.navigator is not None:
+            self.navigator.restart(self.navigator.store.start_index())
         self.mode = FlightMode.HOLD
         self._set_mode(FlightMode.HOLD, view)
         self._set_armed(start is not StartState.GROUND)
@@ -312,9 +506,18 @@ class Commander:
         """Advance the mode logic to ``view.time_s``; the controller's target (None when
         disarmed: the vehicle's motors are off anyway)."""
         now = view.time_s
+        dt = now - self._last_update_s if self._last_update_s == self._last_update_s else 0.0
+        self._last_update_s = now
+        nav = self.navigator
+        if nav is not None:
+            nav.changed()
         self._update_landed(view)
         if not self.armed:
             return None
+        if not view.landed:
+            self._check_geofence(view)
+            if not self.armed:  # GF_ACTION terminate
+                return None
 
         if self.mode is FlightMode.OFFBOARD and not self.setpoint_fresh(now):
             action = int(self.params["COM_OBL_RC_ACT"])
@@ -331,6 +534,18 @@ class Commander:
                 self._say(Severity.WARNING, "Failsafe: offboard still lost, landing")
 
         mode = self.mode
+        if mode is FlightMode.MISSION:
+            return self._mission_target(view)
+        if mode is FlightMode.ORBIT:
+            if self._orbit is None:
+                return ControlTarget.hold(self._hold_position, self._hold_yaw_rad)
+            return self._orbit.target(view.position_ned_m, view.velocity_ned_m_s, dt)
+        if mode is FlightMode.HOLD and self._goto is not None:
+            path = self._goto
+            target = path.advance(dt, self._hold_yaw_rad)
+            if path.done:
+                self._goto = None
+            return target
         if mode is FlightMode.HOLD:
             if view.landed and self.landed_state is LandedState.ON_GROUND:
                 x, y, _ = view.position_ned_m  # armed on the ground: idle until told to climb
@@ -358,6 +573,20 @@ class Commander:
             yaw_rate = 0.0
         return ControlTarget(sp.position_ned_m, vel, sp.yaw_rad, yaw_rate)
 
+    def _mission_target(self, view: VehicleView) -> ControlTarget:
+        nav = self.navigator
+        target = None if nav is None else nav.update(
+            view.time_s, view.position_ned_m, view.velocity_ned_m_s, view.yaw_rad, view.landed)
+        if target is None:  # the mission was cleared under the vehicle
+            self._set_mode(FlightMode.HOLD, view)
+            self._say(Severity.WARNING, "Mission cleared: holding")
+            return ControlTarget.hold(self._hold_position, self._hold_yaw_rad)
+        if nav.rtl_requested:
+            nav.rtl_requested = False
+            self._set_mode(FlightMode.RTL, view)
+            return self._rtl_target(view)
+        return target
+
     def _rtl_target(self, view: VehicleView) -> ControlTarget:
         x, y, z = view.position_ned_m
         rtl_z = -self.params["RTL_RETURN_ALT"]
@@ -383,9 +612,12 @@ class Commander:
                 self._landed_since_s = now
         else:
             self._landed_since_s = NAN
-            if self.mode is FlightMode.TAKEOFF:
+            leg = self.navigator.leg_kind if (
+                self.mode is FlightMode.MISSION and self.navigator is not None) else None
+            if self.mode is FlightMode.TAKEOFF or leg is LegKind.TAKEOFF:
                 state = LandedState.TAKEOFF
-            elif self.mode is FlightMode.LAND or (self.mode is FlightMode.RTL and self._rtl_phase == 2):
+            elif self.mode is FlightMode.LAND or (self.mode is FlightMode.RTL and self._rtl_phase == 2) \
+                    or leg is LegKind.DESCEND:
                 state = LandedState.LANDING
             else:
                 state = LandedState.IN_AIR

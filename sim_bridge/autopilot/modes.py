@@ -7,6 +7,11 @@ from __future__ import annotations
 
 import enum
 
+from mavlink_contract.mav_enums import LandedState
+
+__all__ = ["PX4_POSCTL_SUB_ORBIT", "FlightMode", "LandedState", "PX4AutoSubMode", "PX4MainMode",
+           "decode_custom_mode"]
+
 
 class PX4MainMode(enum.IntEnum):
     """PX4 main modes (``px4_custom_mode.h``)."""
@@ -31,6 +36,10 @@ class PX4AutoSubMode(enum.IntEnum):
     LAND = 6
 
 
+PX4_POSCTL_SUB_ORBIT = 1
+"""PX4's POSCTL sub mode for its orbit (``PX4_CUSTOM_SUB_MODE_POSCTL_ORBIT``)."""
+
+
 class FlightMode(enum.Enum):
     """The flight modes the simulated vehicle flies, with their PX4 (main, sub) encoding."""
 
@@ -38,7 +47,10 @@ class FlightMode(enum.Enum):
     TAKEOFF = (PX4MainMode.AUTO, PX4AutoSubMode.TAKEOFF)
     LAND = (PX4MainMode.AUTO, PX4AutoSubMode.LAND)
     RTL = (PX4MainMode.AUTO, PX4AutoSubMode.RTL)
+    MISSION = (PX4MainMode.AUTO, PX4AutoSubMode.MISSION)
     OFFBOARD = (PX4MainMode.OFFBOARD, 0)
+    ORBIT = (PX4MainMode.POSCTL, PX4_POSCTL_SUB_ORBIT)
+    """Entered only by MAV_CMD_DO_ORBIT (PX4 reports its orbit as this POSCTL sub mode)."""
 
     @property
     def custom_mode(self) -> int:
@@ -49,6 +61,12 @@ class FlightMode(enum.Enum):
     @property
     def is_auto(self) -> bool:
         return self.value[0] == PX4MainMode.AUTO
+
+    @property
+    def is_guided(self) -> bool:
+        """Flown by the autopilot from commands or setpoints (HEARTBEAT's GUIDED and AUTO
+        flags): the AUTO modes, OFFBOARD and the orbit."""
+        return self.value[0] in (PX4MainMode.AUTO, PX4MainMode.OFFBOARD) or self is FlightMode.ORBIT
 
     @classmethod
     def from_px4(cls, main: int, sub: int) -> "FlightMode | None":
@@ -63,13 +81,3 @@ class FlightMode(enum.Enum):
 def decode_custom_mode(custom_mode: int) -> tuple[int, int]:
     """Split a PX4 HEARTBEAT.custom_mode into (main, sub)."""
     return (custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF
-
-
-class LandedState(enum.IntEnum):
-    """MAV_LANDED_STATE as sent in EXTENDED_SYS_STATE."""
-
-    UNDEFINED = 0
-    ON_GROUND = 1
-    IN_AIR = 2
-    TAKEOFF = 3
-    LANDING = 4

@@ -6,17 +6,13 @@ reinterpreted as an IEEE float); MAVSDK and QGroundControl expect exactly that.
 
 from __future__ import annotations
 
-import enum
 import math
 import struct
 from dataclasses import dataclass
 
-
-class ParamType(enum.IntEnum):
-    """MAV_PARAM_TYPE values used here."""
-
-    INT32 = 6
-    REAL32 = 9
+from mavlink_contract.mav_enums import ParamType
+from mavlink_contract.params import (KS_CAM_MAX_M, KS_CAM_RATE, KS_COLL_RADIUS, KS_MISSION_MAX,
+                                     KS_OBL_LAND_T, KS_STEP_S)
 
 
 @dataclass(frozen=True)
@@ -34,7 +30,8 @@ class ParamSpec:
     max_value: float
     """Largest accepted value."""
     unit: str
-    """Unit of the value (``m``, ``m/s``, ``s``, ``deg``, ``deg/s``, ``Hz`` or empty)."""
+    """Unit of the value (``m``, ``m/s``, ``m/s^2``, ``s``, ``deg``, ``deg/s``, ``Hz`` or
+    empty)."""
     description: str
     """What the parameter does in the simulator."""
 
@@ -44,7 +41,7 @@ PARAM_SPECS: tuple[ParamSpec, ...] = (
     ParamSpec("MIS_TAKEOFF_ALT", ParamType.REAL32, 2.5, 0.5, 100.0, "m", "takeoff altitude above home"),
     ParamSpec("COM_OF_LOSS_T", ParamType.REAL32, 1.0, 0.1, 60.0, "s", "offboard setpoint loss timeout"),
     ParamSpec("COM_OBL_RC_ACT", ParamType.INT32, 5, 0, 7, "", "offboard loss action: 4 Land, 5 Hold (others fall back to Hold)"),
-    ParamSpec("KS_OBL_LAND_T", ParamType.REAL32, 10.0, 0.0, 600.0, "s", "further setpoint loss in failsafe Hold before landing"),
+    ParamSpec(KS_OBL_LAND_T, ParamType.REAL32, 10.0, 0.0, 600.0, "s", "further setpoint loss in failsafe Hold before landing"),
     ParamSpec("COM_DISARM_LAND", ParamType.REAL32, 2.0, -1.0, 20.0, "s", "auto-disarm delay after landing (<0: never)"),
     ParamSpec("MPC_XY_VEL_MAX", ParamType.REAL32, 5.0, 0.5, 20.0, "m/s", "horizontal speed limit"),
     ParamSpec("MPC_Z_VEL_MAX_UP", ParamType.REAL32, 3.0, 0.5, 8.0, "m/s", "climb speed limit"),
@@ -54,15 +51,22 @@ PARAM_SPECS: tuple[ParamSpec, ...] = (
     ParamSpec("MPC_LAND_SPEED", ParamType.REAL32, 0.7, 0.2, 3.0, "m/s", "landing descent speed"),
     ParamSpec("MPC_TKO_SPEED", ParamType.REAL32, 1.5, 0.5, 5.0, "m/s", "takeoff climb speed"),
     ParamSpec("RTL_RETURN_ALT", ParamType.REAL32, 10.0, 1.0, 100.0, "m", "return altitude above home"),
-    ParamSpec("KS_STEP_S", ParamType.REAL32, 0.2, 0.01, 2.0, "s", "simulated time per lockstep step"),
-    ParamSpec("KS_CAM_RATE", ParamType.REAL32, 10.0, 0.0, 60.0, "Hz", "camera frame rate in real time (0: off)"),
-    ParamSpec("KS_CAM_MAX_M", ParamType.REAL32, 20.0, 1.0, 100.0, "m", "depth camera maximum range (read only)"),
-    ParamSpec("KS_COLL_RADIUS", ParamType.REAL32, 0.25, 0.05, 2.0, "m", "collision sphere radius of the vehicle"),
+    ParamSpec(KS_STEP_S, ParamType.REAL32, 0.2, 0.01, 2.0, "s", "simulated time per lockstep step"),
+    ParamSpec(KS_CAM_RATE, ParamType.REAL32, 10.0, 0.0, 60.0, "Hz", "camera frame rate in real time (0: off)"),
+    ParamSpec(KS_CAM_MAX_M, ParamType.REAL32, 20.0, 1.0, 100.0, "m", "depth camera maximum range (read only)"),
+    ParamSpec(KS_COLL_RADIUS, ParamType.REAL32, 0.25, 0.05, 2.0, "m", "collision sphere radius of the vehicle"),
     ParamSpec("GF_MAX_HOR_DIST", ParamType.REAL32, 0.0, 0.0, 10000.0, "m", "geofence radius from home: the circle around the world's square bounds (0: none; read only)"),
     ParamSpec("SYS_HITL", ParamType.INT32, 0, 0, 1, "", "always 0: software in the loop"),
+    ParamSpec("MPC_XY_CRUISE", ParamType.REAL32, 5.0, 0.5, 20.0, "m/s", "horizontal speed in missions, goto and the orbit's approach (at most MPC_XY_VEL_MAX)"),
+    ParamSpec("MPC_ACC_HOR", ParamType.REAL32, 3.0, 0.5, 15.0, "m/s^2", "acceleration and braking of the auto modes' path"),
+    ParamSpec("NAV_ACC_RAD", ParamType.REAL32, 2.0, 0.05, 200.0, "m", "waypoint acceptance radius when the item gives none"),
+    ParamSpec("NAV_MC_ALT_RAD", ParamType.REAL32, 0.8, 0.05, 200.0, "m", "waypoint acceptance in altitude"),
+    ParamSpec("GF_ACTION", ParamType.INT32, 2, 0, 5, "", "geofence breach: 0 none, 1 warning, 2 Hold, 3 Return, 4 terminate, 5 Land"),
+    ParamSpec("GF_MAX_VER_DIST", ParamType.REAL32, 0.0, 0.0, 10000.0, "m", "geofence height above home (0: none)"),
+    ParamSpec(KS_MISSION_MAX, ParamType.INT32, 500, 1, 65535, "", "most items a mission, geofence or rally list may hold"),
 )
 
-READ_ONLY = frozenset({"KS_CAM_MAX_M", "GF_MAX_HOR_DIST", "SYS_HITL"})
+READ_ONLY = frozenset({KS_CAM_MAX_M, "GF_MAX_HOR_DIST", "SYS_HITL"})
 
 
 def encode_value(spec: ParamSpec, value: float) -> float:

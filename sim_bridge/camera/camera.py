@@ -64,9 +64,9 @@ class CameraConfig:
     person_box_min_px: int = 4
     """Fewest visible person pixels in RGB for ``person_box_rgb_px`` to be reported."""
     parallel: bool = True
-    """True: distribute image rows over numba threads (prange, rows interleaved); on 2 cores
-    the simple world's depth + RGB render takes ≈ 0.3 ms instead of ≈ 0.5 ms
-    (bench/render.py). False: one thread (use it when many simulators share the cores)."""
+    """True: distribute image rows over numba threads (prange, rows interleaved; about half
+    the render time on 2 cores, BENCHMARKS.md "Rendering"). False: one thread (use it when
+    many simulators share the cores)."""
 
     def __post_init__(self) -> None:
         bad = []

@@ -68,7 +68,7 @@ def decode_depth_png(data: bytes, unit_m: float = DEPTH_SCALE_M) -> np.ndarray:
 
 def encode_rgb_jpeg(rgb: np.ndarray, quality: int = 90) -> bytes:
     """RGB (H, W, 3) uint8 → JPEG bytes at ``quality`` (1–100)."""
-    bgr = cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR)  # 7 µs at 256²; a reversed-axis copy: 245 µs
+    bgr = cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR)  # much cheaper than rgb[..., ::-1] (BENCHMARKS.md)
     ok, buf = cv2.imencode(".jpg", bgr, [cv2.IMWRITE_JPEG_QUALITY, int(quality)])
     if not ok:
         raise RuntimeError("cv2.imencode failed for the RGB JPEG")

@@ -1,11 +1,10 @@
 """A minimal PNG writer for 16-bit greyscale images (the depth stream), built for speed.
 
-OpenCV's PNG encoder (libpng + zlib) spends most of an 84×84 depth frame in zlib's deflate:
-≈ 86 µs per frame, and 2–3× that inside the bridge's loop. This writer produces the same
-kind of file — a standard PNG (colour type 0, bit depth 16, no interlace) with the "Sub" row
-filter — and compresses it with ISA-L's deflate (``isal``, level 1): 3.8× faster than OpenCV's
-PNG (2.6× than OpenCV with the same filter), files 18 % larger on average (bench/encode.py;
-smaller on cluttered views, larger on plain ones). Without ``isal`` it falls back to the
+OpenCV's PNG encoder (libpng + zlib) spends most of an 84×84 depth frame in zlib's deflate.
+This writer produces the same kind of file — a standard PNG (colour type 0, bit depth 16, no
+interlace) with the "Sub" row filter — and compresses it with ISA-L's deflate (``isal``,
+level 1): several times faster than OpenCV's PNG, files somewhat larger (bench/encode.py;
+BENCHMARKS.md, "Frame codecs"). Without ``isal`` it falls back to the
 standard library's zlib (level 1). Any PNG decoder reads the result; the bytes differ from
 OpenCV's, the pixels do not (tests/test_png16.py).
 """

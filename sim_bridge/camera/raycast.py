@@ -42,7 +42,7 @@ PERSON_ID = 1000
 _INF = 1.0e30
 
 # error_model="numpy": no ZeroDivisionError check (a compare and branch) on every float
-# division — each kernel guards its divisors itself; measured 8 % off the RGB shading.
+# division — each kernel guards its divisors itself (faster RGB shading: BENCHMARKS.md).
 _JIT = dict(cache=True, fastmath=True, nogil=True, error_model="numpy")
 _JIT_INLINE = dict(cache=True, fastmath=True, nogil=True, inline="always", error_model="numpy")
 

@@ -11,10 +11,11 @@ import hashlib
 import hmac
 import struct
 import time
-from pathlib import Path
 
 from pymavlink.dialects.v20 import common as mavlink
 from pymavlink.generator.mavcrc import x25crc
+
+from mavlink_contract.signing import SIGNING_EPOCH_S, SigningKeyError, load_signing_key
 
 AUTOPILOT_COMPID = mavlink.MAV_COMP_ID_AUTOPILOT1
 CAMERA_COMPID = mavlink.MAV_COMP_ID_CAMERA
@@ -34,31 +35,6 @@ try:  # fastcrc is a dependency; pymavlink uses it too
 except ImportError:  # pragma: no cover - fastcrc missing: fall back to pymavlink's CRC
     _mcrf4xx = None
 
-
-class SigningKeyError(ValueError):
-    """A signing key file that is not 32 raw bytes or 64 hex characters."""
-
-
-def load_signing_key(path: str | Path) -> bytes:
-    """Read a MAVLink 2 signing key: 32 raw bytes, or 64 hexadecimal characters."""
-    p = Path(path)
-    try:
-        raw = p.read_bytes()
-    except OSError as exc:
-        raise SigningKeyError(f"signing key {p}: {exc.strerror}") from None
-    text = raw.strip()
-    if len(text) == 64:
-        try:
-            return bytes.fromhex(text.decode("ascii"))
-        except (UnicodeDecodeError, ValueError):
-            pass
-    if len(raw) == 32:
-        return raw
-    raise SigningKeyError(f"signing key {p}: expected 32 raw bytes or 64 hex characters, got {len(raw)} bytes")
-
-
-SIGNING_EPOCH_S = 1420070400
-"""2015-01-01 00:00:00 UTC, the origin of MAVLink 2 signing timestamps."""
 
 NEW_STREAM_MAX_AGE = 6_000_000
 """A new signed stream whose first timestamp is more than this behind the local timestamp

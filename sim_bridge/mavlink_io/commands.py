@@ -13,15 +13,15 @@ from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from sim_bridge.autopilot.commander import FORCE_MAGIC, CommandOutcome, CommandResult, StartState
+from mavlink_contract.sim_reset import SIM_RESET_COMMAND, SimResetParamError, decode_sim_reset
+from sim_bridge.autopilot.commander import FORCE_MAGIC, CommandOutcome, CommandResult
+from sim_bridge.mavlink_io.nav_commands import NAV_COMMANDS, execute_nav
 from sim_bridge.mavlink_io.streams import REQUESTABLE_ONCE, IntervalError, MessageStreams
 from sim_bridge.mavlink_io.telemetry import HOME_ALT_AMSL_M
 from sim_bridge.simulation import Simulation
 
-MAV_CMD_KESTREL_SIM_RESET = mavlink.MAV_CMD_USER_1
-"""Kestrel's sim reset: p1 seed (NaN: the next of the sequence), p2 start state (NaN: hover
-in Hold), p3 episode index (NaN: counted)."""
-MAX_SEED = 0x7FFFFFFF
+MAV_CMD_KESTREL_SIM_RESET = SIM_RESET_COMMAND
+"""Kestrel's sim reset (params: mavlink_contract.sim_reset)."""
 
 
 @dataclass(frozen=True)
@@ -70,6 +70,8 @@ def execute(sim: Simulation, streams: MessageStreams, command: int, p: list[floa
         return _set_interval(streams, p[0], p[1])
     if command == MAV_CMD_KESTREL_SIM_RESET:
         return _sim_reset(sim, p)
+    if command in NAV_COMMANDS:
+        return CommandReply(execute_nav(sim, command, p))
     return _reply(CommandResult.UNSUPPORTED)
 
 
@@ -96,23 +98,9 @@ def _set_interval(streams: MessageStreams, msg_id: float, interval_us: float) ->
 
 
 def _sim_reset(sim: Simulation, p: list[float]) -> CommandReply:
-    seed_p, start_p, episode_p = p[0], p[1], p[2]
-    seed = None
-    if seed_p == seed_p and seed_p >= 0:
-        if seed_p > MAX_SEED or seed_p != int(seed_p):  # (inf is caught before int())
-            return _reply(CommandResult.DENIED, "Sim reset: seed must be an integer")
-        seed = int(seed_p)
-    if start_p != start_p:
-        start_code = int(StartState.HOVER_HOLD)
-    elif not math.isfinite(start_p):
-        return _reply(CommandResult.DENIED, "Sim reset: unknown start state")
-    else:
-        start_code = int(start_p)
     try:
-        start = StartState(start_code)
-    except ValueError:
-        return _reply(CommandResult.DENIED, f"Sim reset: unknown start state {start_code}")
-    if episode_p == episode_p and not math.isfinite(episode_p):
-        return _reply(CommandResult.DENIED, "Sim reset: episode must be finite")
-    used = sim.reset(seed, start, int(episode_p) if episode_p == episode_p else None)
+        req = decode_sim_reset(p)
+    except SimResetParamError as exc:
+        return _reply(CommandResult.DENIED, str(exc))
+    used = sim.reset(req.seed, req.start, req.episode)
     return CommandReply(CommandOutcome(CommandResult.ACCEPTED, None, used), was_reset=True)

@@ -12,7 +12,9 @@ from dataclasses import dataclass, field
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from sim_bridge.autopilot.mission_store import MissionType
 from sim_bridge.mavlink_io import telemetry as tm
+from sim_bridge.mavlink_io.mission_protocol import mission_current
 from sim_bridge.simulation import Simulation
 
 SIM_EPOCH_US = 1_767_225_600_000_000
@@ -30,8 +32,11 @@ DEFAULT_INTERVALS_S: dict[int, float] = {
     mavlink.MAVLINK_MSG_ID_BATTERY_STATUS: 1.0,
     mavlink.MAVLINK_MSG_ID_HOME_POSITION: 5.0,
     mavlink.MAVLINK_MSG_ID_SYSTEM_TIME: 1.0,
+    mavlink.MAVLINK_MSG_ID_MISSION_CURRENT: 1.0,
 }
-"""Message id → default interval in real time, simulated seconds."""
+"""Message id → default interval in real time, simulated seconds. (PX4 streams
+MISSION_CURRENT at 1 Hz with or without a mission; in lockstep it joins the step reply only
+when a mission is stored, see :data:`MISSION_STEP_REPLY_ID`.)"""
 STEP_REPLY_IDS = (
     mavlink.MAVLINK_MSG_ID_ATTITUDE,
     mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION,
@@ -41,6 +46,8 @@ STEP_REPLY_IDS = (
     mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE,
 )
 """The telemetry of a step reply, in order (a stream turned off is left out)."""
+MISSION_STEP_REPLY_ID = mavlink.MAVLINK_MSG_ID_MISSION_CURRENT
+"""Follows the step reply's telemetry while a mission is stored (unless turned off)."""
 REQUESTABLE_ONCE = (mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION, mavlink.MAVLINK_MSG_ID_HOME_POSITION)
 """Messages MAV_CMD_REQUEST_MESSAGE may ask for besides the streamed ones."""
 MIN_INTERVAL_S = 0.005
@@ -70,6 +77,8 @@ def build(mid: int, sim: Simulation, sysid: int):
         return tm.system_time(t, SIM_EPOCH_US)
     if mid == mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
         return tm.autopilot_version(sysid)
+    if mid == mavlink.MAVLINK_MSG_ID_MISSION_CURRENT:
+        return mission_current(sim)
     raise KeyError(mid)
 
 
@@ -114,10 +123,15 @@ class MessageStreams:
         else:
             self.intervals_s[mid] = max(interval_us * 1e-6, MIN_INTERVAL_S)
 
-    def step_reply_ids(self) -> list[int]:
-        """The step reply's telemetry ids, in order, without those turned off."""
+    def step_reply_ids(self, sim: Simulation | None = None) -> list[int]:
+        """The step reply's telemetry ids, in order, without those turned off; with ``sim``,
+        MISSION_CURRENT last while ``sim`` stores a mission."""
         intervals = self.intervals_s
-        return [mid for mid in STEP_REPLY_IDS if intervals[mid] != math.inf]
+        ids = [mid for mid in STEP_REPLY_IDS if intervals[mid] != math.inf]
+        if sim is not None and sim.missions.count(MissionType.MISSION) \
+                and intervals[MISSION_STEP_REPLY_ID] != math.inf:
+            ids.append(MISSION_STEP_REPLY_ID)
+        return ids
 
     def due(self, now_s: float) -> list[int]:
         """The streams due at ``now_s`` (marked as sent)."""

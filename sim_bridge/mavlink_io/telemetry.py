@@ -15,7 +15,6 @@ import math
 from pymavlink.dialects.v20 import common as mavlink
 
 from sim_bridge.autopilot.commander import Commander
-from sim_bridge.autopilot.modes import FlightMode
 from sim_bridge.battery import Battery
 
 HOME_LAT_DEG = 47.397742
@@ -42,7 +41,7 @@ def _base_mode(cmd: Commander) -> int:
     base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | mavlink.MAV_MODE_FLAG_STABILIZE_ENABLED
     if cmd.armed:
         base |= mavlink.MAV_MODE_FLAG_SAFETY_ARMED
-    if cmd.mode.is_auto or cmd.mode is FlightMode.OFFBOARD:
+    if cmd.mode.is_guided:
         base |= mavlink.MAV_MODE_FLAG_GUIDED_ENABLED | mavlink.MAV_MODE_FLAG_AUTO_ENABLED
     return base
 

@@ -1,0 +1,35 @@
+"""What is Kestrel's own on the MAVLink wire, defined once for the bridge and the agent.
+
+Kestrel speaks standard ``common.xml`` MAVLink; its own conventions are the sim reset
+(:mod:`.sim_reset`), the lockstep clock (:mod:`.clock`), the camera frame streams and URL
+(:mod:`.frames`), the ``KS_*`` parameter names (:mod:`.params`) and the signing key file
+(:mod:`.signing`). :mod:`.mav_enums` gives MAVLink's own enums typed names, generated from
+the dialect definition pymavlink ships (:mod:`.dialect`, read without importing pymavlink, so
+the bridge's MAVLink-free simulation may use it). ``sim_bridge`` and ``agent`` both import
+this package; it imports neither (nor ``mission``) — an import-linter contract keeps it so.
+See docs/mavlink.md, "Kestrel's own".
+"""
+from .clock import (STEP_END_MESSAGE, STEP_END_MSG_ID, STEP_REQUEST_MESSAGE, STEP_REQUEST_MSG_ID,
+                    ClockMode)
+from .frames import (CHUNK_BYTES, DEPTH_SCALE_M, FRAME_URL_PREFIX, FrameEncoding, FrameStream,
+                     FrameUrl, build_frame_url, frame_packets, parse_frame_url)
+from .mav_enums import (AutopilotType, CommandResult, LandedState, ParamType, Severity,
+                        SystemStatus)
+from .params import (KS_CAM_MAX_M, KS_CAM_RATE, KS_COLL_RADIUS, KS_MISSION_MAX, KS_OBL_LAND_T,
+                     KS_PARAMS, KS_STEP_S, KestrelParam)
+from .signing import SIGNING_EPOCH_S, SigningKeyError, load_signing_key
+from .sim_reset import (ACK_SEED_FIELD, DEFAULT_START_STATE, MAX_SEED, SIM_RESET_COMMAND,
+                        SimResetParamError, SimResetRequest, StartState, decode_sim_reset,
+                        encode_sim_reset)
+
+__all__ = [
+    "ACK_SEED_FIELD", "AutopilotType", "CHUNK_BYTES", "ClockMode", "CommandResult",
+    "DEFAULT_START_STATE", "DEPTH_SCALE_M", "FRAME_URL_PREFIX", "FrameEncoding", "FrameStream",
+    "FrameUrl", "KS_CAM_MAX_M", "KS_CAM_RATE", "KS_COLL_RADIUS", "KS_MISSION_MAX",
+    "KS_OBL_LAND_T", "KS_PARAMS", "KS_STEP_S", "KestrelParam", "LandedState", "MAX_SEED",
+    "ParamType", "SIGNING_EPOCH_S",
+    "SIM_RESET_COMMAND", "STEP_END_MESSAGE", "STEP_END_MSG_ID", "STEP_REQUEST_MESSAGE",
+    "STEP_REQUEST_MSG_ID", "Severity", "SigningKeyError", "SimResetParamError",
+    "SimResetRequest", "StartState", "SystemStatus", "build_frame_url", "decode_sim_reset",
+    "encode_sim_reset", "frame_packets", "load_signing_key", "parse_frame_url",
+]
