@@ -79,25 +79,6 @@ RELATIVE_ALT_FRAMES = frozenset({MissionFrame.GLOBAL_RELATIVE_ALT,
                                  MissionFrame.GLOBAL_RELATIVE_ALT_INT})
 
 
-class MissionCommand(enum.IntEnum):
-    """The MAV_CMD values the vehicle stores (anything else is refused UNSUPPORTED)."""
-
-    NAV_WAYPOINT = 16
-    NAV_LOITER_UNLIM = 17
-    NAV_LOITER_TIME = 19
-    NAV_RETURN_TO_LAUNCH = 20
-    NAV_LAND = 21
-    NAV_TAKEOFF = 22
-    NAV_DELAY = 93
-    DO_CHANGE_SPEED = 178
-    NAV_FENCE_RETURN_POINT = 5000
-    NAV_FENCE_POLYGON_VERTEX_INCLUSION = 5001
-    NAV_FENCE_POLYGON_VERTEX_EXCLUSION = 5002
-    NAV_FENCE_CIRCLE_INCLUSION = 5003
-    NAV_FENCE_CIRCLE_EXCLUSION = 5004
-    NAV_RALLY_POINT = 5100
-
-
 POSITIONAL_COMMANDS = frozenset({MissionCommand.NAV_WAYPOINT, MissionCommand.NAV_LOITER_UNLIM,
                                  MissionCommand.NAV_LOITER_TIME, MissionCommand.NAV_LAND,
                                  MissionCommand.NAV_TAKEOFF})
