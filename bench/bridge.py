@@ -36,6 +36,8 @@ sys.path.insert(0, str(ROOT))
 
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
+from mavlink_contract.sim_reset import (SIM_RESET_COMMAND, StartState,  # noqa: E402
+                                        encode_sim_reset)
 from mission.launch import BridgeProcess, Endpoint, LaunchConfig  # noqa: E402
 
 STEP_S = 0.2
@@ -82,7 +84,8 @@ class _Client:
 
     def reset(self) -> None:
         self.collided = False
-        self.send(mavlink.MAVLink_command_long_message(1, 1, 31010, 0, 0, 2, float("nan"), 0, 0, 0, 0))
+        self.send(mavlink.MAVLink_command_long_message(
+            1, 1, SIM_RESET_COMMAND, 0, *encode_sim_reset(0, StartState.HOVER_OFFBOARD)))
         self.until("SYSTEM_TIME")
 
     def step(self, k: int) -> tuple[int, int]:

@@ -40,6 +40,7 @@ sys.path.insert(0, str(ROOT))
 
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
+from mavlink_contract.sim_reset import SIM_RESET_COMMAND  # noqa: E402
 from mission.launch import BridgeProcess, LaunchConfig  # noqa: E402
 
 try:
@@ -48,7 +49,7 @@ except ImportError:  # pragma: no cover - fastcrc is a dependency
     _crc16 = None
 
 NAN = math.nan
-SIM_RESET = 31010  # MAV_CMD_USER_1: p1 seed, p2 start state, p3 episode
+SIM_RESET = SIM_RESET_COMMAND  # p1 seed, p2 start state, p3 episode (raw: NaN seeds are sent)
 BODY = mavlink.MAV_FRAME_BODY_OFFSET_NED
 LOCAL = mavlink.MAV_FRAME_LOCAL_NED
 VELOCITY_MASK = 0x05C7

@@ -40,6 +40,8 @@ from pathlib import Path
 from fastcrc.crc16 import mcrf4xx
 from pymavlink.dialects.v20 import common as mavlink
 
+from mavlink_contract.sim_reset import SIM_RESET_COMMAND, StartState, encode_sim_reset
+
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -53,7 +55,8 @@ HANDLED_MESSAGES = (
 """The messages the bridge dispatches to a handler (its dispatch table; tests/test_fuzz.py
 checks that this list covers it)."""
 
-EXECUTED_COMMANDS = (400, 22, 21, 20, 176, 512, 520, 511, 31010, 300, 224, 178, 192, 34, 193)
+EXECUTED_COMMANDS = (400, 22, 21, 20, 176, 512, 520, 511, SIM_RESET_COMMAND, 300, 224, 178, 192,
+                     34, 193)
 """MAV_CMDs the bridge executes (arm/disarm, takeoff, land, RTL, set mode, request message,
 autopilot capabilities, message interval, Kestrel sim reset, mission start, set mission
 current, change speed, reposition, orbit, pause/continue)."""
@@ -167,7 +170,8 @@ class HostileDatagrams:
         rng = self.rng
         if rng.random() < 0.04:
             m = rng.choice((
-                (31010, rng.choice((1.0, 2.0, 3.0)), 2.0, math.nan),
+                (SIM_RESET_COMMAND, rng.choice((1.0, 2.0, 3.0)), float(StartState.HOVER_OFFBOARD),
+                 math.nan),
                 (400, 1.0, 21196.0, math.nan), (176, 1.0, 6.0, 0.0), (22, math.nan, math.nan,
                                                                         math.nan)))
             return mavlink.MAVLink_command_long_message(1, 1, m[0], 0, m[1], m[2], m[3], 0.0,
@@ -576,7 +580,8 @@ def run_fuzz(port: int, datagrams: int, *, pid: int | None = None, seed: int = 0
             rep.alive = _alive(pid)
         # the vehicle can still be put back into a known state, and answers
         partner.heartbeat()
-        res = partner.wait_ack(31010, 10.0, resend=lambda: partner.command(31010, 1.0, 2.0))
+        res = partner.wait_ack(SIM_RESET_COMMAND, 10.0, resend=lambda: partner.command(
+            SIM_RESET_COMMAND, *encode_sim_reset(1, StartState.HOVER_OFFBOARD)))
         answer = partner.wait_ack(PROBE_COMMAND, 5.0,
                                   resend=lambda: partner.command(PROBE_COMMAND))
         if res != 0:

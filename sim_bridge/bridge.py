@@ -27,6 +27,7 @@ from dataclasses import dataclass, field
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from mavlink_contract.params import KS_CAM_RATE, KS_STEP_S
 from sim_bridge import loops
 from sim_bridge.autopilot.commander import CommandOutcome, CommandResult, Severity, StartState
 from sim_bridge.autopilot.navigator import MissionEvent
@@ -510,7 +511,7 @@ class Bridge:
         may change at run time) and send its reply."""
         t0 = time.perf_counter()
         self._steps_requested -= 1
-        for crash in self.sim.advance(self.sim.params["KS_STEP_S"]):
+        for crash in self.sim.advance(self.sim.params[KS_STEP_S]):
             self._on_crash(crash)
         self.stats.steps += 1
         self._send_step_reply()
@@ -616,7 +617,7 @@ class Bridge:
         if sim.crashed and sim.collision_id is not None and self.streams.collision_due(now):
             due.append(tm.collision(sim.collision_id))
         self._send_msgs(due)  # before the render: telemetry does not wait for the camera
-        rate = sim.params["KS_CAM_RATE"]
+        rate = sim.params[KS_CAM_RATE]
         if self.config.camera_enabled and rate > 0 and now - self._last_frame_s >= 1.0 / rate - 1e-9:
             self._last_frame_s = now
             frames = self.frames()

@@ -34,6 +34,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+from mavlink_contract.params import KS_CAM_MAX_M, KS_COLL_RADIUS
 from sim_bridge.autopilot.commander import Commander, StartState, VehicleView
 from sim_bridge.autopilot.mission_store import MissionStore
 from sim_bridge.autopilot.navigator import MissionNavigator
@@ -132,7 +133,7 @@ class Simulation:
         self.collision_id: int | None = None
         """What the vehicle hit in this episode (see :attr:`Crash.collision_id`), else None."""
         self._dt_s = 1.0 / config.control_rate_hz
-        self.params.set("KS_CAM_MAX_M", config.camera.max_depth_m, force=True)
+        self.params.set(KS_CAM_MAX_M, config.camera.max_depth_m, force=True)
         # PX4's geofence is a circle around home: the circle around the world's square bounds,
         # so that nothing inside the square (or its fence) counts as a breach.
         half = self.world.spec.bounds_half_extent_m or 0.0
@@ -285,7 +286,7 @@ class Simulation:
         # the world's step and the vehicle's contact (at the CG, NED m) in one call
         hit = self.world.update(dt, (k[0], k[1], k[2]), k[8],
                                 None if crashed else (k[0], k[1], k[2] - CG_HEIGHT_ON_GEAR_M),
-                                self.params["KS_COLL_RADIUS"])
+                                self.params[KS_COLL_RADIUS])
         if crashed:
             return None
         return self._check_collision(hit, before.velocity_ned_m_s)

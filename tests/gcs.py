@@ -14,6 +14,7 @@ from pathlib import Path
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
 
+from mavlink_contract.sim_reset import SIM_RESET_COMMAND, StartState
 from mission import launch
 from mission.launch import Endpoint, LaunchConfig, free_udp_port  # noqa: F401 - tests import it here
 
@@ -109,9 +110,10 @@ class Gcs:
     def set_mode(self, main: int, sub: int = 0):
         return self.command(mavlink.MAV_CMD_DO_SET_MODE, 1, main, sub)
 
-    def reset(self, seed: float = NAN, start: float = 1):
-        """Kestrel sim reset; returns (ack, step reply)."""
-        ack = self.command(31010, seed, start)
+    def reset(self, seed: float = NAN, start: float = float(StartState.HOVER_HOLD)):
+        """Kestrel sim reset with raw p1/p2 (invalid ones too, for refusal tests); returns
+        (ack, step reply)."""
+        ack = self.command(SIM_RESET_COMMAND, seed, start)
         return ack, self.collect_step()
 
     def send_velocity(self, vx: float, vy: float, vz: float, yaw_rate: float = 0.0,

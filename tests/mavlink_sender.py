@@ -13,6 +13,9 @@ import cv2
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
+from mavlink_contract.px4_modes import PX4AutoSubMode, PX4MainMode, pack_custom_mode
+from mavlink_contract.sim_reset import SIM_RESET_COMMAND
+
 CHUNK = 253
 
 
@@ -106,7 +109,7 @@ class FakeAutopilot:
         self.params: dict[str, tuple[float, int]] = {}
         self.setpoints: list[tuple[float, object]] = []
         self.commands: list[tuple[float, object]] = []
-        self.custom_mode = (4 << 16) | (3 << 24)
+        self.custom_mode = pack_custom_mode(PX4MainMode.AUTO, PX4AutoSubMode.LOITER)
         self.base_mode = 1
         self.heartbeats = True
         self.lockstep_replies = False  #: answer each setpoint with a contract step reply
@@ -165,13 +168,13 @@ class FakeAutopilot:
             if res is None:
                 return
             if m.command == 176 and res == 0:
-                self.custom_mode = (int(m.param2) << 16) | (
-                    (int(m.param3) if m.param3 == m.param3 else 0) << 24)
-            seed = int(m.param1) if m.command == 31010 and m.param1 == m.param1 else 0
+                self.custom_mode = pack_custom_mode(int(m.param2),
+                                                    int(m.param3) if m.param3 == m.param3 else 0)
+            seed = int(m.param1) if m.command == SIM_RESET_COMMAND and m.param1 == m.param1 else 0
             self.send(mavlink2.MAVLink_command_ack_message(m.command, res, 0, seed,
                                                            m.get_srcSystem(),
                                                            m.get_srcComponent()))
-            if m.command == 31010 and res == 0:
+            if m.command == SIM_RESET_COMMAND and res == 0:
                 self.step_reply()
         elif t == "PARAM_REQUEST_READ":
             self._param_value(m.param_id)

@@ -12,6 +12,8 @@ import cv2
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
+from mavlink_contract.sim_reset import SIM_RESET_COMMAND, StartState, encode_sim_reset
+
 from sim_bridge.bridge import Bridge, reply_datagrams
 from sim_bridge.config import BridgeConfig, ClockMode
 from sim_bridge.mavlink_io.frames import FrameEncoding, FrameStream
@@ -116,8 +118,8 @@ def test_a_lockstep_reply_is_one_datagram_and_falls_back_to_parts():
             except socket.timeout:
                 assert time.monotonic() < deadline, "bridge did not answer"
         rx.settimeout(5.0)
-        reset = mavlink.MAVLink_command_long_message(1, 1, 31010, 0, 0, 2, float("nan"), 0, 0,
-                                                     0, 0)
+        reset = mavlink.MAVLink_command_long_message(
+            1, 1, SIM_RESET_COMMAND, 0, *encode_sim_reset(0, StartState.HOVER_OFFBOARD))
         rx.sendto(reset.pack(mav), ("127.0.0.1", bridge.port))
         parser = mavlink.MAVLink(None, 255, 190)
 

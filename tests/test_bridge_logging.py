@@ -14,6 +14,7 @@ import time
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
+from mavlink_contract.sim_reset import SIM_RESET_COMMAND
 from mission.runner import free_udp_port
 from sim_bridge.bridge import Bridge
 from sim_bridge.config import BridgeConfig, ClockMode
@@ -118,7 +119,7 @@ def test_non_finite_message_ids_are_denied_not_internal_errors(embedded, caplog)
     assert gcs.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, math.inf, 1000).result == \
         mavlink.MAV_RESULT_DENIED
     for p in ((math.inf, 1), (1, math.inf), (1, 1, -math.inf)):
-        assert gcs.command(31010, *p).result == mavlink.MAV_RESULT_DENIED, p
+        assert gcs.command(SIM_RESET_COMMAND, *p).result == mavlink.MAV_RESULT_DENIED, p
     assert _errors(caplog) == []
 
 

@@ -17,6 +17,7 @@ import time
 
 import pytest
 
+from mavlink_contract.sim_reset import SIM_RESET_COMMAND
 from mission.fuzz import HANDLED_MESSAGES, KINDS, FuzzReport, HostileDatagrams, fuzz_bridge
 
 RSS_TOLERANCE_KIB = 8 * 1024
@@ -64,8 +65,9 @@ def test_absurd_command_parameters_are_refused_not_failed(lockstep_bridge):
     _, gcs = lockstep_bridge
     inf = math.inf
     for command, params in ((400, (0.0, inf)), (400, (1.0, -inf)), (511, (inf, 0.0)),
-                            (511, (-inf, -1.0)), (512, (inf,)), (31010, (inf, 2.0)),
-                            (31010, (1.0, -inf)), (31010, (1.0, 2.0, inf))):
+                            (511, (-inf, -1.0)), (512, (inf,)),
+                            (SIM_RESET_COMMAND, (inf, 2.0)), (SIM_RESET_COMMAND, (1.0, -inf)),
+                            (SIM_RESET_COMMAND, (1.0, 2.0, inf))):
         ack = gcs.command(command, *params)
         assert ack.result != 4, (command, params, ack)  # MAV_RESULT_FAILED
 

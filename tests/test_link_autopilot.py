@@ -13,6 +13,7 @@ from agent.link import (ClockMode, CommandRejected, CommandResult, CommandTimeou
                         LinkConfig, LinkLost, SimResetUnsupported, StartState, Stream,
                         VelocitySetpoint)
 from agent.link.pymavlink_link import PymavlinkLink
+from mavlink_contract.sim_reset import SIM_RESET_COMMAND
 from tests.mavlink_sender import Encoder, FakeAutopilot, UdpPeer, px4_int32_as_float
 
 
@@ -114,7 +115,7 @@ def test_command_timeout_after_all_attempts(pair):
 
 def test_sim_reset_on_a_real_autopilot_is_refused_clearly(pair):
     link, ap = pair
-    ap.results[31010] = int(CommandResult.UNSUPPORTED)
+    ap.results[SIM_RESET_COMMAND] = int(CommandResult.UNSUPPORTED)
     with pytest.raises(SimResetUnsupported, match="Reposition"):
         link.sim_reset(seed=3)
 
@@ -195,7 +196,8 @@ def test_lockstep_reset_and_steps():
         assert obs.seed == 42
         assert obs.frame(Stream.DEPTH) is not None and obs.frame(Stream.RGB) is not None
         (_, rc), = ap.commands
-        assert (rc.command, rc.param1, rc.param2) == (31010, 42.0, 1.0) and math.isnan(rc.param3)
+        assert (rc.command, rc.param1, rc.param2) == (SIM_RESET_COMMAND, 42.0, 1.0)
+        assert math.isnan(rc.param3)
         walls = []
         for k in range(1, 31):
             r = link.step(VelocitySetpoint.body(1.0, 0.0, 0.0))

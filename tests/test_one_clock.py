@@ -14,6 +14,7 @@ import time
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
+from mavlink_contract.sim_reset import SIM_RESET_COMMAND, StartState, encode_sim_reset
 from mission.runner import BridgeRunner
 from tests.gcs import BridgeProcess
 
@@ -98,12 +99,13 @@ def test_realtime_stamps_never_go_back_and_timesync_is_simulated(realtime_bridge
         return out
 
     before = collect(1.5)  # ≈ 6 simulated seconds
-    gcs.mav.command_long_send(1, 1, 31010, 0, 5, 1, NAN, NAN, NAN, NAN, NAN)
+    gcs.mav.command_long_send(1, 1, SIM_RESET_COMMAND, 0,
+                              *encode_sim_reset(5, StartState.HOVER_HOLD))
     after = collect(1.0)
     gcs.mav.timesync_send(0, 777)
     ts = gcs.recv("TIMESYNC", timeout_s=5.0, condition="TIMESYNC.ts1==777")
     latest = gcs.recv("ATTITUDE", timeout_s=5.0)
-    assert any(m.get_type() == "COMMAND_ACK" and m.command == 31010 for m in after)
+    assert any(m.get_type() == "COMMAND_ACK" and m.command == SIM_RESET_COMMAND for m in after)
     stamps = [(m.get_type(), s) for m in before + after for s in _stamps_ms(m)]
     kinds = {k for k, _ in stamps}
     assert {"ATTITUDE", "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT", "ALTITUDE",
@@ -243,11 +245,12 @@ def _plan() -> list[list]:
         return sp(0, 1, 1, frame, 0x05C7, 0, 0, 0, vx, 0.2 * math.sin(k / 5), -0.05, 0, 0, 0,
                   0, yr)
 
-    plan = [[cl(1, 1, 31010, 0, 5, 2, NAN, NAN, NAN, NAN, NAN)]]
+    plan = [[cl(1, 1, SIM_RESET_COMMAND, 0, *encode_sim_reset(5, StartState.HOVER_OFFBOARD))]]
     for k in range(50):
         msgs = []
         if k == 25:
-            plan.append([cl(1, 1, 31010, 0, 6, 2, NAN, NAN, NAN, NAN, NAN)])
+            plan.append([cl(1, 1, SIM_RESET_COMMAND, 0,
+                            *encode_sim_reset(6, StartState.HOVER_OFFBOARD))])
         if k == 20:
             msgs.append(mavlink.MAVLink_param_request_read_message(1, 1, b"KS_NO_SUCH", -1))
         if k == 35:

@@ -16,6 +16,8 @@ import time
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
+from mavlink_contract.px4_modes import PX4MainMode, pack_custom_mode
+from mavlink_contract.sim_reset import SIM_RESET_COMMAND, StartState
 from mission.runner import free_udp_port, wait_for_heartbeat
 from sim_bridge.mavlink_io.endpoint import EndpointUrl, EndpointUrlError
 from tests.gcs import BridgeProcess
@@ -146,10 +148,11 @@ def _hostile_datagrams(rng: random.Random) -> list[bytes]:
     cl = mavlink.MAVLink_command_long_message
     sp = mavlink.MAVLink_set_position_target_local_ned_message
     valid = [
-        mavlink.MAVLink_heartbeat_message(2, 12, 129, 6 << 16, 4, 3).pack(ap),
+        mavlink.MAVLink_heartbeat_message(2, 12, 129, pack_custom_mode(PX4MainMode.OFFBOARD), 4,
+                                          3).pack(ap),
         mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3).pack(me),
         cl(1, 1, 400, 0, 0.0, 21196, 0, 0, 0, 0, 0).pack(me),  # force disarm, in the air
-        cl(1, 1, 31010, 0, 9.0, 0, 0, 0, 0, 0, 0).pack(me),  # sim reset, on the ground
+        cl(1, 1, SIM_RESET_COMMAND, 0, 9.0, StartState.GROUND, 0, 0, 0, 0, 0).pack(me),  # on the ground
         cl(1, 1, 176, 0, NAN, math.inf, -1e30, 0, 0, 0, 0).pack(me),
         cl(0, 0, 22, 0, 1e38, -1e38, NAN, math.inf, 0, 0, 1e38).pack(me),
         cl(1, 1, 511, 0, 30, -1, 0, 0, 0, 0, 0).pack(me),  # ATTITUDE off
@@ -241,7 +244,8 @@ def test_a_flood_from_another_socket_takes_nothing(lockstep_bridge):
     assert reply["SYSTEM_TIME"][-1].time_boot_ms - t0 == 200
     assert "ATTITUDE" in reply and "COLLISION" not in reply
     hb = gcs.recv("HEARTBEAT", timeout_s=3.0, condition="HEARTBEAT.get_srcComponent()==1")
-    assert hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED and hb.custom_mode == 6 << 16
+    assert hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+    assert hb.custom_mode == pack_custom_mode(PX4MainMode.OFFBOARD)
     assert gcs.command(31337).result == UNSUPPORTED
     stats = _stats(bridge.stop())
     assert stats["partners"] == 1 and stats["steps"] == 1 and stats["resets"] == 1

@@ -13,6 +13,7 @@ from __future__ import annotations
 import logging
 import math
 
+from mavlink_contract.params import KS_CAM_MAX_M, KS_STEP_S
 from agent.link import ClockMode, NotSupportedByBackend, ParamError
 
 from .config import EnvConfig
@@ -64,5 +65,5 @@ def check_vehicle(link, config: EnvConfig) -> None:
     ``link``: ``step_s`` vs KS_STEP_S (lockstep only: in real time the env's ``step_s``
     decides how long a step is), ``max_depth_m`` vs KS_CAM_MAX_M."""
     if config.clock is ClockMode.LOCKSTEP:
-        check_step_s(config, read_param(link, "KS_STEP_S"))
-    check_max_depth(config, read_param(link, "KS_CAM_MAX_M"))
+        check_step_s(config, read_param(link, KS_STEP_S))
+    check_max_depth(config, read_param(link, KS_CAM_MAX_M))

@@ -13,6 +13,7 @@ from collections import deque
 from dataclasses import dataclass, field
 
 from mavlink_contract.mav_enums import AutopilotType, LandedState, Severity, SystemStatus
+from mavlink_contract.px4_modes import PX4AutoSubMode, PX4MainMode, unpack_custom_mode
 
 
 # --------------------------------------------------------------------------- enums
@@ -49,13 +50,20 @@ class FlightMode(enum.Enum):
 
 
 # --------------------------------------------------------------------------- mode tables
-PX4_MAIN = {1: FlightMode.MANUAL, 2: FlightMode.ALTCTL, 3: FlightMode.POSCTL, 5: FlightMode.ACRO,
-            6: FlightMode.OFFBOARD, 7: FlightMode.STABILIZED, 8: FlightMode.RATTITUDE}
-PX4_AUTO_SUB = {1: FlightMode.READY, 2: FlightMode.TAKEOFF, 3: FlightMode.HOLD,
-                4: FlightMode.MISSION, 5: FlightMode.RETURN_TO_LAUNCH, 6: FlightMode.LAND,
-                8: FlightMode.FOLLOW_ME, 9: FlightMode.PRECISION_LAND}
-_PX4_ENCODE = {m: (main, 0) for main, m in PX4_MAIN.items()}
-_PX4_ENCODE.update({m: (4, sub) for sub, m in PX4_AUTO_SUB.items()})
+_M, _S = PX4MainMode, PX4AutoSubMode
+PX4_MAIN = {_M.MANUAL: FlightMode.MANUAL, _M.ALTCTL: FlightMode.ALTCTL,
+            _M.POSCTL: FlightMode.POSCTL, _M.ACRO: FlightMode.ACRO,
+            _M.OFFBOARD: FlightMode.OFFBOARD, _M.STABILIZED: FlightMode.STABILIZED,
+            _M.RATTITUDE: FlightMode.RATTITUDE}
+"""PX4 main mode (other than AUTO) → FlightMode."""
+PX4_AUTO_SUB = {_S.READY: FlightMode.READY, _S.TAKEOFF: FlightMode.TAKEOFF,
+                _S.LOITER: FlightMode.HOLD, _S.MISSION: FlightMode.MISSION,
+                _S.RTL: FlightMode.RETURN_TO_LAUNCH, _S.LAND: FlightMode.LAND,
+                _S.FOLLOW_TARGET: FlightMode.FOLLOW_ME, _S.PRECLAND: FlightMode.PRECISION_LAND}
+"""PX4 AUTO sub mode → FlightMode."""
+_PX4_ENCODE = {m: (int(main), 0) for main, m in PX4_MAIN.items()}
+_PX4_ENCODE.update({m: (int(_M.AUTO), int(sub)) for sub, m in PX4_AUTO_SUB.items()})
+del _M, _S
 
 ARDUCOPTER_MODES = {0: FlightMode.STABILIZED, 1: FlightMode.ACRO, 2: FlightMode.ALTCTL,
                     3: FlightMode.MISSION, 4: FlightMode.GUIDED, 5: FlightMode.HOLD,
@@ -70,9 +78,8 @@ _ARDU_ENCODE[FlightMode.OFFBOARD] = 4  # offboard control on ArduPilot = GUIDED
 
 def decode_px4_mode(custom_mode: int) -> FlightMode:
     """PX4 ``custom_mode`` (main << 16 | sub << 24) → FlightMode."""
-    main = (custom_mode >> 16) & 0xFF
-    sub = (custom_mode >> 24) & 0xFF
-    if main == 4:
+    main, sub = unpack_custom_mode(custom_mode)
+    if main == PX4MainMode.AUTO:
         return PX4_AUTO_SUB.get(sub, FlightMode.OTHER)
     return PX4_MAIN.get(main, FlightMode.OTHER if main else FlightMode.UNKNOWN)
 

@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 from typing import NamedTuple, Protocol
 
 from mavlink_contract.mav_enums import CommandResult, Severity
+from mavlink_contract.params import KS_OBL_LAND_T
 from mavlink_contract.sim_reset import StartState
 from sim_bridge.autopilot.geofence import FenceAction, Geofence, zones_from_items
 from sim_bridge.autopilot.mission_store import MissionType
@@ -253,7 +254,7 @@ class Commander:
         except ValueError:
             return CommandOutcome(CommandResult.DENIED, f"Mode change denied: unknown main mode {main_i}")
         if main_mode in (PX4MainMode.MANUAL, PX4MainMode.ALTCTL, PX4MainMode.POSCTL,
-                         PX4MainMode.STABILIZED, PX4MainMode.ACRO):
+                         PX4MainMode.STABILIZED, PX4MainMode.ACRO, PX4MainMode.RATTITUDE):
             return CommandOutcome(CommandResult.DENIED, f"Mode change denied: {main_mode.name} needs RC")
         if main_mode is PX4MainMode.OFFBOARD:
             if self.crashed:
@@ -274,7 +275,10 @@ class Commander:
             return self.land(view)
         if sub_mode is PX4AutoSubMode.RTL:
             return self.return_to_launch(view)
-        return self.enter_mission(view)
+        if sub_mode is PX4AutoSubMode.MISSION:
+            return self.enter_mission(view)
+        # PX4's other AUTO sub modes (RTGS, follow target, precision land) are not flown here
+        return CommandOutcome(CommandResult.DENIED, f"Mode change denied: unknown AUTO sub mode {sub_i}")
 
     # ------------------------------------------------ missions, goto and orbit
     def _mission_missing(self) -> str | None:
@@ -529,7 +533,7 @@ class Commander:
                 self._failsafe.hold_since_s = now
                 self._say(Severity.WARNING, "Failsafe: offboard setpoints lost, holding")
         if self.mode is FlightMode.HOLD and self._failsafe.hold_since_s == self._failsafe.hold_since_s:
-            if now - self._failsafe.hold_since_s >= self.params["KS_OBL_LAND_T"]:
+            if now - self._failsafe.hold_since_s >= self.params[KS_OBL_LAND_T]:
                 self._set_mode(FlightMode.LAND, view)
                 self._say(Severity.WARNING, "Failsafe: offboard still lost, landing")
 

@@ -1,6 +1,7 @@
-"""PX4 flight modes and their MAVLink encoding.
+"""The flight modes the simulated vehicle flies, with their PX4 encoding.
 
-PX4 packs its mode into HEARTBEAT.custom_mode as ``main << 16 | sub << 24``.
+PX4's mode numbers and its packing into HEARTBEAT.custom_mode are the contract's
+(:mod:`mavlink_contract.px4_modes`); this module names the subset the vehicle flies.
 """
 
 from __future__ import annotations
@@ -8,35 +9,13 @@ from __future__ import annotations
 import enum
 
 from mavlink_contract.mav_enums import LandedState
+from mavlink_contract.px4_modes import (PX4AutoSubMode, PX4MainMode, PX4PosctlSubMode,
+                                        pack_custom_mode, unpack_custom_mode)
 
 __all__ = ["PX4_POSCTL_SUB_ORBIT", "FlightMode", "LandedState", "PX4AutoSubMode", "PX4MainMode",
            "decode_custom_mode"]
 
-
-class PX4MainMode(enum.IntEnum):
-    """PX4 main modes (``px4_custom_mode.h``)."""
-
-    MANUAL = 1
-    ALTCTL = 2
-    POSCTL = 3
-    AUTO = 4
-    ACRO = 5
-    OFFBOARD = 6
-    STABILIZED = 7
-
-
-class PX4AutoSubMode(enum.IntEnum):
-    """PX4 AUTO sub modes."""
-
-    READY = 1
-    TAKEOFF = 2
-    LOITER = 3
-    MISSION = 4
-    RTL = 5
-    LAND = 6
-
-
-PX4_POSCTL_SUB_ORBIT = 1
+PX4_POSCTL_SUB_ORBIT = PX4PosctlSubMode.ORBIT
 """PX4's POSCTL sub mode for its orbit (``PX4_CUSTOM_SUB_MODE_POSCTL_ORBIT``)."""
 
 
@@ -55,8 +34,7 @@ class FlightMode(enum.Enum):
     @property
     def custom_mode(self) -> int:
         """HEARTBEAT.custom_mode for this mode."""
-        main, sub = self.value
-        return (int(main) << 16) | (int(sub) << 24)
+        return pack_custom_mode(*self.value)
 
     @property
     def is_auto(self) -> bool:
@@ -80,4 +58,4 @@ class FlightMode(enum.Enum):
 
 def decode_custom_mode(custom_mode: int) -> tuple[int, int]:
     """Split a PX4 HEARTBEAT.custom_mode into (main, sub)."""
-    return (custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF
+    return unpack_custom_mode(custom_mode)

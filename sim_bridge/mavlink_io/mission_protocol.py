@@ -32,6 +32,7 @@ from typing import Callable
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from mavlink_contract.params import KS_MISSION_MAX
 from sim_bridge.autopilot.commander import CommandResult, Severity
 from sim_bridge.autopilot.mission_store import (
     GLOBAL_FRAMES,
@@ -194,12 +195,12 @@ class MissionProtocol:
                     _text(Severity.WARNING, f"Mission upload: unknown type {msg.mission_type}")]
         if self._busy_with_other(src):
             return self._refuse_busy(src, msg.mission_type, "upload")
-        limit = int(self.sim.params["KS_MISSION_MAX"])
+        limit = int(self.sim.params[KS_MISSION_MAX])
         if msg.count > limit:
             self._idle()
             return [_ack(src, MissionResult.NO_SPACE, mtype),
                     _text(Severity.WARNING, f"Mission upload: {msg.count} items > "
-                                            f"KS_MISSION_MAX {limit}")]
+                                            f"{KS_MISSION_MAX} {limit}")]
         if msg.count == 0:
             self._idle()
             self.sim.missions.clear(mtype)
