@@ -51,15 +51,19 @@ def one_torch_thread():
     yield
 
 
-@pytest.fixture(scope="session", autouse=True)
-def warm_numba_cache():
+def pytest_sessionstart(session):
     """Start one bridge before any test so numba writes its kernels to the on-disk cache: on a
-    fresh clone the first bridge compiles for tens of seconds before its first heartbeat, which
-    timed out the first bridge test and the orphan test's kill-during-start-up."""
+    fresh clone the first bridge compiles for tens of seconds (over two minutes on a loaded
+    2-core machine) before its first heartbeat. Done here, outside every test's timeout, so
+    that the compile is not charged to whichever test happens to run first."""
+    import time
+
     from mission.runner import BridgeRunner, BridgeStartError
+    t0 = time.monotonic()
     try:
-        with BridgeRunner("simple", seed=0, start_timeout_s=300.0):
+        with BridgeRunner("simple", seed=0, start_timeout_s=600.0):
             pass
-    except BridgeStartError:
-        pass  # the tests that need a bridge will say why
-    yield
+        print(f"\nbridge warm-up (numba kernel cache): {time.monotonic() - t0:.1f} s",
+              file=sys.stderr)
+    except BridgeStartError as exc:  # the tests that need a bridge will say why
+        print(f"\nbridge warm-up failed: {exc}", file=sys.stderr)
