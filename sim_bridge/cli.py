@@ -183,6 +183,9 @@ def run(args: argparse.Namespace) -> int:
     print(f"kestrel bridge: world {config.world} seed {config.seed}, clock {config.clock.value}"
           f"{'' if config.clock is ClockMode.LOCKSTEP else f' x{config.speed:g}'}; MAVLink {ports}", flush=True)
     signal.signal(signal.SIGTERM, lambda *_: bridge.stop())
+    # Ctrl-C stops the vehicle cleanly even when a shell started it in the background, which
+    # leaves SIGINT ignored (and Python then installs no KeyboardInterrupt handler).
+    signal.signal(signal.SIGINT, lambda *_: bridge.stop())
     try:
         bridge.run()
     except KeyboardInterrupt:

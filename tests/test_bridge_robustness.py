@@ -111,7 +111,6 @@ def test_bad_world_file_and_flags_give_clear_errors(tmp_path):
 
 def test_ctrl_c_stops_cleanly():
     import signal
-    import time
 
     bridge = BridgeProcess("--world", "simple", "--clock", "realtime")
     gcs = Gcs(bridge.port)
@@ -120,8 +119,7 @@ def test_ctrl_c_stops_cleanly():
     finally:
         gcs.close()
     bridge.proc.send_signal(signal.SIGINT)
-    t0 = time.monotonic()
-    rc = bridge.proc.wait(timeout=10)
+    rc = bridge.proc.wait(timeout=30)  # a bound on a hang, not a timing claim (bench/ times)
     out = bridge.stop()
-    assert rc == 0 and time.monotonic() - t0 < 5
+    assert rc == 0
     assert "kestrel bridge: stopped" in out and "Traceback" not in out
