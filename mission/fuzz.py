@@ -40,6 +40,7 @@ from pathlib import Path
 from fastcrc.crc16 import mcrf4xx
 from pymavlink.dialects.v20 import common as mavlink
 
+from mavlink_contract.signing import sign_outgoing, signing_timestamp_now
 from mavlink_contract.sim_reset import SIM_RESET_COMMAND, StartState, encode_sim_reset
 
 
@@ -85,7 +86,6 @@ _HANDLED_CLASSES = tuple(mavlink.mavlink_map[getattr(mavlink, f"MAVLINK_MSG_ID_{
                          for n in HANDLED_MESSAGES)
 _KNOWN_IDS = tuple(sorted(mavlink.mavlink_map))
 _CRC_EXTRA = {mid: cls.crc_extra for mid, cls in mavlink.mavlink_map.items()}
-_SIGNING_EPOCH_S = 1420070400
 _V2_HEADER = struct.Struct("<BBBBBBBHB")
 _V1_HEADER = struct.Struct("<BBBBBB")
 
@@ -93,10 +93,6 @@ KINDS = ("random", "valid", "random_payload", "unknown_id", "truncated", "bitfli
          "mavlink1", "empty", "bad_signature", "unsigned", "replay", "stale", "forged_future",
          "short_signature")
 """Datagram classes of the mix (the signing ones only with a key)."""
-
-
-def _now_signing_ts() -> int:
-    return int((time.time() - _SIGNING_EPOCH_S) * 100_000)
 
 
 def _payload_len(cls) -> int:
@@ -117,7 +113,7 @@ class HostileDatagrams:
         self.key = key
         self.sysid, self.compid = sysid, compid
         self.seq = 0
-        self.signing_ts = _now_signing_ts()
+        self.signing_ts = signing_timestamp_now()
         self.link_id = 7  # the fuzz's own signing stream (the partner's legit one is link 0)
         self._signed_sent: list[bytes] = []
         self._enc = mavlink.MAVLink(None, sysid, compid)
@@ -285,7 +281,7 @@ class HostileDatagrams:
             else:
                 data = self.valid_packet()
         elif kind == "stale":
-            data = self.valid_packet(timestamp=_now_signing_ts() - 3600 * 100_000,
+            data = self.valid_packet(timestamp=signing_timestamp_now() - 3600 * 100_000,
                                      link_id=rng.randrange(8, 256))
         elif kind == "forged_future":
             data = self.valid_packet(key=rng.randbytes(32), timestamp=2**48 - 1,
@@ -394,10 +390,7 @@ class _Partner:
         self.dest = dest
         self.mav = mavlink.MAVLink(None, 255, 190)
         if key is not None:
-            self.mav.signing.secret_key = key
-            self.mav.signing.sign_outgoing = True
-            self.mav.signing.link_id = 0
-            self.mav.signing.timestamp = _now_signing_ts()
+            sign_outgoing(self.mav, key)
         self.heartbeat_times: list[float] = []
         self.acks: list[tuple[float, int, int]] = []  # (time, command, result)
         self.received = 0

@@ -17,6 +17,7 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
 from mavlink_contract.px4_modes import PX4MainMode, pack_custom_mode
+from mavlink_contract.signing import sign_outgoing
 from mavlink_contract.sim_reset import SIM_RESET_COMMAND, StartState
 from mission.runner import free_udp_port, wait_for_heartbeat
 from sim_bridge.mavlink_io.endpoint import EndpointUrl, EndpointUrlError
@@ -32,10 +33,6 @@ def _stats(output: str) -> dict:
     return json.loads(line.split("stopped; ", 1)[1])
 
 
-def _signing_ts() -> int:
-    return int((time.time() - 1420070400) * 100_000)
-
-
 class Raw:
     """A plain UDP socket speaking MAVLink (sysid 255, compid 190) to ``dest``; it sends only
     when told to (a silent partner stays silent)."""
@@ -47,10 +44,7 @@ class Raw:
         self.dest = dest
         self.mav = mavlink.MAVLink(None, 255, 190)
         if key is not None:
-            self.mav.signing.secret_key = key
-            self.mav.signing.sign_outgoing = True
-            self.mav.signing.link_id = 0
-            self.mav.signing.timestamp = _signing_ts()
+            sign_outgoing(self.mav, key)
         self.parser = mavlink.MAVLink(None, 255, 190)
         self.parser.robust_parsing = True
         self.last_sent = -math.inf

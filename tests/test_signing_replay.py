@@ -12,9 +12,9 @@ import time
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from sim_bridge.mavlink_io import codec as codec_mod
 from sim_bridge.mavlink_io.codec import Codec
 from tests.gcs import BridgeProcess
+from mavlink_contract.signing import sign_outgoing
 
 KEY = bytes(range(32))
 WRONG_KEY = bytes(32)
@@ -29,11 +29,7 @@ def _now_ts() -> int:
 def _packet(key: bytes, timestamp: int, link_id: int = 0, command: int = ARM,
             sysid: int = 255, compid: int = 190) -> bytes:
     """A COMMAND_LONG (arm, unless ``command``) signed with ``key`` at ``timestamp``."""
-    mav = mavlink.MAVLink(None, sysid, compid)
-    mav.signing.secret_key = key
-    mav.signing.sign_outgoing = True
-    mav.signing.link_id = link_id
-    mav.signing.timestamp = timestamp
+    mav = sign_outgoing(mavlink.MAVLink(None, sysid, compid), key, link_id, timestamp)
     return bytes(mavlink.MAVLink_command_long_message(1, 1, command, 0, 1, 0, 0, 0, 0, 0, 0).pack(mav))
 
 
@@ -86,7 +82,7 @@ def test_packet_captured_in_an_earlier_run_is_refused(monkeypatch):
     captured = _packet(KEY, _now_ts())
     assert _accepted(run1, captured)
     t = time.time() + 120.0  # the next bridge run, two minutes later: a fresh replay state
-    monkeypatch.setattr(codec_mod.time, "time", lambda: t)
+    monkeypatch.setattr(time, "time", lambda: t)  # the clock the signing timestamps read
     assert not _accepted(Codec(1, KEY).parser(), captured)
 
 
@@ -97,7 +93,7 @@ def test_outgoing_timestamps_follow_the_clock(monkeypatch):
     hb = mavlink.MAVLink_heartbeat_message(2, 12, 0, 0, 3, 3)
     codec.pack(hb)
     t = time.time() + 600.0
-    monkeypatch.setattr(codec_mod.time, "time", lambda: t)
+    monkeypatch.setattr(time, "time", lambda: t)  # the clock the signing timestamps read
     data = codec.pack(hb)
     sent_ts = int.from_bytes(data[-12:-6], "little")
     assert sent_ts >= int((t - 1420070400) * 100_000)

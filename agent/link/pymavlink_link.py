@@ -20,7 +20,7 @@ import time
 
 from pymavlink.dialects.v20 import common as mavlink2
 
-from mavlink_contract.signing import SIGNING_EPOCH_S
+from mavlink_contract.signing import sign_outgoing
 from mavlink_contract.sim_reset import SIM_RESET_COMMAND, encode_sim_reset
 
 from .base import (CommandAck, CommandRejected, CommandResult, CommandTimeout, LinkError,
@@ -117,11 +117,7 @@ class PymavlinkLink:
         self._mav = mavlink2.MAVLink(PacketWriter(self._transport), cfg.source_system_id,
                                      cfg.source_component_id)
         if self._key is not None:
-            s = self._mav.signing
-            s.secret_key = self._key
-            s.sign_outgoing = True
-            s.link_id = cfg.signing_link_id
-            s.timestamp = int((time.time() - SIGNING_EPOCH_S) * 100000)
+            sign_outgoing(self._mav, self._key, cfg.signing_link_id)
         self._stop.clear()
         # Lockstep over UDP: the calling thread receives while it waits (see _wait): nothing
         # arrives between steps that cannot wait in the socket, and it saves a thread

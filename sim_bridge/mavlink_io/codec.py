@@ -10,12 +10,12 @@ from __future__ import annotations
 import hashlib
 import hmac
 import struct
-import time
 
 from pymavlink.dialects.v20 import common as mavlink
 from pymavlink.generator.mavcrc import x25crc
 
-from mavlink_contract.signing import SIGNING_EPOCH_S, SigningKeyError, load_signing_key
+from mavlink_contract.signing import (SigningKeyError, load_signing_key, sign_outgoing,
+                                      signing_timestamp_now)
 
 AUTOPILOT_COMPID = mavlink.MAV_COMP_ID_AUTOPILOT1
 CAMERA_COMPID = mavlink.MAV_COMP_ID_CAMERA
@@ -39,11 +39,6 @@ except ImportError:  # pragma: no cover - fastcrc missing: fall back to pymavlin
 NEW_STREAM_MAX_AGE = 6_000_000
 """A new signed stream whose first timestamp is more than this behind the local timestamp
 (10 µs units: 60 s) is refused, as the signing spec says."""
-
-
-def _signing_timestamp() -> int:
-    """MAVLink signing timestamp of the local clock: 10 µs units since 2015-01-01."""
-    return int((time.time() - SIGNING_EPOCH_S) * 100_000)
 
 
 MAX_SIGNING_STREAMS = 64
@@ -77,7 +72,7 @@ class ReplayGuard:
         self.streams_full = 0
 
     def local_timestamp(self) -> int:
-        return max(_signing_timestamp(), self.newest)
+        return max(signing_timestamp_now(), self.newest)
 
     def check(self, msgbuf, sysid: int, compid: int) -> bool:
         """True if the signed packet ``msgbuf`` (whole, signature last) is authentic and new."""
@@ -137,10 +132,7 @@ class Codec:
     def _encoder(self, compid: int) -> mavlink.MAVLink:
         mav = mavlink.MAVLink(None, self.sysid, compid)
         if self.signing_key is not None:
-            mav.signing.secret_key = self.signing_key
-            mav.signing.sign_outgoing = True
-            mav.signing.link_id = 0
-            mav.signing.timestamp = _signing_timestamp()
+            sign_outgoing(mav, self.signing_key)
         return mav
 
     def parser(self) -> mavlink.MAVLink:
@@ -171,7 +163,7 @@ class Codec:
         if self.signing_key is not None:
             # the outgoing timestamp follows the clock (pymavlink only adds 1 per packet): a
             # client that connects later refuses a stream more than a minute behind its clock
-            enc.signing.timestamp = max(enc.signing.timestamp, _signing_timestamp())
+            enc.signing.timestamp = max(enc.signing.timestamp, signing_timestamp_now())
             data = msg.pack(enc)
         elif _mcrf4xx is None:
             data = msg.pack(enc)
