@@ -142,6 +142,9 @@ def test_mavsdk_uploads_starts_a_mission_then_goes_to_a_point_and_orbits(flight)
     _wait(mission.is_mission_finished, 90, "the mission to finish")
     progress = mission.mission_progress()
     assert (progress.current, progress.total) == (3, 3)
+    # the monitor is a second endpoint: it files the last MISSION_ITEM_REACHED with the
+    # LOCAL_POSITION_NED after it, which can come a moment after MAVSDK saw the mission finish
+    _wait(lambda: len(mon.reached) >= 4, 5, "the monitor to record the last item reached")
     with mon.lock:
         reached = list(mon.reached)
     # MAVSDK's items on the wire: waypoint, its DO_CHANGE_SPEED, waypoint, waypoint
