@@ -21,11 +21,14 @@ import math
 import time
 import warnings
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
-from sklearn.exceptions import ConvergenceWarning
-from sklearn.mixture import BayesianGaussianMixture
 from threadpoolctl import ThreadpoolController
+
+if TYPE_CHECKING:  # scikit-learn is imported where a mixture is built: 1.5-5 s of import that
+    # every process importing the learner's config (ε-greedy runs, `kestrel fly`) would pay
+    from sklearn.mixture import BayesianGaussianMixture
 
 _LOG = logging.getLogger(__name__)
 
@@ -159,6 +162,8 @@ class Familiarity:
         """Fits that stopped at ``max_iter`` before converging (logged once, not warned)."""
 
     def _new_mixture(self) -> BayesianGaussianMixture:
+        from sklearn.mixture import BayesianGaussianMixture
+
         c = self.config
         return BayesianGaussianMixture(
             n_components=c.n_components, covariance_type=c.covariance.value, max_iter=c.max_iter,
@@ -206,6 +211,8 @@ class Familiarity:
         return self._fit()
 
     def _fit(self) -> float:
+        from sklearn.exceptions import ConvergenceWarning
+
         start = time.perf_counter()
         threads = (contextlib.nullcontext() if self.config.fit_threads is None
                    else _thread_limiter().limit(limits=self.config.fit_threads))
