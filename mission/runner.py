@@ -8,7 +8,6 @@ process only; the flight goes through the agent's link.
 """
 from __future__ import annotations
 
-import tempfile
 from pathlib import Path
 
 from mission.launch import (  # noqa: F401 - free_udp_port, wait_for_heartbeat: used from here
@@ -22,7 +21,8 @@ class BridgeRunner:
     detector (BENCHMARKS.md, "The agent's env").
 
     Use as a context manager. ``restarts`` counts crash restarts; ``log_path`` collects the
-    bridge's stdout/stderr (appended over restarts).
+    bridge's stdout/stderr (appended over restarts); without one, each launch writes a temp
+    file that a clean stop removes.
 
     On Linux the bridge dies with this process (``mission.child``: ``PR_SET_PDEATHSIG``, the
     bridge gets SIGTERM): a runner killed with SIGKILL leaves no bridge behind. The signal
@@ -36,14 +36,19 @@ class BridgeRunner:
         self.extra_args = tuple(extra_args)
         self.port = port or free_udp_port()
         self.start_timeout_s = start_timeout_s
-        self.log_path = Path(log_path) if log_path else Path(
-            tempfile.gettempdir()) / f"kestrel-bridge-{self.port}.log"
         self.restarts = 0
+        # without log_path the launcher keeps a temp log and removes it on a clean stop
+        # (it names it in the error of a bridge that failed to start)
         self._bridge = BridgeProcess(LaunchConfig(
             args=("--world", self.world, "--seed", str(self.seed), "--clock", self.clock,
                   "--render-threads", "1", *self.extra_args),
-            port=self.port, log_path=self.log_path, start_timeout_s=start_timeout_s,
-            stop_timeout_s=5.0))
+            port=self.port, log_path=Path(log_path) if log_path else None,
+            start_timeout_s=start_timeout_s, stop_timeout_s=5.0))
+
+    @property
+    def log_path(self) -> Path:
+        """The bridge's stdout/stderr file (``log_path``, or the launcher's temp file)."""
+        return self._bridge.log_path
 
     @property
     def proc(self):

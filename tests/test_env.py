@@ -256,9 +256,12 @@ def test_geofence_out_of_bounds(wall_bridge):
         env.close()
 
 
-def test_link_lost_ends_the_episode_without_hanging(tmp_path):
+def test_link_lost_ends_the_episode_without_hanging():
     cfg = EnvConfig(max_steps=100, step_timeout_s=1.5)
-    with BridgeRunner("empty", log_path=tmp_path / "bridge.log") as br:
+    logs = []
+    with BridgeRunner("empty") as br:  # no log_path: a temp log per launch, removed on stop
+        logs.append(br.log_path)
+        assert br.log_path.exists()
         env = make_avoid_env(br.url, config=cfg, detector=False)
         try:
             obs, _ = env.reset(seed=0)
@@ -277,6 +280,7 @@ def test_link_lost_ends_the_episode_without_hanging(tmp_path):
         # as kestrel fly and the trainer do: close the lost link, restart, connect anew (a
         # link still sending would be latched as the new bridge's partner before the probe)
         assert br.ensure_running() and br.restarts == 1
+        logs.append(br.log_path)
         env = make_avoid_env(br.url, config=cfg, detector=False)
         try:
             env.reset(seed=0)
@@ -284,6 +288,7 @@ def test_link_lost_ends_the_episode_without_hanging(tmp_path):
             assert info["status"] is not EpisodeStatus.LINK_LOST
         finally:
             env.close()
+    assert not any(p.exists() for p in logs), logs  # nothing left in the temp folder
 
 
 def _person_pixels(info) -> tuple[float, float, float]:
