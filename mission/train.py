@@ -91,7 +91,10 @@ def resolve_config(args: argparse.Namespace):
             cfg = load_config(base_file)
         else:
             mission = load_mission(args.mission or DEFAULT_MISSION)
-            cfg = mission.train_config(seed=mission.seeds[0]) if not args.env_id else TrainConfig()
+            # --env-id alone trains that env from the config's defaults (quickstart's [train]
+            # is the Kestrel env's); a mission named with it keeps its [train] setup
+            cfg = (mission.train_config(seed=mission.seeds[0])
+                   if args.mission or not args.env_id else TrainConfig())
         overrides: dict = {key: getattr(args, attr) for attr, key in _FLAG_KEYS
                            if getattr(args, attr) is not None}
         if args.episodes is not None:

@@ -79,3 +79,17 @@ def test_cli_refuses_a_bad_mission_before_starting(tmp_path, cmd, capsys):
     assert code == 2, text
     assert "d3qn.batch_size" in text
     assert not (out / "episodes.csv").exists() and not (out / "trials").exists()
+
+
+def test_train_with_a_mission_and_an_env_id_keeps_the_missions_train_setup(tmp_path):
+    import argparse
+
+    from mission.train import add_arguments, resolve_config
+    f = tmp_path / "m.toml"
+    f.write_text("[mission]\nname='m'\nseeds=[4]\n[train]\nepisodes=7\n[train.d3qn]\nbatch_size=16\n")
+    p = argparse.ArgumentParser()
+    add_arguments(p)
+    cfg = resolve_config(p.parse_args(["--mission", str(f), "--env-id", "CartPole-v1"]))
+    assert (cfg.env_id, cfg.episodes, cfg.d3qn.batch_size, cfg.seed) == ("CartPole-v1", 7, 16, 4)
+    alone = resolve_config(p.parse_args(["--env-id", "CartPole-v1"]))  # the config's defaults
+    assert alone.env_id == "CartPole-v1" and alone.d3qn.batch_size != 16
