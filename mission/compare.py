@@ -303,13 +303,26 @@ def _ms(xs: list[float], digits: int = 2) -> str:
     return f"{statistics.fmean(xs):.{digits}f} ± {statistics.stdev(xs):.{digits}f}"
 
 
+PAPER_BLOCK_EPISODES = 100
+"""Roghair et al. average reward and steps over blocks of 100 episodes (Figures 5 and 6)."""
+
+
+def _ratio(xs: list[float], base: float | None, is_base: bool) -> str:
+    if is_base:
+        return "1.00" if xs else "–"
+    return f"{statistics.fmean(xs) / base:.2f}" if base and xs else "–"
+
+
 def comparison_table(mission: Mission, out: Path) -> tuple[str, dict]:
     """Markdown table of the last block per exploration (mean ± sd over seeds, ratio to
-    ε-greedy, final greedy evaluation) and the baselines; also the numbers as a dict."""
+    ε-greedy, final greedy evaluation), the paper's measure (mean reward over the last
+    ``PAPER_BLOCK_EPISODES`` episodes, or all of a shorter run, and its ratio to ε-greedy) and
+    the baselines; also the numbers as a dict."""
     from mission.report import load_run
     block = mission.block_episodes
     rows, numbers = [], {}
     last_r: dict[str, list[float]] = {}
+    paper_r: dict[str, list[float]] = {}
     for explore in mission.explorations:
         runs = []
         for seed in mission.seeds:
@@ -319,23 +332,30 @@ def comparison_table(mission: Mission, out: Path) -> tuple[str, dict]:
         lr = [statistics.fmean(r.reward[-block:]) for _, r in runs if r.reward]
         ls = [statistics.fmean(r.steps[-block:]) for _, r in runs if r.steps]
         fr = [statistics.fmean(r.reward[:block]) for _, r in runs if r.reward]
+        pr = [statistics.fmean(r.reward[-PAPER_BLOCK_EPISODES:]) for _, r in runs if r.reward]
         ev = [v for v in (_final_eval(d) for d, _ in runs) if v is not None]
         eps = [len(r.reward) for _, r in runs]
         last_r[explore] = lr
+        paper_r[explore] = pr
         numbers[explore] = {"seeds": len(runs), "episodes": eps, "last_block_reward": lr,
                             "last_block_steps": ls, "first_block_reward": fr,
-                            "final_eval_return": ev}
-        rows.append((explore, len(runs), eps, fr, lr, ls, ev))
+                            "paper_block_reward": pr, "final_eval_return": ev}
+        rows.append((explore, len(runs), eps, fr, lr, ls, pr, ev))
     base = statistics.fmean(last_r["epsilon"]) if last_r.get("epsilon") else None
+    paper_base = statistics.fmean(paper_r["epsilon"]) if paper_r.get("epsilon") else None
+    pb = PAPER_BLOCK_EPISODES
     lines = [f"| policy | seeds | episodes | reward, first {block} | reward, last {block} | "
-             f"steps per episode, last {block} | last-block reward / ε-greedy | final greedy "
-             f"eval return |", "|---|---|---|---|---|---|---|---|"]
-    for explore, n, eps, fr, lr, ls, ev in rows:
-        ratio = (f"{statistics.fmean(lr) / base:.2f}" if base and lr and explore != "epsilon"
-                 else ("1.00" if explore == "epsilon" and lr else "–"))
+             f"steps per episode, last {block} | last-block reward / ε-greedy | reward, last "
+             f"{pb} (the paper's block) | last-{pb} reward / ε-greedy | final greedy eval "
+             f"return |", "|---|---|---|---|---|---|---|---|---|---|"]
+    for explore, n, eps, fr, lr, ls, pr, ev in rows:
+        ratio = _ratio(lr, base, explore == "epsilon")
+        paper_ratio = _ratio(pr, paper_base, explore == "epsilon")
         numbers[explore]["ratio_to_epsilon"] = ratio
+        numbers[explore]["paper_block_ratio_to_epsilon"] = paper_ratio
         lines.append(f"| D3QN + {explore} | {n} | {','.join(map(str, eps)) or '–'} | {_ms(fr)} | "
-                     f"{_ms(lr)} | {_ms(ls, 1)} | {ratio} | {_ms(ev)} |")
+                     f"{_ms(lr)} | {_ms(ls, 1)} | {ratio} | {_ms(pr)} | {paper_ratio} | "
+                     f"{_ms(ev)} |")
     for b in load_baselines(out, mission):
         numbers[f"baseline:{b.policy}"] = {"reward": statistics.fmean(b.reward),
                                            "steps": statistics.fmean(b.steps),
@@ -343,7 +363,7 @@ def comparison_table(mission: Mission, out: Path) -> tuple[str, dict]:
         what = "hand-written" if b.policy == "reactive" else "uniform"
         lines.append(f"| baseline: {b.policy} ({what}, evaluation seeds) | {len(mission.seeds)} | "
                      f"{len(b.reward)} | – | {_ms(b.reward)} (per episode) | "
-                     f"{_ms([float(s) for s in b.steps], 1)} | – | – |")
+                     f"{_ms([float(s) for s in b.steps], 1)} | – | – | – | – |")
     return "\n".join(lines) + "\n", numbers
 
 
@@ -351,10 +371,11 @@ def paper_lines(mission: Mission) -> str:
     p = mission.paper
     out = []
     if p.reward_ratio_guidance_vs_epsilon:
-        out.append(f"- guidance / ε-greedy average reward, last block: "
-                   f"**{p.reward_ratio_guidance_vs_epsilon:g}×**")
+        out.append(f"- guidance / ε-greedy average reward, last {PAPER_BLOCK_EPISODES} "
+                   f"episodes: **{p.reward_ratio_guidance_vs_epsilon:g}×**")
     if p.steps_guidance and p.steps_epsilon:
-        out.append(f"- steps per episode, last block: guidance ~{p.steps_guidance:g}, "
+        out.append(f"- steps per episode, last {PAPER_BLOCK_EPISODES} episodes: guidance "
+                   f"~{p.steps_guidance:g}, "
                    f"ε-greedy ~{p.steps_epsilon:g}")
     if p.note:
         out.append(f"- {p.note}")

@@ -78,6 +78,35 @@ def test_trial_state(tmp_path):
     assert trial_state(d) == "done"
 
 
+def test_table_blocks_ratios_and_the_papers_100_episode_block(tmp_path):
+    """Hand-made run directories: the last-block and the last-100 means over seeds and their
+    ratios to ε-greedy, as the table and summary.json give them."""
+    from agent.learn.config import TrainConfig, apply_overrides, to_toml
+    from mission.compare import comparison_table
+    from mission.mission_file import parse_mission
+    mission = parse_mission({"mission": {"name": "t", "explorations": ["epsilon", "guidance"],
+                                         "seeds": 2, "block_episodes": 10, "baselines": []}},
+                            tmp_path / "t.toml")
+    # 120 episodes each: reward = episode index + a per-seed offset, guidance twice ε-greedy
+    for explore, scale in (("epsilon", 1.0), ("guidance", 2.0)):
+        for seed in (0, 1):
+            d = tmp_path / "trials" / f"{explore}-s{seed}"
+            d.mkdir(parents=True)
+            cfg = apply_overrides(TrainConfig(), {"explore.kind": explore, "seed": seed})
+            (d / "config.toml").write_text(to_toml(cfg))
+            with open(d / "episodes.csv", "w") as f:
+                f.write("episode,steps,reward\n")
+                f.writelines(f"{i},{10 + seed},{scale * (i + 4 * seed)}\n" for i in range(120))
+    _, numbers = comparison_table(mission, tmp_path)
+    eps, gui = numbers["epsilon"], numbers["guidance"]
+    # last 10 of 0..119: mean 114.5 (+4 for seed 1); last 100: mean 69.5 (+4)
+    assert eps["last_block_reward"] == [114.5, 118.5] and eps["first_block_reward"] == [4.5, 8.5]
+    assert eps["paper_block_reward"] == [69.5, 73.5] and gui["paper_block_reward"] == [139.0, 147.0]
+    assert eps["last_block_steps"] == [10.0, 11.0]
+    assert gui["ratio_to_epsilon"] == gui["paper_block_ratio_to_epsilon"] == "2.00"
+    assert eps["paper_block_ratio_to_epsilon"] == "1.00"
+
+
 def test_two_jobs_then_nothing_rerun(tmp_path, capsys):
     from mission import cli
     out = tmp_path / "out"
