@@ -41,7 +41,7 @@ from pathlib import Path
 from rich.console import Console
 
 from mission import child
-from mission.mission_file import Mission, MissionError, load_mission
+from mission.mission_file import Mission, MissionError, load_mission, resolve_jobs
 
 EXIT_FAILED = 4
 
@@ -420,7 +420,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seeds", type=int, metavar="N", help="seeds 0…N-1 instead of the mission's")
     p.add_argument("--episodes", type=int, metavar="N", help="episodes per trial instead of the mission's")
     p.add_argument("--explore", metavar="LIST", help="comma-separated subset of the explorations")
-    p.add_argument("--jobs", type=int, metavar="N", help="trials at once (default: the mission's)")
+    p.add_argument("--jobs", metavar="N|auto",
+                   help="trials at once, or auto: one per CPU (default: the mission's)")
     p.add_argument("--backend", choices=["local", "ray"], default="local")
     p.add_argument("--ray-address", metavar="ADDR", help="a Ray cluster (default: local Ray)")
     p.add_argument("--out", metavar="DIR", help="output folder (default runs/compare-<mission>)")
@@ -452,9 +453,15 @@ def _mission_for(args) -> Mission:
                                "guidance")
         over["explorations"] = wanted
     if args.jobs is not None:
-        if args.jobs < 1:
-            raise CompareError("--jobs must be >= 1")
-        over["jobs"] = args.jobs
+        if args.jobs == "auto":
+            over["jobs"] = None
+        else:
+            try:
+                over["jobs"] = int(args.jobs)
+            except ValueError:
+                over["jobs"] = 0
+            if over["jobs"] < 1:
+                raise CompareError(f"--jobs {args.jobs!r}: must be an integer >= 1 or auto")
     if args.episodes is not None and args.episodes < 1:
         raise CompareError("--episodes must be >= 1")
     return dataclasses.replace(m, **over) if over else m
@@ -471,6 +478,7 @@ def run(args: argparse.Namespace) -> int:
 
 def _run(args, console: Console) -> int:
     mission = _mission_for(args)
+    n_jobs = resolve_jobs(mission.jobs)
     out = Path(args.out) if args.out else Path("runs") / f"compare-{mission.name}"
     try:
         out.mkdir(parents=True, exist_ok=True)
@@ -482,7 +490,7 @@ def _run(args, console: Console) -> int:
         plan_file = out / "plan.json"
         plan_file.write_text(json.dumps({
             "mission": str(mission.path), "explorations": mission.explorations,
-            "seeds": mission.seeds, "episodes": args.episodes, "jobs": mission.jobs,
+            "seeds": mission.seeds, "episodes": args.episodes, "jobs": n_jobs,
             "backend": args.backend}, indent=2))
         shutil.copyfile(mission.path, out / "mission.toml")
         jobs = plan(mission, out, args.episodes)
@@ -493,9 +501,9 @@ def _run(args, console: Console) -> int:
         try:
             if args.backend == "ray":
                 run_ray(jobs, args.ray_address, console, cpus_per_job=1.0,
-                        num_cpus=None if args.ray_address else max(mission.jobs, 1))
+                        num_cpus=None if args.ray_address else n_jobs)
             else:
-                run_local(jobs, mission.jobs, console, stop, args.quiet)
+                run_local(jobs, n_jobs, console, stop, args.quiet)
         finally:
             for s, h in old.items():
                 signal.signal(s, h)

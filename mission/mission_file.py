@@ -15,7 +15,7 @@ range is a :class:`MissionError` naming the key — before any process starts.
     description = "…"
     explorations = ["epsilon", "convergence", "guidance"]
     seeds = 3                      # 0, 1, 2  (or an explicit list: [0, 4, 7])
-    jobs = 1
+    jobs = "auto"                  # trials at once: an integer, or "auto" (one per CPU)
     block_episodes = 20
     baselines = ["reactive", "random"]
     baseline_episodes = 10
@@ -33,6 +33,8 @@ range is a :class:`MissionError` naming the key — before any process starts.
     minutes = 30.0
 """
 from __future__ import annotations
+
+import os
 
 import tomllib
 from dataclasses import dataclass, field
@@ -76,8 +78,9 @@ class Mission:
     """Exploration strategies to train (epsilon | convergence | guidance)."""
     seeds: tuple[int, ...] = (0,)
     """Seeds of the trials (each exploration is trained once per seed)."""
-    jobs: int = 1
-    """Trials run at once on this machine (each a bridge + agent pair on its own cores)."""
+    jobs: int | None = 1
+    """Trials run at once on this machine (each a bridge + agent pair on its own cores); None
+    (``jobs = "auto"`` in the file): one per CPU this process may use (:func:`resolve_jobs`)."""
     block_episodes: int = 100
     """Episodes per block of the paper's curves (Figures 5 and 6 use 100)."""
     baselines: tuple[str, ...] = ()
@@ -129,6 +132,27 @@ def _int(where: str, v: Any, minimum: int) -> int:
     if isinstance(v, bool) or not isinstance(v, int) or v < minimum:
         raise MissionError(f"{where} = {v!r}: must be an integer >= {minimum}")
     return v
+
+
+def _jobs(where: str, v: Any) -> int | None:
+    """An integer >= 1, or "auto" (None)."""
+    if v == "auto":
+        return None
+    if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+        raise MissionError(f'{where} = {v!r}: must be an integer >= 1 or "auto"')
+    return v
+
+
+def resolve_jobs(jobs: int | None) -> int:
+    """Trials at once: ``jobs``, or for None ("auto") one per CPU of this process's affinity
+    (on 2 cores two trials finish 1.54x sooner than one at a time: BENCHMARKS.md, "Parallel
+    trials")."""
+    if jobs is not None:
+        return jobs
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # not Linux
+        return max(1, os.cpu_count() or 1)
 
 
 def _names(where: str, v: Any, allowed: tuple[str, ...], allow_empty: bool) -> tuple[str, ...]:
@@ -198,7 +222,7 @@ def parse_mission(data: dict, path: Path) -> Mission:
         name=name, path=path, description=desc,
         explorations=_names("mission.explorations", m.get("explorations", ["guidance"]),
                             EXPLORATIONS, allow_empty=False),
-        seeds=seeds, jobs=_int("mission.jobs", m.get("jobs", 1), 1),
+        seeds=seeds, jobs=_jobs("mission.jobs", m.get("jobs", 1)),
         block_episodes=_int("mission.block_episodes", m.get("block_episodes", 100), 1),
         baselines=_names("mission.baselines", m.get("baselines", []), BASELINES,
                          allow_empty=True),

@@ -218,3 +218,14 @@ def test_ray_backend_two_trials(tmp_path):
     for s in (0, 1):
         assert _episodes(out / "trials" / f"epsilon-s{s}") == [0, 1, 2]
     assert "| D3QN + epsilon | 2 | 3,3 |" in (out / "summary.md").read_text()
+
+
+@pytest.mark.parametrize("value", ["0", "-2", "many"])
+def test_bad_jobs_is_refused_before_anything_runs(tmp_path, capsys, value):
+    from mission import cli
+    out = tmp_path / "out"
+    code = cli.main(["compare", "--mission", str(_mission(tmp_path)), "--jobs", value,
+                     "--out", str(out), "--quiet"])
+    text = " ".join(capsys.readouterr().out.split())
+    assert code == 2 and f"--jobs {value!r}: must be an integer >= 1 or auto" in text
+    assert not out.exists()

@@ -37,6 +37,8 @@ def test_quickstart_is_one_bounded_guidance_run():
     ("[mission]\nname='x'\nexplorations=['epsilon','greedy']\n", "mission.explorations: unknown 'greedy'"),
     ("[mission]\nname='x'\nseeds=0\n", "mission.seeds = 0"),
     ("[mission]\nname='x'\njobz=2\n", "unknown key mission.jobz"),
+    ("[mission]\nname='x'\njobs='many'\n", 'mission.jobs = \'many\': must be an integer >= 1 or "auto"'),
+    ("[mission]\nname='x'\njobs=0\n", "mission.jobs = 0"),
     ("[mission]\nname='x'\n[train]\nepisodes=-3\n", "episodes"),
     ("[mission]\nname='x'\n[train.d3qn]\nlearning_rat=1e-3\n", "d3qn.learning_rat"),
     ("[mission]\nname='x'\n[train.explore]\nkind='nope'\n", "explore.kind"),
@@ -93,3 +95,13 @@ def test_train_with_a_mission_and_an_env_id_keeps_the_missions_train_setup(tmp_p
     assert (cfg.env_id, cfg.episodes, cfg.d3qn.batch_size, cfg.seed) == ("CartPole-v1", 7, 16, 4)
     alone = resolve_config(p.parse_args(["--env-id", "CartPole-v1"]))  # the config's defaults
     assert alone.env_id == "CartPole-v1" and alone.d3qn.batch_size != 16
+
+
+def test_jobs_auto_is_one_trial_per_cpu_of_this_process(monkeypatch):
+    import os
+
+    from mission.mission_file import resolve_jobs
+    for name in ("paper-simple", "paper-complex"):
+        assert load_mission(name).jobs is None  # "auto"
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0, 3, 5})
+    assert resolve_jobs(None) == 3 and resolve_jobs(2) == 2

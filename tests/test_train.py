@@ -64,6 +64,10 @@ def test_same_seed_same_episodes_and_weights(tmp_path, explore):
     assert r1.status is RunStatus.COMPLETED and r1.episodes == 6
     assert _rows(tmp_path / "a") == _rows(tmp_path / "b")
     assert _same_weights(_weights(tmp_path / "a"), _weights(tmp_path / "b"))
+    if explore == "guidance":  # its domain network learns on a learner thread of its own
+        nets = [safe_load(sorted((tmp_path / r / "checkpoints").glob("ckpt-*.pt"))[-1])
+                ["explore"]["domain"]["net"] for r in ("a", "b")]
+        assert _same_weights(*nets)
     other = apply_overrides(cfg, {"seed": 1})
     _train(other, tmp_path / "c", tensorboard=False)
     assert _rows(tmp_path / "c") != _rows(tmp_path / "a")
@@ -250,3 +254,26 @@ def test_gradient_steps_run_several_updates_per_call(tmp_path):
     calls = sum(1 for s in range(cfg.d3qn.learning_starts_steps + 1, result.global_step + 1)
                 if s % 8 == 0)
     assert t.agent.updates == 3 * calls > 0
+
+
+def test_learner_thread_pinned_to_the_last_cpu_and_affinity_restored(tmp_path, monkeypatch):
+    import threading
+    cpus = sorted(os.sched_getaffinity(0))
+    if len(cpus) < 2:
+        pytest.skip("needs 2 CPUs")
+    real, calls = os.sched_setaffinity, []
+
+    def spy(pid, mask):
+        calls.append((threading.current_thread().name.split("_")[0], sorted(mask)))
+        real(pid, mask)
+
+    monkeypatch.setattr(os, "sched_setaffinity", spy)
+    cfg = _cartpole_cfg(**{"episodes": None, "total_steps": 300, "eval_every_episodes": 0,
+                           "checkpoint_every_episodes": 0})
+    _, r = _train(cfg, tmp_path / "p", tensorboard=False)
+    assert r.status is RunStatus.COMPLETED
+    assert ("MainThread", cpus[:-1]) in calls and ("kestrel-learner", cpus[-1:]) in calls
+    assert calls[-1] == ("MainThread", cpus) and sorted(os.sched_getaffinity(0)) == cpus
+    calls.clear()
+    _train(apply_overrides(cfg, {"d3qn.pin_learner": False}), tmp_path / "q", tensorboard=False)
+    assert calls == []

@@ -110,6 +110,11 @@ class D3QNConfig:
     step t runs during steps t+1 … t+train_every_steps, and acting uses the weights of the
     previous finished update (one update behind; still deterministic for a seed). False:
     update in line, as CleanRL does."""
+    pin_learner: bool = True
+    """With overlap and >= 2 CPUs in this process's affinity: the learner thread runs on the
+    last CPU alone, the acting thread (and the bridge it starts) on the others, so the update
+    is not time-sliced against the detector and the bridge (+6-8 % env steps/s with guidance
+    on 2 cores: BENCHMARKS.md, "Learner pinning"). Restored when the run ends."""
     prioritized_replay: bool | None = None
     """Rank-based prioritized replay; None: on for guidance (Algorithm 2), off otherwise."""
     beta_anneal_steps: int = 20000

@@ -23,6 +23,7 @@ from concurrent.futures import Future, ThreadPoolExecutor
 import logging
 import math
 import statistics
+import os
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -207,6 +208,7 @@ class Trainer:
         cfg = self.cfg
         self.run_dir.mkdir(parents=True, exist_ok=True)
         torch.manual_seed(cfg.seed)
+        self._pin_threads()
         self.env = self.envs.make()
         torch.set_num_threads(cfg.torch_threads)  # after the env: the detector sets its own
         space = self.env.action_space
@@ -228,11 +230,37 @@ class Trainer:
         self.stack = stack
         keep_freed_memory()
         if cfg.d3qn.overlap:
-            self._pool = ThreadPoolExecutor(1, thread_name_prefix="kestrel-learner")
+            self._pool = ThreadPoolExecutor(1, thread_name_prefix="kestrel-learner",
+                                            initializer=self._pin_learner)
             self.agent.enable_acting_copies(target_too=cfg.explore.kind is ExploreKind.CONVERGENCE)
             domain = getattr(self.explorer, "domain", None)
             if domain is not None:
                 domain.enable_acting_copy()
+
+    def _pin_threads(self) -> None:
+        """``d3qn.pin_learner``: this (the acting) thread onto all CPUs but the last — the
+        bridge started next inherits it — and the learner thread, once it starts, onto the last
+        (Linux: ``sched_setaffinity`` with pid 0 sets the calling thread only)."""
+        self._learner_cpus: list[int] | None = None
+        self._main_cpus: set[int] | None = None
+        d = self.cfg.d3qn
+        if not (d.overlap and d.pin_learner and hasattr(os, "sched_setaffinity")):
+            return
+        cpus = sorted(os.sched_getaffinity(0))
+        if len(cpus) < 2:
+            return
+        self._main_cpus = set(cpus)
+        self._learner_cpus = cpus[-1:]
+        os.sched_setaffinity(0, cpus[:-1])
+
+    def _pin_learner(self) -> None:
+        if self._learner_cpus:
+            os.sched_setaffinity(0, self._learner_cpus)
+
+    def _unpin(self) -> None:
+        if getattr(self, "_main_cpus", None):
+            os.sched_setaffinity(0, self._main_cpus)
+            self._main_cpus = None
 
     def _replay_config(self, obs_space: gym.spaces.Box) -> ReplayConfig:
         rc = self.cfg.replay
@@ -403,6 +431,7 @@ class Trainer:
                 pass
             self._pool.shutdown(wait=True)
             self._pool = None
+        self._unpin()
         for f, _ in (getattr(self, "_csv", (None, None)), getattr(self, "_eval_csv", (None, None))):
             if f is not None:
                 f.close()
