@@ -33,9 +33,11 @@ import time
 from pathlib import Path
 
 from rich.console import Console
-from rich.table import Table
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from bench.tables import emit  # noqa: E402
 
 MISSION = """
 [mission]
@@ -98,22 +100,6 @@ def machine() -> str:
         pass
     return (f"{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}; "
             f"{len(os.sched_getaffinity(0))} CPUs ({cpu}); load {load}")
-
-
-def emit(console: Console, title: str, head: list[str], rows: list[list[str]], md: bool) -> None:
-    if md:
-        console.print(f"\n**{title}**\n", markup=False, highlight=False)
-        lines = ["| " + " | ".join(head) + " |",
-                 "|" + "|".join(["---"] + ["---:"] * (len(head) - 1)) + "|"]
-        lines += ["| " + " | ".join(r) + " |" for r in rows]
-        console.print("\n".join(lines), markup=False, highlight=False, soft_wrap=True)
-        return
-    t = Table(title=title)
-    for i, h in enumerate(head):
-        t.add_column(h, justify="left" if i == 0 else "right")
-    for r in rows:
-        t.add_row(*r)
-    console.print(t)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -74,7 +74,8 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from rich.console import Console  # noqa: E402
-from rich.table import Table  # noqa: E402
+
+from bench.tables import emit  # noqa: E402
 
 RESULT_TAG = "BENCH_TRAIN_RESULT "
 EXPLORES = ("epsilon", "convergence", "guidance")
@@ -532,23 +533,6 @@ def rss_rows(rss: dict) -> tuple[list[str], list[list[str]]]:
     return ["measure", "value", "against"], rows
 
 
-def _emit(console: Console, title: str, head: list[str], rows: list[list[str]],
-          markdown: bool) -> None:
-    if markdown:
-        console.print(f"\n**{title}**\n", markup=False, highlight=False)
-        lines = ["| " + " | ".join(head) + " |",
-                 "|" + "|".join(["---"] + ["---:"] * (len(head) - 1)) + "|"]
-        lines += ["| " + " | ".join(r) + " |" for r in rows]
-        console.print("\n".join(lines), markup=False, highlight=False, soft_wrap=True)
-        return
-    t = Table(title=title)
-    for i, h in enumerate(head):
-        t.add_column(h, justify="left" if i == 0 else "right")
-    for r in rows:
-        t.add_row(*r)
-    console.print(t)
-
-
 def notes(summary: dict) -> list[str]:
     out = []
     for key, s in summary.items():
@@ -590,12 +574,12 @@ def print_tables(console: Console, summary: dict, a: argparse.Namespace,
              f"{a.learning_starts}), {a.repeats} repeat(s), medians; stages in ms per env step"
              + (f"; --set {' '.join(a.set)}" if a.set else ""))
     tables = {"throughput": throughput_rows(summary), "rss": None}
-    _emit(console, title, *tables["throughput"], a.markdown)
+    emit(console, title, *tables["throughput"], a.markdown)
     for n in notes(summary):
         console.print(n, markup=False, highlight=False)
     if rss is not None:
         tables["rss"] = rss_rows(rss)
-        _emit(console, f"RSS with a {rss['capacity']:,}-entry prioritized FrameReplay (84×84 "
+        emit(console, f"RSS with a {rss['capacity']:,}-entry prioritized FrameReplay (84×84 "
                        "uint8 frames, stack 4), fresh process", *tables["rss"], a.markdown)
     return tables
 

@@ -375,8 +375,7 @@ def paper_lines(mission: Mission) -> str:
                    f"episodes: **{p.reward_ratio_guidance_vs_epsilon:g}×**")
     if p.steps_guidance and p.steps_epsilon:
         out.append(f"- steps per episode, last {PAPER_BLOCK_EPISODES} episodes: guidance "
-                   f"~{p.steps_guidance:g}, "
-                   f"ε-greedy ~{p.steps_epsilon:g}")
+                   f"~{p.steps_guidance:g}, ε-greedy ~{p.steps_epsilon:g}")
     if p.note:
         out.append(f"- {p.note}")
     return "\n".join(out) + "\n" if out else "(none given)\n"

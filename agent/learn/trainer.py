@@ -22,8 +22,8 @@ import enum
 from concurrent.futures import Future, ThreadPoolExecutor
 import logging
 import math
-import statistics
 import os
+import statistics
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -202,6 +202,8 @@ class Trainer:
         self.steps_per_s = 0.0
         self._pool: ThreadPoolExecutor | None = None
         self._pending: tuple[Future, object] | None = None
+        self._learner_cpus: list[int] | None = None  # d3qn.pin_learner: the learner thread's CPU
+        self._main_cpus: set[int] | None = None  # the affinity to restore at the end
 
     # ------------------------------------------------------------------ setup
     def _setup(self) -> None:
@@ -241,8 +243,6 @@ class Trainer:
         """``d3qn.pin_learner``: this (the acting) thread onto all CPUs but the last — the
         bridge started next inherits it — and the learner thread, once it starts, onto the last
         (Linux: ``sched_setaffinity`` with pid 0 sets the calling thread only)."""
-        self._learner_cpus: list[int] | None = None
-        self._main_cpus: set[int] | None = None
         d = self.cfg.d3qn
         if not (d.overlap and d.pin_learner and hasattr(os, "sched_setaffinity")):
             return
@@ -258,7 +258,7 @@ class Trainer:
             os.sched_setaffinity(0, self._learner_cpus)
 
     def _unpin(self) -> None:
-        if getattr(self, "_main_cpus", None):
+        if self._main_cpus:
             os.sched_setaffinity(0, self._main_cpus)
             self._main_cpus = None
 
