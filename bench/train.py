@@ -14,6 +14,9 @@ from one row into the next, and each row's peak RSS is its own):
 * ``kestrel/SB3 DQN``: Stable-Baselines3's ``DQN`` with ``CnnPolicy`` on the same env, built
   the same way, with the same budget, learning_starts, replay capacity, batch, train frequency,
   learning rate, gamma, gradient clip, epsilon schedule and world seeds, and 1 torch thread;
+* ``kestrel/env alone, no learner``: the same env stepped with random actions and nothing
+  else (``--no-env-alone`` leaves it out): the ceiling of every learning row on this machine
+  in its present state; the "× env alone" column is each row's SPS over it;
 * ``cartpole/epsilon`` and ``cartpole/SB3 DQN`` (``MlpPolicy``, net_arch [256, 256]): no bridge.
 
 SPS is env steps per second of wall time from the first reset to the end of the last step
@@ -84,6 +87,7 @@ RSS_LIMIT_MB = 1536.0  # the issue's 1.5 GB
 GOAL_SPS = 50.0
 GOAL_RATIO = 1.5
 SB3 = "SB3 DQN"
+ENV_ALONE = "env alone, no learner"
 
 
 # ---------------------------------------------------------------------------- one row (child)
@@ -255,6 +259,43 @@ def run_ours(env: str, explore: str, steps: int, learning_starts: int, seed: int
     return out
 
 
+def run_env_alone(env: str, steps: int, learning_starts: int, seed: int,
+                  sets: list[str] = ()) -> dict:
+    """The env the trainer makes, stepped with uniformly random actions and NO learner: the
+    most env steps/s any learner can reach on this machine now (the ceiling column)."""
+    import numpy as np
+    import torch
+
+    from agent.learn.trainer import train_world_seed
+    cfg = _config(env, "epsilon", steps, learning_starts, seed, sets)
+    clock = StepClock(learning_starts=learning_starts)
+    rng = np.random.default_rng(seed)
+    with tempfile.TemporaryDirectory(prefix="bench-train-env-") as tmp:
+        envs = _env_source(cfg, Path(tmp), clock, reseed=False)
+        gym_env = envs.make()
+        try:
+            torch.set_num_threads(cfg.torch_threads)
+            n_actions = int(gym_env.action_space.n)
+            episode = 0
+            gym_env.reset(seed=train_world_seed(cfg.seed, episode),
+                          options={"episode": episode})
+            while clock.steps < steps:
+                _, _, terminated, truncated, _ = gym_env.step(int(rng.integers(n_actions)))
+                if (terminated or truncated) and clock.steps < steps:
+                    episode += 1
+                    gym_env.reset(seed=train_world_seed(cfg.seed, episode),
+                                  options={"episode": episode})
+        finally:
+            gym_env.close()
+            envs.close()
+    out = {"row": ENV_ALONE, "env": env, "status": "completed", "steps": clock.steps,
+           "resets": clock.resets, "env_s": clock.env_s, "detect_s": clock.detect_s,
+           "link_s": clock.link_s}
+    out["wall_s"], out["sps"], out["sps_learn"] = _rates(clock)
+    out["peak_rss_mb"] = _peak_rss_mb()
+    return out
+
+
 def run_sb3(env: str, steps: int, learning_starts: int, seed: int,
             sets: list[str] = ()) -> dict:
     """SB3 DQN on the same env, budget and hyper-parameters as ours."""
@@ -381,6 +422,8 @@ def child(spec: str, a: argparse.Namespace) -> dict:
     env, row = spec.split(":", 1)
     if row == "sb3":
         return run_sb3(env, a.steps, a.learning_starts, a.seed, a.set)
+    if row == "env":
+        return run_env_alone(env, a.steps, a.learning_starts, a.seed, a.set)
     return run_ours(env, row, a.steps, a.learning_starts, a.seed, a.set)
 
 
@@ -449,6 +492,11 @@ def _stage_ms(r: dict) -> dict:
                 "update": ms(update), "domain": None, "bgmm": None, "wait": None}
         cols["other"] = ms(r["wall_s"] - s["act"] - r["env_s"] - s["replay_add"] - s["train"])
         return cols
+    if r["row"] == ENV_ALONE:
+        cols = dict.fromkeys(STAGE_COLS)
+        cols.update(env=ms(r["env_s"] - r["detect_s"]), detector=ms(r["detect_s"]),
+                    other=ms(r["wall_s"] - r["env_s"]))
+        return cols
     t = r["timers_s"]
     act = t.get("act", 0.0) - r["bgmm_fit_s"]
     replay = t.get("replay_add", 0.0) + t.get("replay_sample", 0.0)
@@ -499,18 +547,22 @@ STAGE_COLS = ("act", "env", "detector", "replay", "update", "domain", "bgmm", "w
 
 def throughput_rows(summary: dict) -> tuple[list[str], list[list[str]]]:
     """Header and rows of the throughput table (strings)."""
-    head = ["row", "SPS", "SPS learning", "× SB3",
+    head = ["row", "SPS", "SPS learning", "× SB3", "× env alone",
             *[{"bgmm": "BGMM fit", "wait": "learner wait+sync"}.get(c, c) for c in STAGE_COLS],
             "BGMM fits / last ms", "peak RSS MB"]
     rows = []
     for key, s in summary.items():
         env, row = key.split(":", 1)
         sb3 = summary.get(f"{env}:sb3")
-        ratio = (s["sps"] / sb3["sps"]) if sb3 and row != "sb3" else None
+        ratio = (s["sps"] / sb3["sps"]) if sb3 and row not in ("sb3", "env") else None
+        alone = summary.get(f"{env}:env")
+        ceiling = (s["sps"] / alone["sps"]) if alone and row != "env" else None
         st = s["stages"]
         fits = (f"{s['n_fits']:.0f} / {_fmt(s['bgmm_last_fit_ms'], 1)}" if "n_fits" in s else "")
-        rows.append([f"{env}/{SB3 if row == 'sb3' else row}", _fmt(s["sps"], 1),
+        label = {"sb3": SB3, "env": ENV_ALONE}.get(row, row)
+        rows.append([f"{env}/{label}", _fmt(s["sps"], 1),
                      _fmt(s["sps_learn"], 1), _fmt(ratio) if ratio is not None else "",
+                     _fmt(ceiling) if ceiling is not None else "",
                      *[_fmt(st[c]) if st[c] is not None else "" for c in STAGE_COLS], fits,
                      _fmt(s["peak_rss_mb"], 0)])
     return head, rows
@@ -537,7 +589,10 @@ def notes(summary: dict) -> list[str]:
     out = []
     for key, s in summary.items():
         last = s["last"]
-        if key.endswith(":sb3"):
+        if key.endswith(":env"):
+            out.append(f"{key}: random actions, no learner, {last['resets']} resets: the "
+                       "ceiling of every learning row on this machine now")
+        elif key.endswith(":sb3"):
             out.append(f"{key}: {last['policy']}, {last['q_params']:,} Q-net parameters, "
                        f"{last['updates']} updates, learn() wall {last['learn_wall_s']:.1f} s "
                        f"(SPS by learn() wall: {last['learn_sps']:.1f}), {last['resets']} resets, "
@@ -563,6 +618,11 @@ def notes(summary: dict) -> list[str]:
             r = g["sps"] / sb3["sps"]
             line += (f"; goal ≥ {GOAL_RATIO}× SB3 DQN: {r:.2f}× → "
                      f"{'met' if r >= GOAL_RATIO else 'NOT met'}")
+        alone = summary.get("kestrel:env")
+        if alone is not None:
+            line += (f"; the env alone (no learner) runs {alone['sps']:.1f} SPS"
+                     + (f" — below {GOAL_SPS:.0f}, so no learner can meet the SPS goal on "
+                        "this machine now" if alone["sps"] < GOAL_SPS else ""))
         out.append(line)
     return out
 
@@ -594,6 +654,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--explore", default=",".join(EXPLORES),
                    help="comma-separated subset of epsilon,convergence,guidance (Kestrel rows)")
     p.add_argument("--no-sb3", action="store_true", help="leave out the SB3 DQN peer")
+    p.add_argument("--no-env-alone", action="store_true",
+                   help="leave out the env-alone row (random actions, no learner: the ceiling)")
     p.add_argument("--skip-rss", action="store_true", help="leave out the 50,000-entry RSS row")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--in-process", action="store_true",
@@ -625,7 +687,8 @@ def run_bench(a: argparse.Namespace) -> dict:
                   f"({info['torch_threads']} torch thread(s), ours and SB3), SB3 {info['sb3']}")
     specs = []
     if a.env in ("kestrel", "all"):
-        specs += [f"kestrel:{x}" for x in a.explores] + ([] if a.no_sb3 else ["kestrel:sb3"])
+        specs += ([f"kestrel:{x}" for x in a.explores] + ([] if a.no_sb3 else ["kestrel:sb3"])
+                  + ([] if a.no_env_alone else ["kestrel:env"]))
     if a.env in ("cartpole", "all"):
         specs += ["cartpole:epsilon"] + ([] if a.no_sb3 else ["cartpole:sb3"])
     results: dict[str, list] = {s: [] for s in specs}

@@ -38,3 +38,40 @@ def test_cartpole_rows(capsys):
     cells = [c.strip() for c in ours.strip("|").split("|")]
     assert float(cells[3]) > 0  # × SB3
     assert "Kestrel" not in out and "kestrel/" not in out
+
+
+def _row(sps: float, **stages) -> dict:
+    cols = dict.fromkeys(("act", "env", "detector", "replay", "update", "domain", "bgmm",
+                          "wait", "other"))
+    cols.update(stages)
+    return {"n": 1, "sps": sps, "sps_learn": sps, "sps_all": [sps], "peak_rss_mb": 100.0,
+            "stages": cols, "last": {}}
+
+
+def test_env_alone_row_is_the_ceiling_column():
+    """Each learning row's "× env alone" is its SPS over the env-alone row's, measured in the
+    same run; × SB3 is left empty on the SB3 and env-alone rows; the goal line says when the
+    env alone is already below the SPS goal."""
+    bench = _load_bench()
+    summary = {"kestrel:guidance": _row(20.0, env=10.0), "kestrel:sb3": _row(16.0, env=10.0),
+               "kestrel:env": _row(40.0, env=20.0, detector=5.0)}
+    head, rows = bench.throughput_rows(summary)
+    by = {r[0]: dict(zip(head, r)) for r in rows}
+    assert by["kestrel/guidance"]["× SB3"] == "1.25"
+    assert by["kestrel/guidance"]["× env alone"] == "0.50"
+    assert by["kestrel/SB3 DQN"]["× env alone"] == "0.40"
+    assert by["kestrel/SB3 DQN"]["× SB3"] == ""
+    alone = by["kestrel/env alone, no learner"]
+    assert (alone["× SB3"], alone["× env alone"], alone["SPS"]) == ("", "", "40.0")
+    summary["kestrel:guidance"]["last"] = {"q_params": 1, "updates": 1, "episodes": 1,
+                                           "overlap": True}
+    summary["kestrel:guidance"]["trainer_sps"] = 20.0
+    summary["kestrel:guidance"]["checkpoint_s"] = 0.1
+    summary["kestrel:sb3"]["last"] = {"policy": "CnnPolicy", "q_params": 1, "updates": 1,
+                                      "learn_wall_s": 1.0, "learn_sps": 16.0, "resets": 1,
+                                      "torch_threads": 1}
+    summary["kestrel:env"]["last"] = {"resets": 3}
+    goal = bench.notes(summary)[-1]
+    assert "env alone (no learner) runs 40.0 SPS — below 50" in goal, goal
+    summary["kestrel:env"]["sps"] = 80.0
+    assert "below" not in bench.notes(summary)[-1]
