@@ -50,7 +50,9 @@ from mission.fly import (
     _load_detector,
     _on_sigterm_raise,
     check_connect_url,
+    check_policy_fits,
     make_policy,
+    policy_env_config,
 )
 from mission.realtime_steps import RealtimeStepper, RunDeadline, realtime_link_config
 
@@ -244,6 +246,7 @@ class Endurance:
         self.out = _prepare_out(args)
         if not args.monitor_only:
             self.policy = make_policy(args.policy, args.seed, 10)
+            args.policy_env = policy_env_config(self.policy, args.policy)
             self.detector = _load_detector(args)  # before the bridge: fail fast
         if args.connect is None:
             self.runner = BridgeRunner(args.world, seed=args.seed, clock="realtime",
@@ -267,6 +270,7 @@ class Endurance:
                 raise FlyError(f"{url}: {exc}") from None
             except LinkError as exc:
                 raise FlyError(f"{url}: {exc}") from None
+            check_policy_fits(self.policy, self.env, args.policy)
         t0 = time.monotonic()
         self.stepper.deadline_s = t0 + args.minutes * 60.0
         self.recorder = Recorder(self.out, args.sample_s, self.stepper, os.getpid(),

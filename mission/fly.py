@@ -149,8 +149,39 @@ def mp4_available() -> bool:
 
 # ------------------------------------------------------------------ flying
 def _env_config(args):
+    """The env of the flight: a trained policy's own training EnvConfig (``args.policy_env``,
+    set by :func:`policy_env_config`: the observations it learnt on) or the defaults, with
+    this command's ``--max-steps`` and ``--clock``."""
+    import dataclasses
+
     from agent.env import EnvConfig
-    return EnvConfig(max_steps=args.max_steps, clock=getattr(args, "clock", "lockstep"))
+    clock = getattr(args, "clock", "lockstep")
+    base = getattr(args, "policy_env", None)
+    if base is None:
+        return EnvConfig(max_steps=args.max_steps, clock=clock)
+    return dataclasses.replace(base, max_steps=args.max_steps, clock=clock)
+
+
+def policy_env_config(policy, spec: str):
+    """The EnvConfig a trained GreedyPolicy learnt on (None for the others); FlyError when its
+    stored config does not load."""
+    from agent.learn.checkpoint import CheckpointError
+    if not hasattr(policy, "train_env_config"):
+        return None
+    try:
+        return policy.train_env_config()
+    except CheckpointError as exc:
+        raise FlyError(f"--policy {spec}: {exc}") from None
+
+
+def check_policy_fits(policy, env, spec: str) -> None:
+    """FlyError, before anything flies, when a trained network's input is not the env's
+    observation (e.g. a policy of a run with another state size or frame stack)."""
+    want = getattr(policy, "obs_shape", None)
+    got = tuple(env.observation_space.shape)
+    if want is not None and tuple(want) != got:
+        raise FlyError(f"--policy {spec}: the network takes observations {tuple(want)}, this "
+                       f"env gives {got} (its training config is not with it)")
 
 
 def _load_detector(args):
@@ -372,6 +403,7 @@ def _run(args, console: Console) -> int:
         args.connect = check_connect_url(args.connect)
     out = _prepare_out(args)  # episodes.csv's header is on disk before anything flies
     policy = make_policy(args.policy, args.seed, 10)
+    args.policy_env = policy_env_config(policy, args.policy)
     detector = _load_detector(args)  # before the bridge starts: a missing detector fails fast
     runner = None
     video = None
@@ -397,6 +429,7 @@ def _run(args, console: Console) -> int:
             env = _make_env(url, args, detector)
         except LinkError as exc:
             raise FlyError(f"cannot connect to {url}: {exc}") from None
+        check_policy_fits(policy, env, args.policy)
         flew = True
         pbar = tqdm(total=args.episodes * args.max_steps, unit="step", disable=args.quiet,
                     desc="fly", file=sys.stderr)

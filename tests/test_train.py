@@ -226,13 +226,17 @@ def test_cli_cartpole_smoke_and_refuses_to_overwrite(tmp_path):
 def test_kestrel_train_and_fly_the_policy(tmp_path, capsys):
     """The real thing, small: guidance on the simple world through a lockstep bridge, then
     `kestrel fly --policy RUN_DIR` flies what it learned (in this process: the flight is
-    the agent's, its bridge a process of its own either way)."""
+    the agent's, its bridge a process of its own either way). The run's states are not the
+    default's (48x56, a stack of 3): fly takes the env the policy learnt on from the policy
+    file, and a policy file without its config is a clear error, not a crash."""
+    from agent.learn.checkpoint import atomic_save, safe_load
     from mission import fly
     run = tmp_path / "k"
     r = _cli("train", "--episodes", "2", "--run-dir", str(run), "--quiet",
              "--set", "env.max_steps=40", "--set", "d3qn.learning_starts_steps=30",
              "--set", "eval_every_episodes=2", "--set", "eval_episodes=1",
-             "--set", "explore.familiarity.min_points=32")
+             "--set", "explore.familiarity.min_points=32", "--set", "env.state_height_px=48",
+             "--set", "env.state_width_px=56", "--set", "env.frame_stack=3")
     assert r.returncode == 0, r.stdout + r.stderr
     rows = _rows(run)
     assert len(rows) == 2 and all(int(x["steps"]) >= 1 for x in rows)
@@ -244,6 +248,17 @@ def test_kestrel_train_and_fly_the_policy(tmp_path, capsys):
     assert code == 0, "".join(capsys.readouterr())
     flown = list(csv.DictReader(open(tmp_path / "fly" / "episodes.csv")))
     assert len(flown) == 1 and int(flown[0]["steps"]) >= 1
+    best = safe_load(run / "checkpoints" / "best.pt")
+    assert "state_height_px = 48" in best["config"]
+    del best["config"]
+    bare = tmp_path / "elsewhere" / "bare.pt"
+    bare.parent.mkdir()
+    atomic_save(best, bare)
+    capsys.readouterr()
+    code = fly.main(["--policy", str(bare), "--episodes", "1", "--max-steps", "5",
+                     "--out", str(tmp_path / "fly-bare"), "--quiet"])
+    err = "".join(capsys.readouterr())
+    assert code == 2 and "takes observations (3, 48, 56), this env gives (4, 84, 84)" in err, err
 
 
 def test_gradient_steps_run_several_updates_per_call(tmp_path):

@@ -29,9 +29,14 @@ def resolve_policy_file(path: str | Path) -> Path:
 class GreedyPolicy:
     """argmax_a Q(s, a) of a saved network; ``act(obs, info) → int``."""
 
-    def __init__(self, net: QNetwork, source: Path | None = None) -> None:
+    def __init__(self, net: QNetwork, source: Path | None = None,
+                 train_config_toml: str | None = None) -> None:
         self.net = net.eval()
         self.source = source
+        self.train_config_toml = train_config_toml
+        """The resolved TrainConfig (TOML) of the run that wrote the file: in the file itself
+        (every checkpoint; policy files since 2026-12-16), else its run directory's
+        ``config.toml``; None when neither is there."""
 
     @classmethod
     def load(cls, path: str | Path) -> "GreedyPolicy":
@@ -48,7 +53,27 @@ class GreedyPolicy:
             net.load_state_dict(weights)
         except (KeyError, RuntimeError, ValueError, TypeError) as exc:
             raise CheckpointError(f"{f}: network does not load ({exc})") from None
-        return cls(net, f)
+        config = d.get("config")
+        run_config = f.parent.parent / "config.toml"
+        if not isinstance(config, str) and f.parent.name == "checkpoints" and run_config.is_file():
+            config = run_config.read_text(encoding="utf-8")  # a policy file of an older run
+        return cls(net, f, config if isinstance(config, str) else None)
+
+    def train_env_config(self):
+        """The EnvConfig the policy was trained with (its observations: frame stack, state
+        size, depth range, shaping), or None for a Gymnasium-env run or when unknown.
+        CheckpointError when the stored config does not parse."""
+        if self.train_config_toml is None:
+            return None
+        import tomllib
+
+        from .config import ConfigError, config_from_dict
+        try:
+            cfg = config_from_dict(tomllib.loads(self.train_config_toml))
+        except (tomllib.TOMLDecodeError, ConfigError, ValueError, TypeError) as exc:
+            raise CheckpointError(f"{self.source}: its training config does not load ({exc})") \
+                from None
+        return None if cfg.env_id else cfg.env
 
     @property
     def obs_shape(self) -> tuple[int, ...]:

@@ -301,7 +301,7 @@ class Trainer:
         path = self.ckpts.save(self.state_dict(), self.episode)
         self.ckpts.save_policy("policy.pt", self.agent.online.state_dict(),
                                self.agent.online.spec(), episode=self.episode,
-                               global_step=self.global_step)
+                               global_step=self.global_step, config=to_toml(self.cfg))
         self.timers.add("checkpoint", time.perf_counter() - t0)
         return path
 
@@ -645,7 +645,8 @@ class Trainer:
             self.best_eval = mean_ret
             self.ckpts.save_policy("best.pt", self.agent.online.state_dict(),
                                    self.agent.online.spec(), episode=self.episode,
-                                   global_step=self.global_step, eval_return=mean_ret)
+                                   global_step=self.global_step, eval_return=mean_ret,
+                                   config=to_toml(self.cfg))
         self.timers.add("eval", time.perf_counter() - t0)
         return mean_ret
 
