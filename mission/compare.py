@@ -41,7 +41,7 @@ from pathlib import Path
 from rich.console import Console
 
 from mission import child
-from mission.mission_file import Mission, MissionError, load_mission, resolve_jobs
+from mission.mission_file import Mission, MissionError, load_mission, parse_jobs, resolve_jobs
 
 EXIT_FAILED = 4
 
@@ -452,15 +452,10 @@ def _mission_for(args) -> Mission:
                                "guidance")
         over["explorations"] = wanted
     if args.jobs is not None:
-        if args.jobs == "auto":
-            over["jobs"] = None
-        else:
-            try:
-                over["jobs"] = int(args.jobs)
-            except ValueError:
-                over["jobs"] = 0
-            if over["jobs"] < 1:
-                raise CompareError(f"--jobs {args.jobs!r}: must be an integer >= 1 or auto")
+        try:
+            over["jobs"] = parse_jobs(args.jobs, text=True)
+        except ValueError:
+            raise CompareError(f"--jobs {args.jobs!r}: must be an integer >= 1 or auto") from None
     if args.episodes is not None and args.episodes < 1:
         raise CompareError("--episodes must be >= 1")
     return dataclasses.replace(m, **over) if over else m

@@ -134,13 +134,23 @@ def _int(where: str, v: Any, minimum: int) -> int:
     return v
 
 
-def _jobs(where: str, v: Any) -> int | None:
-    """An integer >= 1, or "auto" (None)."""
+def parse_jobs(v: Any, *, text: bool = False) -> int | None:
+    """Trials at once: an integer >= 1, or "auto" (None). ``text``: ``v`` is a command line's
+    word ("2", "auto"). ValueError when it is neither."""
     if v == "auto":
         return None
+    if text and isinstance(v, str) and v.strip().lstrip("+").isdigit():
+        v = int(v)
     if isinstance(v, bool) or not isinstance(v, int) or v < 1:
-        raise MissionError(f'{where} = {v!r}: must be an integer >= 1 or "auto"')
+        raise ValueError(v)
     return v
+
+
+def _jobs(where: str, v: Any) -> int | None:
+    try:
+        return parse_jobs(v)
+    except ValueError:
+        raise MissionError(f'{where} = {v!r}: must be an integer >= 1 or "auto"') from None
 
 
 def resolve_jobs(jobs: int | None) -> int:
