@@ -41,8 +41,7 @@ def test_cartpole_rows(capsys):
 
 
 def _row(sps: float, **stages) -> dict:
-    cols = dict.fromkeys(("act", "env", "detector", "replay", "update", "domain", "bgmm",
-                          "wait", "other"))
+    cols = dict.fromkeys(_load_bench().STAGE_COLS)
     cols.update(stages)
     return {"n": 1, "sps": sps, "sps_learn": sps, "sps_all": [sps], "peak_rss_mb": 100.0,
             "stages": cols, "last": {}}

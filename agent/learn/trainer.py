@@ -185,6 +185,9 @@ class Trainer:
                  should_stop: Callable[[], bool] | None = None,
                  tensorboard: bool = True) -> None:
         self.cfg = config
+        self.config_toml = to_toml(config)
+        """The resolved config as TOML: the run's config.toml, and the copy every checkpoint
+        and policy file carries (``kestrel fly --policy`` rebuilds the env from it)."""
         self.run_dir = Path(run_dir)
         self.envs = envs
         self.resume = resume
@@ -281,7 +284,7 @@ class Trainer:
                 "counters": {"episode": self.episode, "global_step": self.global_step,
                              "best_eval": self.best_eval},
                 "rng": {"torch": torch.get_rng_state()},
-                "config": to_toml(self.cfg)}
+                "config": self.config_toml}
 
     def load_state_dict(self, d: dict) -> None:
         self.agent.load_state_dict(d["agent"])
@@ -301,7 +304,7 @@ class Trainer:
         path = self.ckpts.save(self.state_dict(), self.episode)
         self.ckpts.save_policy("policy.pt", self.agent.online.state_dict(),
                                self.agent.online.spec(), episode=self.episode,
-                               global_step=self.global_step, config=to_toml(self.cfg))
+                               global_step=self.global_step, config=self.config_toml)
         self.timers.add("checkpoint", time.perf_counter() - t0)
         return path
 
@@ -358,7 +361,7 @@ class Trainer:
                 self.load_state_dict(state)
                 log.info("resumed from %s (episode %d, step %d)", path.name, self.episode,
                          self.global_step)
-        (self.run_dir / "config.toml").write_text(to_toml(cfg))
+        (self.run_dir / "config.toml").write_text(self.config_toml)
         self._open_outputs()
         bar = self._progress_bar()
         status, message = RunStatus.COMPLETED, ""
@@ -646,7 +649,7 @@ class Trainer:
             self.ckpts.save_policy("best.pt", self.agent.online.state_dict(),
                                    self.agent.online.spec(), episode=self.episode,
                                    global_step=self.global_step, eval_return=mean_ret,
-                                   config=to_toml(self.cfg))
+                                   config=self.config_toml)
         self.timers.add("eval", time.perf_counter() - t0)
         return mean_ret
 
