@@ -142,3 +142,41 @@ def test_linear_learning_rate_schedule():
     assert q.optimizer.param_groups[0]["lr"] == pytest.approx(5.5e-4)
     const = D3QN((4,), 2, D3QNConfig(learning_rate=3e-4))
     assert const.learning_rate_at(10**6) == pytest.approx(3e-4)
+
+
+def _grads_at_step(max_grad_norm: float, b: Batch) -> tuple[list[torch.Tensor], float]:
+    """The gradients the optimiser is handed (after clipping) and the reported norm."""
+    torch.manual_seed(0)
+    agent = D3QN((4,), 2, D3QNConfig(max_grad_norm=max_grad_norm))
+    seen: list[torch.Tensor] = []
+    agent.optimizer.step = lambda: seen.extend(p.grad.clone() for p in agent.online.parameters())
+    stats = agent.update(b)
+    return seen, stats.grad_norm
+
+
+def test_gradient_clip_matches_clip_grad_norm_and_skips_only_a_scale_of_one():
+    b = _batch()
+    raw, norm = _grads_at_step(0.0, b)  # 0: no clipping at all
+    assert norm > 0
+    for max_norm in (norm / 4, norm * 4):  # one clips, one does not
+        params = [torch.nn.Parameter(torch.zeros_like(g)) for g in raw]
+        for p, g in zip(params, raw):
+            p.grad = g.clone()
+        reported = torch.nn.utils.clip_grad_norm_(params, max_norm)
+        got, got_norm = _grads_at_step(max_norm, b)
+        assert got_norm == pytest.approx(float(reported), rel=1e-6)
+        for p, g in zip(params, got):
+            assert torch.equal(p.grad, g)  # bit for bit, clipped or not
+        clipped = torch.sqrt(sum((g.double() ** 2).sum() for g in got)).item()
+        assert clipped == pytest.approx(min(norm, max_norm), rel=1e-4)
+
+
+def test_image_batches_come_channels_last_with_the_same_values():
+    agent = D3QN((4, 36, 36), 3, D3QNConfig())
+    b = _batch(4, (4, 36, 36))
+    t = agent.tensors(b)
+    for key in ("obs", "next_obs"):
+        assert t[key].is_contiguous(memory_format=torch.channels_last)
+        assert torch.equal(t[key], torch.as_tensor(getattr(b, key)))
+    vec = D3QN((4,), 2, D3QNConfig()).tensors(_batch())
+    assert vec["obs"].is_contiguous()

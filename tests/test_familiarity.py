@@ -190,3 +190,35 @@ def test_fit_cost_256_points_256_dims_diag():
     elapsed = fam.step()
     assert elapsed is not None and fam.ready
     print(f"\nBGMM fit, 256 points x 256 dims, diag, K=5: {elapsed:.1f} ms")
+
+
+@pytest.mark.parametrize("prior", ["dirichlet_process", "dirichlet_distribution"])
+@pytest.mark.parametrize("dim,k", [(8, 5), (256, 5), (3, 1)])
+def test_diag_scorer_equals_sklearn_score_samples(prior, dim, k):
+    """The precomputed diag scorer is sklearn's score_samples, near the data and far from it
+    (where the logsumexp over components must not underflow)."""
+    from sklearn.mixture import BayesianGaussianMixture
+
+    from agent.learn.familiarity import DiagScorer
+
+    rng = np.random.default_rng(dim + k)
+    data = np.concatenate([rng.normal(0.2, 0.05, (150, dim)), rng.normal(0.7, 0.1, (150, dim))])
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        g = BayesianGaussianMixture(n_components=k, covariance_type="diag", reg_covar=1e-4,
+                                    weight_concentration_prior_type=prior, random_state=0,
+                                    max_iter=50).fit(data)
+    x = np.concatenate([data[:5], rng.uniform(0, 1, (5, dim)), np.full((2, dim), 40.0)])
+    want = g.score_samples(x)
+    got = DiagScorer(g).log_density(x)
+    assert np.allclose(got, want, rtol=1e-9, atol=1e-7)
+    assert np.argmin(got) == np.argmin(want)
+
+
+def test_familiarity_scores_through_the_diag_scorer_and_restores_it():
+    fam = fitted(FamiliarityConfig())
+    x = cluster_points(np.random.default_rng(5), 10, spread=0.5)
+    assert np.allclose(fam.log_likelihood(x), fam._mixture.score_samples(x), rtol=1e-9)
+    other = Familiarity(FamiliarityConfig(), DIM)
+    other.load_state_dict(fam.state_dict())
+    assert np.array_equal(other.log_likelihood(x), fam.log_likelihood(x))

@@ -106,11 +106,19 @@ class D3QN:
 
     # ------------------------------------------------------------------ learning
     def tensors(self, batch: Batch) -> dict[str, torch.Tensor]:
+        """The batch as tensors on the device. Stacked images (B, C, H, W) come channels-last,
+        the layout the conv torso runs in: converted here, once, by the caller (the acting
+        thread under overlap) instead of in each of the update's three forward passes."""
         dev = self.device
-        return {"obs": torch.as_tensor(batch.obs, device=dev),
+
+        def states(x: np.ndarray) -> torch.Tensor:
+            t = torch.as_tensor(x, device=dev)
+            return t.contiguous(memory_format=torch.channels_last) if t.ndim == 4 else t
+
+        return {"obs": states(batch.obs),
                 "actions": torch.as_tensor(batch.actions, dtype=torch.int64, device=dev),
                 "rewards": torch.as_tensor(batch.rewards, dtype=torch.float32, device=dev),
-                "next_obs": torch.as_tensor(batch.next_obs, device=dev),
+                "next_obs": states(batch.next_obs),
                 "terminated": torch.as_tensor(batch.terminated, dtype=torch.float32, device=dev),
                 "weights": torch.as_tensor(batch.weights, dtype=torch.float32, device=dev)}
 
@@ -135,11 +143,15 @@ class D3QN:
             raise Diverged(f"non-finite TD loss {loss.item()} (Q mean {q.mean().item()})")
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
-        max_norm = c.max_grad_norm if c.max_grad_norm > 0 else float("inf")
-        grad_norm = torch.nn.utils.clip_grad_norm_(self.online.parameters(), max_norm)
+        params = [p for p in self.online.parameters() if p.grad is not None]
+        grad_norm = torch.nn.utils.get_total_norm([p.grad for p in params])
         if not torch.isfinite(grad_norm):
             self.optimizer.zero_grad(set_to_none=True)
             raise Diverged(f"non-finite gradient norm {grad_norm.item()}")
+        # clip_grad_norm_ scales every gradient by min(1, max / (norm + 1e-6)); a scale of
+        # exactly 1 changes nothing, so the 3.3 M-value pass is skipped when it would be 1
+        if c.max_grad_norm > 0 and bool(c.max_grad_norm / (grad_norm + 1e-6) < 1.0):
+            torch.nn.utils.clip_grads_with_norm_(params, c.max_grad_norm, grad_norm)
         self.optimizer.step()
         self.updates += 1
         if c.target_update is TargetUpdate.SOFT:

@@ -25,6 +25,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from .optim import make_adam
+from .pooling import area_pool
 
 
 @dataclass(frozen=True)
@@ -66,7 +67,8 @@ def state_features(obs: torch.Tensor | np.ndarray,
     """The feature space shared by the domain network's target and the familiarity mixture.
 
     Images: (B, stack, H, W) or one (stack, H, W) -> (B, fh * fw) float32, the newest (LAST)
-    frame area-pooled (``F.adaptive_avg_pool2d``) to ``feature_hw`` and flattened row-major.
+    frame area-pooled to ``feature_hw`` (:func:`agent.learn.pooling.area_pool`: the windows of
+    ``F.adaptive_avg_pool2d``) and flattened row-major.
     Vectors: (B, d) or one (d,) -> (B, d) float32, unchanged. A single observation gives B = 1.
     """
     x = torch.as_tensor(obs)
@@ -77,8 +79,8 @@ def state_features(obs: torch.Tensor | np.ndarray,
     if x.ndim != 4:
         raise ValueError(f"obs must be (d,), (B, d), (stack, H, W) or (B, stack, H, W); "
                          f"got shape {tuple(x.shape)}")
-    newest = x[:, -1:].float()  # (B, 1, H, W)
-    return F.adaptive_avg_pool2d(newest, tuple(feature_hw)).flatten(1)
+    newest = x[:, -1].float()  # (B, H, W)
+    return area_pool(newest, tuple(feature_hw)).reshape(len(newest), -1)
 
 
 def _conv_encoder(in_channels: int) -> nn.Sequential:
@@ -130,7 +132,7 @@ class DomainNetwork(nn.Module):
         """(B, *obs_shape) -> (B, encoding_dim)."""
         if self.is_image:
             if self.input_hw is not None:
-                obs = F.adaptive_avg_pool2d(obs, self.input_hw)
+                obs = area_pool(obs, self.input_hw)
             obs = obs.contiguous(memory_format=torch.channels_last)
         return self.encoder(obs)
 

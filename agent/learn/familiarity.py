@@ -10,6 +10,13 @@ Deviations from the paper, both for bounded cost: S_V is a sliding window of the
 ``window`` sampled states (the paper's S_V = S_V ∪ V grows without bound), and G is refitted
 every ``refit_every`` exploration steps rather than on every one (warm-started from the last
 fit by default). Fits are deterministic given ``seed``.
+
+Scoring with diagonal covariances (the default) does not go through sklearn's
+``score_samples`` (input validation and general code paths: ~1.6 ms for 10 points on the
+2-core VM) but through :class:`DiagScorer`, the same variational log density precomputed once
+per fit (per component a constant and a precision vector; ~0.05 ms). It equals
+``score_samples`` to ~1e-12 relative (tests/test_familiarity.py); other covariance types use
+``score_samples``.
 """
 from __future__ import annotations
 
@@ -115,6 +122,56 @@ class FamiliarityConfig:
             raise ValueError(f"fit_threads must be a positive int or None, got {self.fit_threads!r}")
 
 
+class DiagScorer:
+    """log p(x) under a fitted diagonal-covariance BayesianGaussianMixture, as sklearn's
+    ``score_samples`` computes it, from constants taken once per fit.
+
+    The variational predictive log density of component k at x (Bishop, PRML §10.2,
+    eqs. 10.64-10.66; sklearn normalises its precision to the expected one, P_k = ν_k W_k):
+
+        ln ρ_k(x) = E[ln π_k] + ½ E[ln |Λ_k|] − (D/2) ln 2π − D / (2 β_k)
+                    − ½ Σ_f P_kf (x_f − m_kf)²
+        E[ln |Λ_k|] = Σ_{i<D} ψ((ν_k − i) / 2) + D ln 2 + ln |P_k| − D ln ν_k
+
+    with E[ln π_k] from the stick-breaking (Dirichlet process) or Dirichlet weight posterior,
+    and ln p(x) = logsumexp_k ln ρ_k(x). Everything but the last line is a constant per
+    component."""
+
+    def __init__(self, mixture: BayesianGaussianMixture) -> None:
+        from scipy.special import digamma
+
+        means = np.asarray(mixture.means_, dtype=np.float64)
+        n_features = means.shape[1]
+        chol = np.asarray(mixture.precisions_cholesky_, dtype=np.float64)  # (K, D): sqrt(P_k)
+        nu = np.asarray(mixture.degrees_of_freedom_, dtype=np.float64)
+        beta = np.asarray(mixture.mean_precision_, dtype=np.float64)
+        if mixture.weight_concentration_prior_type == "dirichlet_process":
+            alpha, beta_w = (np.asarray(v, dtype=np.float64) for v in mixture.weight_concentration_)
+            total = digamma(alpha + beta_w)
+            rest = np.cumsum(digamma(beta_w) - total)[:-1]  # Σ_{j<k} E[ln(1 − v_j)]
+            ln_pi = digamma(alpha) - total + np.concatenate([[0.0], rest])
+        else:
+            wc = np.asarray(mixture.weight_concentration_, dtype=np.float64)
+            ln_pi = digamma(wc) - digamma(wc.sum())
+        e_ln_det = (digamma(0.5 * (nu[:, None] - np.arange(n_features)[None])).sum(axis=1)
+                    + n_features * math.log(2.0) + 2.0 * np.log(chol).sum(axis=1)
+                    - n_features * np.log(nu))
+        self.means = means
+        """(K, D) component means m_k."""
+        self.precisions = chol ** 2
+        """(K, D) expected diagonal precisions P_k."""
+        self.constants = (ln_pi + 0.5 * e_ln_det - 0.5 * n_features * math.log(2.0 * math.pi)
+                          - 0.5 * n_features / beta)
+        """(K,) the x-independent part of ln ρ_k."""
+
+    def log_density(self, x: np.ndarray) -> np.ndarray:
+        """(n, D) float64 -> (n,) float64 ln p(x)."""
+        d = x[:, None, :] - self.means[None]  # (n, K, D)
+        log_rho = self.constants - 0.5 * np.einsum("nkd,kd->nk", d * d, self.precisions)
+        top = log_rho.max(axis=1, keepdims=True)
+        return (top + np.log(np.exp(log_rho - top).sum(axis=1, keepdims=True)))[:, 0]
+
+
 _MIXTURE_ATTRIBUTES = (
     # what score_samples reads
     "n_features_in_", "weight_concentration_", "mean_precision_", "means_",
@@ -152,6 +209,7 @@ class Familiarity:
         self._window = np.empty((0, self.feature_dim), dtype=np.float64)
         self._mixture = self._new_mixture()
         self._fitted = False
+        self._scorer: DiagScorer | None = None
         self.explore_steps = 0
         """Calls of :meth:`step` so far."""
         self.steps_since_fit = 0
@@ -219,6 +277,7 @@ class Familiarity:
         with threads, warnings.catch_warnings():
             warnings.simplefilter("ignore", ConvergenceWarning)
             self._mixture.fit(self._window)
+        self._scorer = self._make_scorer()
         elapsed_ms = (time.perf_counter() - start) * 1e3
         self._fitted = True
         self.steps_since_fit = 0
@@ -231,11 +290,18 @@ class Familiarity:
                              self.config.max_iter)
         return elapsed_ms
 
+    def _make_scorer(self) -> DiagScorer | None:
+        return DiagScorer(self._mixture) if self.config.covariance is CovarianceType.DIAG else None
+
     def log_likelihood(self, features: np.ndarray) -> np.ndarray:
-        """(n, feature_dim) -> (n,) float64 log density under G (``score_samples``)."""
+        """(n, feature_dim) -> (n,) float64 log density under G (``score_samples``; for
+        diagonal covariances its equal, :class:`DiagScorer`)."""
         if not self._fitted:
             raise RuntimeError("the familiarity mixture is not fitted yet (see ready)")
-        return self._mixture.score_samples(self._rows(features, "features"))
+        rows = self._rows(features, "features")
+        if self._scorer is not None:
+            return self._scorer.log_density(rows)
+        return self._mixture.score_samples(rows)
 
     def least_familiar(self, candidates: np.ndarray) -> int:
         """Index of the candidate row (n, feature_dim) least likely under G (argmin of
@@ -295,6 +361,7 @@ class Familiarity:
                 setattr(mixture, name, value)
         self._mixture = mixture
         self._fitted = saved is not None
+        self._scorer = self._make_scorer() if self._fitted else None
         self._window = window[-self.config.window:].copy()
         self.explore_steps = int(d["explore_steps"])
         self.steps_since_fit = int(d["steps_since_fit"])
