@@ -524,8 +524,13 @@ class Trainer:
 
     def _learn(self) -> None:
         """Sample ``gradient_steps`` batches and update on them: in line, or on the learner
-        thread (overlap), after the previous call there has finished and been taken in."""
-        self._join()
+        thread (overlap), after the previous call there has finished and been taken in.
+
+        The batches are drawn BEFORE the update in flight is joined, so the learner thread
+        (the slower one) is idle only while its results are taken in and acting is refreshed,
+        not while the next batch is gathered. Under prioritized replay they are therefore
+        drawn with the priorities of all updates but the one in flight (whose TD errors are
+        written back right after); uniform replay draws exactly the same batches either way."""
         d = self.cfg.d3qn
         beta0 = self.cfg.replay.beta0
         frac = min(self.global_step / d.beta_anneal_steps, 1.0)
@@ -534,6 +539,7 @@ class Trainer:
                    for _ in range(d.gradient_steps)]
         tensors = [self.agent.tensors(b) for b in batches]
         self.timers.add("replay_sample", time.perf_counter() - t0)
+        self._join()
         if d.learning_rate_end is not None:  # a function of the step: nothing to checkpoint
             self.agent.set_learning_rate(self.agent.learning_rate_at(self.global_step))
         if self._pool is None:
