@@ -64,13 +64,48 @@ def test_same_seed_same_episodes_and_weights(tmp_path, explore):
     assert r1.status is RunStatus.COMPLETED and r1.episodes == 6
     assert _rows(tmp_path / "a") == _rows(tmp_path / "b")
     assert _same_weights(_weights(tmp_path / "a"), _weights(tmp_path / "b"))
-    if explore == "guidance":  # its domain network learns on a learner thread of its own
+    if explore == "guidance":  # its domain network learns beside the Q network
         nets = [safe_load(sorted((tmp_path / r / "checkpoints").glob("ckpt-*.pt"))[-1])
                 ["explore"]["domain"]["net"] for r in ("a", "b")]
         assert _same_weights(*nets)
     other = apply_overrides(cfg, {"seed": 1})
     _train(other, tmp_path / "c", tensorboard=False)
     assert _rows(tmp_path / "c") != _rows(tmp_path / "a")
+
+
+def test_guidance_learns_the_same_on_either_thread(tmp_path):
+    """explorer_learns_on moves guidance's domain update between the acting and the learner
+    thread: same batches, same order, same refresh points — the same run bit for bit."""
+    cfg = _cartpole_cfg(**{"explore.kind": "guidance", "episodes": 6,
+                           "explore.familiarity.min_points": 32, "explore.familiarity.window": 128})
+    runs = {}
+    for thread in ("acting", "learner"):
+        _train(apply_overrides(cfg, {"d3qn.explorer_learns_on": thread}), tmp_path / thread,
+               tensorboard=False)
+        runs[thread] = safe_load(sorted((tmp_path / thread / "checkpoints").glob("ckpt-*.pt"))[-1])
+    assert _rows(tmp_path / "acting") == _rows(tmp_path / "learner")
+    assert _same_weights(_weights(tmp_path / "acting"), _weights(tmp_path / "learner"))
+    a, b = (runs[t]["explore"]["domain"]["net"] for t in ("acting", "learner"))
+    assert _same_weights(a, b)
+
+
+def test_a_diverging_domain_network_stops_the_run_as_diverged(tmp_path, monkeypatch):
+    from agent.learn import domain
+
+    real, calls = domain.DomainLearner.update, []
+
+    def update(self, *args):
+        calls.append(1)
+        if len(calls) == 40:
+            raise FloatingPointError("domain network loss is not finite: nan")
+        return real(self, *args)
+
+    monkeypatch.setattr(domain.DomainLearner, "update", update)
+    cfg = _cartpole_cfg(**{"explore.kind": "guidance", "episodes": 60,
+                           "checkpoint_every_episodes": 1})
+    _, result = _train(cfg, tmp_path, tensorboard=False)
+    assert result.status is RunStatus.DIVERGED and "domain network" in result.message
+    assert len(calls) == 40 and len(_rows(tmp_path)) == result.episodes
 
 
 def test_run_directory_contents(tmp_path):

@@ -27,7 +27,7 @@ import numpy as np
 import torch
 
 from .config import EpsilonSchedule, ExploreConfig, ExploreKind
-from .d3qn import D3QN
+from .d3qn import D3QN, Diverged
 from .domain import DomainLearner, state_features
 from .familiarity import Familiarity
 from .replay import FrameReplay
@@ -185,7 +185,10 @@ class GuidanceExploration(_Base):
         self.learn_calls += 1
         if (self.learn_calls - 1) % self.cfg.domain_train_every_updates:
             return {}
-        loss = self.domain.update(tensors["obs"], tensors["actions"], tensors["next_obs"])
+        try:
+            loss = self.domain.update(tensors["obs"], tensors["actions"], tensors["next_obs"])
+        except FloatingPointError as exc:  # a run stops on Diverged with its last checkpoint
+            raise Diverged(f"domain network: {exc}") from None
         return {"domain": loss}
 
     def state_dict(self) -> dict:

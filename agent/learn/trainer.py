@@ -34,7 +34,7 @@ import numpy as np
 import torch
 
 from .checkpoint import CheckpointManager
-from .config import Device, ExploreKind, TargetUpdate, TrainConfig, to_toml
+from .config import Device, ExploreKind, LearnThread, TargetUpdate, TrainConfig, to_toml
 from .d3qn import D3QN, Diverged
 from .explore import make_explorer
 from .memory import keep_freed_memory
@@ -204,7 +204,9 @@ class Trainer:
         self.rows: list[EpisodeRow] = []
         self.steps_per_s = 0.0
         self._pool: ThreadPoolExecutor | None = None
-        self._pending: tuple[Future, object] | None = None
+        self._pending: tuple[Future, list, list | None] | None = None
+        """The Q updates in flight: (future, their batches, the explorer's results when it
+        learnt on the acting thread)."""
         self._learner_cpus: list[int] | None = None  # d3qn.pin_learner: the learner thread's CPU
         self._main_cpus: set[int] | None = None  # the affinity to restore at the end
 
@@ -544,30 +546,47 @@ class Trainer:
             self.agent.set_learning_rate(self.agent.learning_rate_at(self.global_step))
         if self._pool is None:
             self._finish(batches, self._update_job(tensors, batches))
-        else:
-            self._pending = (self._pool.submit(self._update_job, tensors, batches), batches)
+            return
+        on_acting = self.cfg.d3qn.explorer_learns_on is LearnThread.ACTING
+        fut = self._pool.submit(self._update_job, tensors, batches, not on_acting)
+        self._pending = (fut, batches, None)
+        if on_acting:  # beside the Q updates, on this thread (see D3QNConfig.explorer_learns_on)
+            self._pending = (fut, batches, self._explorer_job(tensors))
 
-    def _update_job(self, tensors: list[dict], batches: list) -> list[tuple]:
-        """The D3QN updates and, for guidance, the domain updates (thread-safe: touches only
-        the learning networks and their optimisers)."""
+    def _update_job(self, tensors: list[dict], batches: list,
+                    explorer_too: bool = True) -> list[tuple]:
+        """The D3QN updates and (``explorer_too``) the exploration's own, e.g. guidance's
+        domain network (thread-safe: touches only the learning networks and their optimisers).
+        Returns (UpdateStats, explorer stats, update s, explorer s) per batch."""
         out = []
         for t, batch in zip(tensors, batches):
             t1 = time.perf_counter()
             stats = self.agent.update(batch, t)
             t2 = time.perf_counter()
-            extra = self.explorer.learn(self.global_step, t)
+            extra = self.explorer.learn(self.global_step, t) if explorer_too else {}
             out.append((stats, extra, t2 - t1, time.perf_counter() - t2))
+        return out
+
+    def _explorer_job(self, tensors: list[dict]) -> list[tuple[dict, float]]:
+        """The exploration's updates on these batches: (stats, s) per batch."""
+        out = []
+        for t in tensors:
+            t1 = time.perf_counter()
+            out.append((self.explorer.learn(self.global_step, t), time.perf_counter() - t1))
         return out
 
     def _join(self) -> None:
         """Wait for the update in flight (if any), take its results in, refresh acting."""
         if self._pending is None:
             return
-        fut, batches = self._pending
+        fut, batches, explorer = self._pending
         self._pending = None
         t0 = time.perf_counter()
         results = fut.result()  # re-raises Diverged from the learner thread
         self.timers.add("learner_wait", time.perf_counter() - t0)
+        if explorer is not None:
+            results = [(stats, extra, t_update, t_explore) for (stats, _, t_update, _),
+                       (extra, t_explore) in zip(results, explorer)]
         self._finish(batches, results)
         t1 = time.perf_counter()
         self.agent.sync_acting()
