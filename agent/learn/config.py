@@ -118,14 +118,15 @@ class D3QNConfig:
     step t runs during steps t+1 … t+train_every_steps, and acting uses the weights of the
     previous finished update (one update behind; still deterministic for a seed). False:
     update in line, as CleanRL does."""
-    explorer_learns_on: LearnThread = LearnThread.ACTING
+    explorer_learns_on: LearnThread = LearnThread.LEARNER
     """With overlap: the thread that runs the exploration's own updates on each batch
-    (guidance's domain network; the other explorations have none). ACTING: on the acting
-    thread right after the Q updates are handed to the learner thread, which on 2 cores is the
-    busier one (Q update ≈ 120 ms per batch against 4 env steps of acting ≈ 110 ms; the domain
-    update ≈ 30 ms); LEARNER: after the Q updates, on the learner thread. Either way the domain
-    network learns from the same batches in the same order, and acting predicts with its copy
-    refreshed at the same hand-overs, so a seed gives the same run both ways."""
+    (guidance's domain network; the other explorations have none). LEARNER: after the Q
+    updates, on the learner thread; ACTING: on the acting thread right after the Q updates
+    are handed over. Either way the domain network learns from the same batches in the same
+    order and acting predicts with its copy refreshed at the same hand-overs, so a seed gives
+    the same run both ways (tested). On the 2-core VM the two measured alike (guidance 23.8 /
+    28.7 against 26.1 / 27.8 env steps/s, interleaved; BENCHMARKS.md "Learner, 2026-12-16
+    evening"): the update it moves only changes which thread waits."""
     pin_learner: bool = True
     """With overlap and >= 2 CPUs in this process's affinity: the learner thread runs on the
     last CPU alone, the acting thread (and the bridge it starts) on the others, so the update
