@@ -51,11 +51,29 @@ def one_torch_thread():
     yield
 
 
+def _warm_camera_kernels() -> None:
+    """Compile (or load from numba's on-disk cache) the camera's serial and parallel kernels in
+    this process: the bridge compiles only the parallel ones, test_camera runs the serial ones,
+    and two pytest-xdist workers compiling the same kernels at once on a fresh clone once ran a
+    camera test past its 300-s timeout."""
+    from sim_bridge.camera import Camera, CameraConfig
+    from sim_bridge.world import World, load_world
+
+    spec = load_world("simple", seed=0)
+    world = World(spec, seed=0)
+    for parallel in (False, True):
+        Camera(CameraConfig(parallel=parallel)).render(world, spec.start.position_ned_m,
+                                                       (1.0, 0.0, 0.0, 0.0))
+
+
 def pytest_sessionstart(session):
     """Start one bridge before any test so numba writes its kernels to the on-disk cache: on a
     fresh clone the first bridge compiles for tens of seconds (over two minutes on a loaded
     2-core machine) before its first heartbeat. Done here, outside every test's timeout, so
-    that the compile is not charged to whichever test happens to run first."""
+    that the compile is not charged to whichever test happens to run first. Under
+    pytest-xdist only the controller does it, before the workers start; they load the cache."""
+    if hasattr(session.config, "workerinput"):  # an xdist worker: the controller warmed up
+        return
     import time
 
     from mission.runner import BridgeRunner, BridgeStartError
@@ -63,6 +81,7 @@ def pytest_sessionstart(session):
     try:
         with BridgeRunner("simple", seed=0, start_timeout_s=600.0):
             pass
+        _warm_camera_kernels()
         print(f"\nbridge warm-up (numba kernel cache): {time.monotonic() - t0:.1f} s",
               file=sys.stderr)
     except BridgeStartError as exc:  # the tests that need a bridge will say why
