@@ -46,11 +46,11 @@ from mission.endurance_record import EPISODE_FIELDS, Recorder, judge, plot, prin
 from mission.fly import (
     FlyError,
     Terminated,
-    _env_config,
-    _load_detector,
     _on_sigterm_raise,
     check_connect_url,
     check_policy_fits,
+    flight_env_config,
+    load_detector,
     make_policy,
     policy_env_config,
 )
@@ -244,10 +244,13 @@ class Endurance:
         args = self.args
         _check_args(args)
         self.out = _prepare_out(args)
+        policy_env = None
         if not args.monitor_only:
             self.policy = make_policy(args.policy, args.seed, 10)
-            args.policy_env = policy_env_config(self.policy, args.policy)
-            self.detector = _load_detector(args)  # before the bridge: fail fast
+            policy_env = policy_env_config(self.policy, args.policy)
+        cfg = self.env_config = flight_env_config(args, policy_env)
+        if not args.monitor_only:
+            self.detector = load_detector(args, cfg)  # before the bridge: fail fast
         if args.connect is None:
             self.runner = BridgeRunner(args.world, seed=args.seed, clock="realtime",
                                        log_path=self.out / "bridge.log")
@@ -256,7 +259,6 @@ class Endurance:
             except BridgeStartError as exc:
                 raise FlyError(str(exc)) from None
         url = self.url
-        cfg = self.env_config = _env_config(args)
         self.link = _open_link(url, args.connect_timeout_s, cfg.step_s)
         if not args.monitor_only:
             _check_realtime(self.link, url)

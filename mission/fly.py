@@ -148,18 +148,17 @@ def mp4_available() -> bool:
 
 
 # ------------------------------------------------------------------ flying
-def _env_config(args):
-    """The env of the flight: a trained policy's own training EnvConfig (``args.policy_env``,
-    set by :func:`policy_env_config`: the observations it learnt on) or the defaults, with
-    this command's ``--max-steps`` and ``--clock``."""
+def flight_env_config(args, policy_env=None):
+    """The EnvConfig of a flight: ``policy_env`` — a trained policy's own training EnvConfig
+    (:func:`policy_env_config`: the observations it learnt on) — or the defaults, with this
+    command's ``--max-steps`` and ``--clock``."""
     import dataclasses
 
     from agent.env import EnvConfig
     clock = getattr(args, "clock", "lockstep")
-    base = getattr(args, "policy_env", None)
-    if base is None:
+    if policy_env is None:
         return EnvConfig(max_steps=args.max_steps, clock=clock)
-    return dataclasses.replace(base, max_steps=args.max_steps, clock=clock)
+    return dataclasses.replace(policy_env, max_steps=args.max_steps, clock=clock)
 
 
 def policy_env_config(policy, spec: str):
@@ -184,23 +183,23 @@ def check_policy_fits(policy, env, spec: str) -> None:
                        f"env gives {got} (its training config is not with it)")
 
 
-def _load_detector(args):
+def load_detector(args, env_config):
     """The detector every env of the run shares: NoDetector for --no-detector, else the
     trained PersonDetector (FlyError when it cannot load: no silent flying without it)."""
     from agent.env import DetectorUnavailable, resolve_detector
     try:
         return resolve_detector(False if args.no_detector else "auto",
-                                _env_config(args).detector_threads)
+                                env_config.detector_threads)
     except DetectorUnavailable as exc:
         raise FlyError(str(exc)) from None
 
 
-def _make_env(url: str, args, detector):
-    """The frame-stacked env (obs (4, 84, 84), newest last) on ``url``; a config the vehicle
-    refuses (EnvConfigMismatch) is a FlyError."""
+def _make_env(url: str, args, detector, env_config):
+    """The frame-stacked env (obs (stack, H, W), newest last) of ``env_config`` on ``url``; a
+    config the vehicle refuses (EnvConfigMismatch) is a FlyError."""
     from agent.env import EnvConfigMismatch, make_avoid_env
     try:
-        return make_avoid_env(url, config=_env_config(args), detector=detector,
+        return make_avoid_env(url, config=env_config, detector=detector,
                               render_mode="rgb_array" if args.video else None)
     except EnvConfigMismatch as exc:
         raise FlyError(f"{url}: {exc}") from None
@@ -403,8 +402,8 @@ def _run(args, console: Console) -> int:
         args.connect = check_connect_url(args.connect)
     out = _prepare_out(args)  # episodes.csv's header is on disk before anything flies
     policy = make_policy(args.policy, args.seed, 10)
-    args.policy_env = policy_env_config(policy, args.policy)
-    detector = _load_detector(args)  # before the bridge starts: a missing detector fails fast
+    env_config = flight_env_config(args, policy_env_config(policy, args.policy))
+    detector = load_detector(args, env_config)  # before the bridge: a missing one fails fast
     runner = None
     video = None
     rows: list[dict] = []
@@ -426,7 +425,7 @@ def _run(args, console: Console) -> int:
             except OSError as exc:
                 raise FlyError(f"--video {args.video}: {exc.strerror or exc}") from None
         try:
-            env = _make_env(url, args, detector)
+            env = _make_env(url, args, detector, env_config)
         except LinkError as exc:
             raise FlyError(f"cannot connect to {url}: {exc}") from None
         check_policy_fits(policy, env, args.policy)
@@ -448,7 +447,7 @@ def _run(args, console: Console) -> int:
                     try:
                         if runner is not None:
                             runner.ensure_running()
-                        env = _make_env(url, args, detector)
+                        env = _make_env(url, args, detector, env_config)
                     except (BridgeStartError, LinkError) as exc:
                         rows.append(row)
                         w.writerow(row)
