@@ -89,6 +89,31 @@ def test_guidance_learns_the_same_on_either_thread(tmp_path):
     assert _same_weights(a, b)
 
 
+@pytest.mark.parametrize("explore, prioritized", [("guidance", True), ("epsilon", False)])
+def test_prioritized_batches_are_drawn_after_the_update_in_flight(tmp_path, monkeypatch,
+                                                                  explore, prioritized):
+    """Prioritized replay draws with every priority written back (nothing in flight); uniform
+    replay draws while the last update still runs (its draw cannot depend on it)."""
+    from agent.learn.replay import FrameReplay
+
+    in_flight: list[bool] = []
+    real = FrameReplay.sample
+    trainers: list[Trainer] = []
+
+    def sample(self, *a, **kw):
+        in_flight.append(trainers[0]._pending is not None)
+        return real(self, *a, **kw)
+
+    monkeypatch.setattr(FrameReplay, "sample", sample)
+    cfg = _cartpole_cfg(**{"explore.kind": explore, "episodes": 12,
+                           "explore.familiarity.min_points": 32, "explore.familiarity.window": 128})
+    t = Trainer(cfg, tmp_path, GymEnvSource(cfg.env_id), progress=False, tensorboard=False)
+    trainers.append(t)
+    assert t.run().status is RunStatus.COMPLETED
+    assert t.replay.config.prioritized is prioritized and len(in_flight) > 10
+    assert any(in_flight) is not prioritized
+
+
 def test_a_diverging_domain_network_stops_the_run_as_diverged(tmp_path, monkeypatch):
     from agent.learn import domain
 

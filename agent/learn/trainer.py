@@ -528,20 +528,19 @@ class Trainer:
         """Sample ``gradient_steps`` batches and update on them: in line, or on the learner
         thread (overlap), after the previous call there has finished and been taken in.
 
-        The batches are drawn BEFORE the update in flight is joined, so the learner thread
-        (the slower one) is idle only while its results are taken in and acting is refreshed,
-        not while the next batch is gathered. Under prioritized replay they are therefore
-        drawn with the priorities of all updates but the one in flight (whose TD errors are
-        written back right after); uniform replay draws exactly the same batches either way."""
+        Under uniform replay the batches are drawn BEFORE the update in flight is joined, so
+        the learner thread (the slower one) does not idle while 2 x batch stacks are gathered:
+        the draw does not depend on that update's results, so the batches are the same.
+        Prioritized replay draws after the join, with every priority written back: drawn early
+        (one update of priority lag), guidance learnt worse over 3 seeds (docs/learning.md,
+        "Speed")."""
         d = self.cfg.d3qn
-        beta0 = self.cfg.replay.beta0
-        frac = min(self.global_step / d.beta_anneal_steps, 1.0)
-        t0 = time.perf_counter()
-        batches = [self.replay.sample(d.batch_size, beta=beta0 + frac * (1 - beta0))
-                   for _ in range(d.gradient_steps)]
-        tensors = [self.agent.tensors(b) for b in batches]
-        self.timers.add("replay_sample", time.perf_counter() - t0)
-        self._join()
+        early = not self.replay.config.prioritized
+        if not early:
+            self._join()
+        batches, tensors = self._draw(d)
+        if early:
+            self._join()
         if d.learning_rate_end is not None:  # a function of the step: nothing to checkpoint
             self.agent.set_learning_rate(self.agent.learning_rate_at(self.global_step))
         if self._pool is None:
@@ -552,6 +551,17 @@ class Trainer:
         self._pending = (fut, batches, None)
         if on_acting:  # beside the Q updates, on this thread (see D3QNConfig.explorer_learns_on)
             self._pending = (fut, batches, self._explorer_job(tensors))
+
+    def _draw(self, d) -> tuple[list, list[dict]]:
+        """``gradient_steps`` batches at the current β, and their tensors."""
+        beta0 = self.cfg.replay.beta0
+        frac = min(self.global_step / d.beta_anneal_steps, 1.0)
+        t0 = time.perf_counter()
+        batches = [self.replay.sample(d.batch_size, beta=beta0 + frac * (1 - beta0))
+                   for _ in range(d.gradient_steps)]
+        tensors = [self.agent.tensors(b) for b in batches]
+        self.timers.add("replay_sample", time.perf_counter() - t0)
+        return batches, tensors
 
     def _update_job(self, tensors: list[dict], batches: list,
                     explorer_too: bool = True) -> list[tuple]:
