@@ -532,8 +532,8 @@ class Trainer:
         the learner thread (the slower one) does not idle while 2 x batch stacks are gathered:
         the draw does not depend on that update's results, so the batches are the same.
         Prioritized replay draws after the join, with every priority written back: drawn early
-        (one update of priority lag), guidance learnt worse over 3 seeds (docs/learning.md,
-        "Speed")."""
+        (one update of priority lag) it changes what guidance learns from, and 3 seeds did not
+        show that change harmless (docs/results/2026-12-16-priority-lag)."""
         d = self.cfg.d3qn
         early = not self.replay.config.prioritized
         if not early:
