@@ -213,6 +213,8 @@ def test_screen_culling_is_exact_beside_and_against_rotated_boxes():
         for got, want in zip(out[0], out[1]):
             assert np.array_equal(got, want)
         for i in range(n):
+            if rects[i, 0] > rects[i, 2]:  # culled: empty in both axes, every field written
+                assert tuple(rects[i]) == (1, 1, 0, 0)
             for v in range(rects[i, 1], rects[i, 3] + 1):
                 u0, u1 = rc._row_span(hulls, hull_n, i, v, rects[i, 0], rects[i, 2])
                 narrowed += (u1 - u0) < (rects[i, 2] - rects[i, 0])

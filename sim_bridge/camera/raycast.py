@@ -269,11 +269,22 @@ def _convex_hull(px, py, m, hull, i):
     return h
 
 
+@njit(**_JIT_INLINE)
+def _cull(rects, i):
+    """Primitive i's rectangle made empty in both axes, every field written (the buffers are
+    re-used scratch: a half-written rectangle would keep a stale row range)."""
+    rects[i, 0] = 1
+    rects[i, 1] = 1
+    rects[i, 2] = 0
+    rects[i, 3] = 0
+
+
 @njit(**_JIT)
 def project_rects(prims, aabbs, cam, right, down, fwd, f, cx, cy, width, height, near, far,
                   rects, hulls, hull_n):
     """Fill ``rects`` (N, 4) int32 with inclusive pixel rectangles (x0, y0, x1, y1) that contain
-    every pixel whose ray can hit primitive i between ``near`` and ``far``; x0 > x1 = culled.
+    every pixel whose ray can hit primitive i between ``near`` and ``far``; a culled primitive
+    gets the empty rectangle (1, 1, 0, 0) (x0 > x1 and y0 > y1: no row, no column).
     ``hulls`` (N, HULL_MAX, 2) float64 and ``hull_n`` (N,) int32 receive the convex hull of the
     same projected points in pixel coordinates (x right, y down; pixel centres at +0.5), so
     that a row's span of a wide primitive can be narrowed (see :func:`_row_span`).
@@ -302,8 +313,7 @@ def project_rects(prims, aabbs, cam, right, down, fwd, f, cx, cy, width, height,
             zmin = min(zmin, zc[k])
             zmax = max(zmax, zc[k])
         if zmax < near or zmin > far:
-            rects[i, 0] = 1
-            rects[i, 2] = 0
+            _cull(rects, i)
             continue
         m = 0
         for k in range(8):
@@ -335,8 +345,7 @@ def project_rects(prims, aabbs, cam, right, down, fwd, f, cx, cy, width, height,
         y0 = int(math.floor(ymin - 0.5)) - 1
         y1 = int(math.floor(ymax - 0.5)) + 1
         if x1 < 0 or y1 < 0 or x0 > width - 1 or y0 > height - 1:
-            rects[i, 0] = 1
-            rects[i, 2] = 0
+            _cull(rects, i)
             continue
         rects[i, 0] = max(x0, 0)
         rects[i, 1] = max(y0, 0)
