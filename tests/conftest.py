@@ -54,8 +54,8 @@ def one_torch_thread():
 def _warm_camera_kernels() -> None:
     """Compile (or load from numba's on-disk cache) the camera's serial and parallel kernels in
     this process: the bridge compiles only the parallel ones, test_camera runs the serial ones,
-    and two pytest-xdist workers compiling the same kernels at once on a fresh clone once ran a
-    camera test past its 300-s timeout."""
+    and the pytest-xdist workers then load both from the cache instead of each compiling them
+    inside some test's 300-s timeout."""
     from sim_bridge.camera import Camera, CameraConfig
     from sim_bridge.world import World, load_world
 
