@@ -98,6 +98,32 @@ def test_jitter_stats():
     assert s.max_interval_s == pytest.approx(0.1) and s.mean_rate_hz == pytest.approx(10.0)
 
 
+def test_jitter_stats_uneven_intervals_and_small_windows():
+    """Intervals 0.1, 0.2, 0.3, 0.4 s: an even count's median is the mean of the middle two,
+    p95 the interval at round(0.95 (n - 1)), the rate n / span; a full window keeps the last
+    ``window`` sends; plain floats come out."""
+    j = SendJitter()
+    assert SendJitter().stats().count == 0
+    j.record(5.0)
+    assert j.stats().count == 1 and j.stats().median_interval_s != j.stats().median_interval_s
+    for t in (5.1, 5.3, 5.6, 6.0):
+        j.record(t)
+    s = j.stats()
+    assert (s.count, s.median_interval_s, s.p95_interval_s, s.max_interval_s) == \
+        (5, pytest.approx(0.25), pytest.approx(0.4), pytest.approx(0.4))
+    assert s.mean_rate_hz == pytest.approx(4.0)
+    assert all(type(v) is float for v in (s.median_interval_s, s.p95_interval_s,
+                                         s.max_interval_s, s.mean_rate_hz))
+    w = SendJitter(window=3)
+    for t in (0.0, 10.0, 10.5, 11.5):  # the 10-s gap falls out of the window
+        w.record(t)
+    assert (w.stats().count, w.stats().max_interval_s) == (3, pytest.approx(1.0))
+    same = SendJitter()
+    same.record(1.0)
+    same.record(1.0)
+    assert same.stats().mean_rate_hz == float("inf")
+
+
 def test_heartbeat_loss_detected_and_raised():
     link = PymavlinkLink(LinkConfig(url="udpin:127.0.0.1:0", heartbeat_timeout_s=0.4,
                                     command_timeout_s=2.0))
