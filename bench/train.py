@@ -251,6 +251,10 @@ def run_ours(env: str, explore: str, steps: int, learning_starts: int, seed: int
             "domain_params": (sum(p.numel() for p in dom.net.parameters())
                               if dom is not None else None),
             "overlap": bool(getattr(cfg.d3qn, "overlap", False)),
+            # the thread guidance's domain update ran on (with overlap): on "acting" it is
+            # acting-thread time, part of the step, not of "other"
+            "explorer_on": getattr(getattr(cfg.d3qn, "explorer_learns_on", None), "value",
+                                   "learner"),
             "torch_threads": torch.get_num_threads(),
             **extra,
         }
@@ -509,6 +513,8 @@ def _stage_ms(r: dict) -> dict:
     inline = t.get("act", 0.0) + t.get("env", 0.0) + replay + wait
     if not r.get("overlap"):
         inline += t.get("update", 0.0) + t.get("domain", 0.0)
+    elif r.get("explorer_on") == "acting":
+        inline += t.get("domain", 0.0)
     cols["other"] = ms(r["wall_s"] - inline)
     return cols
 

@@ -74,3 +74,19 @@ def test_env_alone_row_is_the_ceiling_column():
     assert "env alone (no learner) runs 40.0 SPS — below 50" in goal, goal
     summary["kestrel:env"]["sps"] = 80.0
     assert "below" not in bench.notes(summary)[-1]
+
+
+def test_other_column_leaves_out_a_domain_update_that_ran_on_the_acting_thread():
+    """With overlap, the domain update on the learner thread is not part of the acting step;
+    on the acting thread (d3qn.explorer_learns_on = acting) it is, and "other" is what is left."""
+    bench = _load_bench()
+    timers = {"act": 1.0, "env": 2.0, "replay_add": 0.1, "replay_sample": 0.2,
+              "learner_wait": 0.3, "sync": 0.05, "update": 4.0, "domain": 0.8}
+    base = {"row": "kestrel/guidance", "steps": 1000, "timers_s": timers, "detect_s": 0.5,
+            "bgmm_fit_s": 0.25, "n_fits": 10, "overlap": True, "wall_s": 5.0}
+    inline = 1.0 + 2.0 + 0.3 + 0.35  # act, env, replay, wait+sync (s over 1000 steps)
+    learner = bench._stage_ms(dict(base, explorer_on="learner"))
+    acting = bench._stage_ms(dict(base, explorer_on="acting"))
+    assert learner["other"] == pytest.approx(5.0 - inline)
+    assert acting["other"] == pytest.approx(5.0 - inline - 0.8)
+    assert learner["domain"] == acting["domain"] == pytest.approx(0.8)

@@ -572,18 +572,19 @@ class Trainer:
         for t, batch in zip(tensors, batches):
             t1 = time.perf_counter()
             stats = self.agent.update(batch, t)
-            t2 = time.perf_counter()
-            extra = self.explorer.learn(self.global_step, t) if explorer_too else {}
-            out.append((stats, extra, t2 - t1, time.perf_counter() - t2))
+            t_update = time.perf_counter() - t1
+            extra, t_explore = self._explorer_learn(t) if explorer_too else ({}, 0.0)
+            out.append((stats, extra, t_update, t_explore))
         return out
 
     def _explorer_job(self, tensors: list[dict]) -> list[tuple[dict, float]]:
         """The exploration's updates on these batches: (stats, s) per batch."""
-        out = []
-        for t in tensors:
-            t1 = time.perf_counter()
-            out.append((self.explorer.learn(self.global_step, t), time.perf_counter() - t1))
-        return out
+        return [self._explorer_learn(t) for t in tensors]
+
+    def _explorer_learn(self, t: dict) -> tuple[dict, float]:
+        """The exploration's update on one batch: (its stats, seconds taken)."""
+        t1 = time.perf_counter()
+        return self.explorer.learn(self.global_step, t), time.perf_counter() - t1
 
     def _join(self) -> None:
         """Wait for the update in flight (if any), take its results in, refresh acting."""
