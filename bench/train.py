@@ -253,8 +253,7 @@ def run_ours(env: str, explore: str, steps: int, learning_starts: int, seed: int
             "overlap": bool(getattr(cfg.d3qn, "overlap", False)),
             # the thread guidance's domain update ran on (with overlap): on "acting" it is
             # acting-thread time, part of the step, not of "other"
-            "explorer_on": getattr(getattr(cfg.d3qn, "explorer_learns_on", None), "value",
-                                   "learner"),
+            "explorer_on": cfg.d3qn.explorer_learns_on.value,
             "torch_threads": torch.get_num_threads(),
             **extra,
         }

@@ -2,6 +2,7 @@
 wraparound, heartbeat loss."""
 from __future__ import annotations
 
+import math
 import time
 
 import pytest
@@ -105,7 +106,7 @@ def test_jitter_stats_uneven_intervals_and_small_windows():
     j = SendJitter()
     assert SendJitter().stats().count == 0
     j.record(5.0)
-    assert j.stats().count == 1 and j.stats().median_interval_s != j.stats().median_interval_s
+    assert j.stats().count == 1 and math.isnan(j.stats().median_interval_s)
     for t in (5.1, 5.3, 5.6, 6.0):
         j.record(t)
     s = j.stats()

@@ -535,11 +535,11 @@ class Trainer:
         (one update of priority lag) it changes what guidance learns from, and 3 seeds did not
         show that change harmless (docs/results/2026-12-16-priority-lag)."""
         d = self.cfg.d3qn
-        early = not self.replay.config.prioritized
-        if not early:
+        if self.replay.config.prioritized:
             self._join()
-        batches, tensors = self._draw(d)
-        if early:
+            batches, tensors = self._draw(d)
+        else:
+            batches, tensors = self._draw(d)
             self._join()
         if d.learning_rate_end is not None:  # a function of the step: nothing to checkpoint
             self.agent.set_learning_rate(self.agent.learning_rate_at(self.global_step))

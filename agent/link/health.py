@@ -137,8 +137,8 @@ class SendJitter:
         self._t.clear()
 
     def stats(self) -> JitterStats:
-        """The window's summary (numpy: 0.07 against 1.1 ms in Python for a full window of
-        2,000 — the env asks for it every step; the same float64 values either way)."""
+        """The window's summary (numpy: 0.27 against 1.14 ms in Python for a full window of
+        2,000 — the env reads the link's health every step; the same float64 values)."""
         t = np.fromiter(self._t, dtype=np.float64, count=len(self._t))
         if len(t) < 2:
             return JitterStats(count=len(t))
