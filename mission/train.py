@@ -145,6 +145,12 @@ class KestrelEnvSource:
             self.runner = None
             raise TrainCliError(str(exc)) from None
 
+    def reset_options(self, world_seed: int, episode: int | None) -> dict:
+        opts: dict = {} if episode is None else {"episode": episode}
+        if self.spec.layout_per_episode:
+            opts["layout"] = int(world_seed)
+        return opts
+
     def make(self):
         from agent.env import make_avoid_env
         self._ensure_bridge()

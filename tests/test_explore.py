@@ -66,12 +66,29 @@ def test_convergence_skips_converged_actions():
     assert ex.rate(9, 1) == 1.0 and ex.rate(10, 1) == 0.0
 
 
-def test_convergence_all_converged_takes_the_largest_error_and_terminates():
-    q = [1.0, 1.0, 1.0]
-    q_tar = [1.001, 1.003, 1.002]  # all errors < ζ
-    ex = ConvergenceExploration(ExploreConfig(kind=ExploreKind.CONVERGENCE, zeta=1.0),
-                                _FakeQ(q, q_tar), seed=0)
-    assert ex.act(None, 0, 1).action == 1
+def test_convergence_all_converged_re_picks_at_random_as_algorithm_1():
+    """Every action converged → a uniformly random action, never a fixed one. Before the
+    first update the online and target networks are equal, every error is 0, and the old
+    fallback (argmax error) took action 0 on every exploration step."""
+    for q_tar in ([1.0] * 5, [1.001, 1.003, 1.002, 1.0, 1.0]):  # equal errors; all < ζ
+        ex = ConvergenceExploration(ExploreConfig(kind=ExploreKind.CONVERGENCE, zeta=1.0),
+                                    _FakeQ([1.0] * 5, q_tar), seed=0)
+        choices = [ex.act(None, 0, 1) for _ in range(2000)]
+        counts = np.bincount([c.action for c in choices], minlength=5)
+        assert counts.min() > 320, counts  # ~400 each
+        assert all(c.explored and c.all_converged and c.repicks == 5 for c in choices)
+        assert ex.stats["all_converged"] == 2000
+
+
+def test_convergence_with_a_fresh_d3qn_explores_every_action():
+    """The real networks before any update: online == target, so every action has
+    converged; exploration must still spread over the actions."""
+    torch.manual_seed(0)
+    agent = D3QN((4,), 6, D3QNConfig())
+    ex = ConvergenceExploration(ExploreConfig(kind=ExploreKind.CONVERGENCE), agent, seed=3)
+    obs = np.ones(4, np.float32)
+    counts = np.bincount([ex.act(obs, 0, 1).action for _ in range(600)], minlength=6)
+    assert counts.min() > 60, counts
 
 
 def test_convergence_unconverged_actions_are_uniform():

@@ -218,7 +218,46 @@ def test_diag_scorer_equals_sklearn_score_samples(prior, dim, k):
 def test_familiarity_scores_through_the_diag_scorer_and_restores_it():
     fam = fitted(FamiliarityConfig())
     x = cluster_points(np.random.default_rng(5), 10, spread=0.5)
-    assert np.allclose(fam.log_likelihood(x), fam._mixture.score_samples(x), rtol=1e-9)
+    assert np.allclose(fam.log_likelihood(x),
+                       fam._mixture.score_samples(fam.mixture_space(x))
+                       + fam.transform.extra_log_density(x), rtol=1e-9)
     other = Familiarity(FamiliarityConfig(), DIM)
     other.load_state_dict(fam.state_dict())
     assert np.array_equal(other.log_likelihood(x), fam.log_likelihood(x))
+
+
+@pytest.mark.parametrize("scaling", ["none", "standardize", "pca"])
+def test_every_scaling_restores_exactly(scaling):
+    cfg = FamiliarityConfig(scaling=scaling, pca_components=3)
+    fam = fitted(cfg)
+    x = cluster_points(np.random.default_rng(6), 10, spread=0.5)
+    other = Familiarity(cfg, DIM)
+    other.load_state_dict(fam.state_dict())
+    assert np.array_equal(other.log_likelihood(x), fam.log_likelihood(x))
+    assert fam.mixture_space(x).shape == (10, 3 if scaling == "pca" else DIM)
+
+
+def test_near_constant_pixels_no_longer_decide_familiarity():
+    """Images: most pixels are (nearly) constant — sky and ground — and a few carry the
+    scene. In the raw space a diagonal mixture gives those constant pixels precisions of
+    ~1/reg_covar, so a candidate that is off by a hair there is judged the least familiar,
+    however ordinary its informative part. In the scaled space the candidate whose
+    informative pixels are unseen is the least familiar one."""
+    rng = np.random.default_rng(0)
+    n, dim = 512, 64
+    window = np.full((n, dim), 0.5)
+    window[:, :8] = rng.uniform(0.3, 0.7, (n, 8))  # the informative pixels vary
+    window[:, 8:] += rng.normal(0.0, 1e-4, (n, dim - 8))  # the rest are constant
+    seen_hair_off = window[0].copy()
+    seen_hair_off[8:] += 0.03  # ordinary scene, the constant region 3 % farther (0.6 m of 20)
+    unseen = np.full(dim, 0.5)
+    unseen[:8] = 0.98  # informative pixels far outside anything seen
+    candidates = np.stack([seen_hair_off, unseen])
+    picks = {}
+    for scaling in ("none", "pca"):
+        fam = Familiarity(FamiliarityConfig(scaling=scaling, pca_components=8, min_points=64,
+                                            window=n, samples_per_explore=n), dim)
+        fam.add(window)
+        fam.step()
+        picks[scaling] = fam.least_familiar(candidates)
+    assert picks == {"none": 0, "pca": 1}

@@ -105,7 +105,7 @@ def test_prioritized_batches_are_drawn_after_the_update_in_flight(tmp_path, monk
         return real(self, *a, **kw)
 
     monkeypatch.setattr(FrameReplay, "sample", sample)
-    cfg = _cartpole_cfg(**{"explore.kind": explore, "episodes": 12,
+    cfg = _cartpole_cfg(**{"explore.kind": explore, "episodes": 20,
                            "explore.familiarity.min_points": 32, "explore.familiarity.window": 128})
     t = Trainer(cfg, tmp_path, GymEnvSource(cfg.env_id), progress=False, tensorboard=False)
     trainers.append(t)

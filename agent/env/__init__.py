@@ -1,4 +1,5 @@
 """The agent's gymnasium environment: obstacle avoidance over a MAVLink link (docs/env.md)."""
+from .chain import register as _register_chain
 from .actions import Action, ActionTable, action_index, action_table
 from .config import EnvConfig, GeofenceShape, ShapingRule
 from .detectors import WEIGHTS_PATH, Detector, NoDetector, default_detector, resolve_detector
@@ -9,6 +10,8 @@ from .shaping import BoxFeatures, box_features, normalise_depth, scale_box, shap
 from .status import EpisodeStatus
 from .uav_env import KestrelAvoidEnv, compose_frame
 from .vehicle_check import check_vehicle
+
+_register_chain()  # Kestrel/ImageChain-v0, Kestrel/VectorChain-v0 (an exploration check)
 
 __all__ = [
     "Action", "ActionTable", "BoxFeatures", "Detector", "DetectorUnavailable", "EnvConfig",

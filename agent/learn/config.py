@@ -178,6 +178,10 @@ class KestrelEnvSpec:
     """Use the person detector (False: fly without, no box shaping)."""
     bridge_render_threads: int = 1
     """Render threads of the bridge the trainer starts."""
+    layout_per_episode: bool = True
+    """Each episode's obstacle layout comes from its world seed (the sim reset's layout
+    seed), so training, validation and test worlds are different layouts, not only other
+    starts and persons in one layout. False: every episode flies the bridge's own layout."""
 
 
 @dataclass
@@ -191,8 +195,9 @@ class TrainConfig:
     env: EnvConfig = field(default_factory=EnvConfig)
     """The Kestrel env's config (reward weights, state size, frame_stack, max_steps…)."""
     seed: int = 0
-    """Seed of everything: networks, replay, exploration, world seeds (episode i flies world
-    seed ``seed * 1_000_003 + i``; evaluation uses seeds training never uses)."""
+    """Seed of everything: networks, replay, exploration, training world seeds (episode i
+    flies ``agent.learn.world_seeds.train_world_seed(seed, i)``; validation and test worlds
+    are held out and the same for every seed)."""
     episodes: int | None = 100
     """Training episodes (None: bounded by total_steps only)."""
     total_steps: int | None = None
@@ -204,9 +209,19 @@ class TrainConfig:
     explore: ExploreConfig = field(default_factory=ExploreConfig)
     """Exploration strategy."""
     eval_every_episodes: int = 25
-    """Greedy evaluation every this many training episodes (0: never)."""
+    """Greedy evaluation on the validation worlds every this many training episodes (0:
+    never; ``eval_every_steps`` takes precedence when set)."""
+    eval_every_steps: int = 0
+    """Greedy evaluation on the validation worlds at the first episode end at or past every
+    multiple of this many env steps (0: by ``eval_every_episodes`` instead). Budgets in env
+    steps compare methods at the same experience (the paper missions use this)."""
     eval_episodes: int = 3
-    """Episodes per evaluation."""
+    """Episodes per validation (the first ``eval_episodes`` validation worlds, the same for
+    every trial: agent/learn/world_seeds.py). The best mean picks ``best.pt``."""
+    test_episodes: int = 0
+    """Episodes of the final test: ``best.pt`` greedy on the first ``test_episodes`` test
+    worlds (held out from training and validation; the same for every trial and for the
+    baselines). 0: no test."""
     checkpoint_every_episodes: int = 5
     """Checkpoint every this many episodes (and at the end and on a clean stop)."""
     keep_checkpoints: int = 3
@@ -224,6 +239,8 @@ class TrainConfig:
         for name in ("eval_every_episodes", "checkpoint_every_episodes"):
             _check(self, name, getattr(self, name) >= 0, ">= 0")
         _check(self, "eval_episodes", self.eval_episodes >= 1, ">= 1")
+        _check(self, "eval_every_steps", self.eval_every_steps >= 0, ">= 0")
+        _check(self, "test_episodes", self.test_episodes >= 0, ">= 0")
         _check(self, "keep_checkpoints", self.keep_checkpoints >= 1, ">= 1")
         _check(self, "torch_threads", self.torch_threads >= 1, ">= 1")
         _check(self, "block_episodes", self.block_episodes >= 1, ">= 1")

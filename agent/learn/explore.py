@@ -7,15 +7,21 @@ batches (``learn``), and can save and restore its whole state (``state_dict``).
 - ``EpsilonGreedy`` — the D3QN baseline: a uniform random action with probability ε.
 - ``ConvergenceExploration`` — Algorithm 1: explore while step < τ; an explored action whose
   value has converged, (y − Q(s, a))² < ζ, is re-picked (at most |A| times: a random order of
-  the actions is walked and the first unconverged one taken; if all have converged, the one
-  with the largest error). y is not known before acting, so y = Q_tar(s, a), the target
+  the actions is walked and the first unconverged one taken; if all have converged, a random
+  action, as Algorithm 1 re-picks at random — before 2026-12-22 it took the one of largest
+  error, which is action 0 whenever all errors are equal, e.g. before the first update). y is not known before acting, so y = Q_tar(s, a), the target
   network's value of the same pair: the error is how far the online network has moved from
   the slowly following target for this state and action. After τ: greedy.
 - ``GuidanceExploration`` — Algorithm 2: explore with probability ε; then V states are drawn
   from the prioritized replay into the sliding window S_V, the Bayesian Gaussian mixture is
   refitted on its schedule, and the action whose predicted next state D(s, a) is least likely
   under the mixture is taken (a random action until the mixture has its first fit). The
-  domain network learns from the same replay batches as the Q network.
+  domain network learns from the same replay batches as the Q network. The mixture is
+  fitted in a standardised, PCA-whitened feature space (agent/learn/familiarity.py).
+
+Every :class:`Choice` says what it was based on (guided or not, the spread of D's
+predictions, the candidates' log-likelihood range, re-picks), for the per-episode
+diagnostics of :mod:`agent.learn.diagnostics`.
 """
 from __future__ import annotations
 
@@ -35,10 +41,21 @@ from .replay import FrameReplay
 
 @dataclass
 class Choice:
-    """The action to take and whether exploration (not the greedy policy) chose it."""
+    """The action to take, whether exploration (not the greedy policy) chose it, and what the
+    choice was based on."""
 
     action: int
     explored: bool
+    guided: bool = False
+    """Guidance: the mixture chose (not the random fallback before its first fit)."""
+    pred_spread: float = float("nan")
+    """Guidance: RMS over the mixture's features of the std across actions of D(s, a)."""
+    loglik_range: float = float("nan")
+    """Guidance: max − min of the candidates' log-likelihoods (nats)."""
+    repicks: int = 0
+    """Convergence: converged actions skipped before this one."""
+    all_converged: bool = False
+    """Convergence: every action had converged (the action is a random one)."""
 
 
 def epsilon_at(cfg: ExploreConfig, step: int, episode: int) -> float:
@@ -124,19 +141,25 @@ class ConvergenceExploration(_Base):
         if step >= self.cfg.tau_explore_steps:
             return Choice(self.agent.greedy(obs), False)
         q, q_tar = self.agent.both_q_values(obs)
-        return Choice(self.pick(q, q_tar), True)
+        return self.choose(q, q_tar)
 
-    def pick(self, q: np.ndarray, q_tar: np.ndarray) -> int:
-        """The first action of a random order whose error (Q_tar − Q)² is ≥ ζ; if every
-        action has converged, the one with the largest error."""
+    def choose(self, q: np.ndarray, q_tar: np.ndarray) -> Choice:
+        """Algorithm 1's pick as a :class:`Choice`: the first action of a random order whose
+        error (Q_tar − Q)² is ≥ ζ, after ``repicks`` converged ones; if every action has
+        converged, a uniformly random action (``all_converged``)."""
         err = (q_tar - q) ** 2
         order = self.rng.permutation(self.n_actions)
         for i, a in enumerate(order):
             if err[a] >= self.cfg.zeta:
                 self.stats["repicks"] += i
-                return int(a)
+                return Choice(int(a), True, repicks=i)
         self.stats["repicks"] += self.n_actions
-        return int(np.argmax(err))
+        self.stats["all_converged"] = self.stats.get("all_converged", 0.0) + 1
+        return Choice(self.random_action(), True, repicks=self.n_actions, all_converged=True)
+
+    def pick(self, q: np.ndarray, q_tar: np.ndarray) -> int:
+        """The action of :meth:`choose`."""
+        return self.choose(q, q_tar).action
 
 
 class GuidanceExploration(_Base):
@@ -166,7 +189,7 @@ class GuidanceExploration(_Base):
         if len(self.replay) > 0:
             idx = self.replay.sample_indices(self.cfg.familiarity.samples_per_explore)
             newest = self.replay.newest_frames_at(idx)
-            if len(self.obs_shape) == 3:  # images: (n, H, W) → (n, 1, H, W), newest last
+            if newest.ndim == len(self.obs_shape):  # stacked images: (n, H, W) → (n, 1, H, W)
                 newest = newest[:, None]
             self.familiarity.add(self.features(newest))
         t0 = time.perf_counter()
@@ -177,9 +200,13 @@ class GuidanceExploration(_Base):
             self.stats["random_fallback"] += 1
             return Choice(self.random_action(), True)
         candidates = self.domain.predict_all_actions(obs)
+        loglik = self.familiarity.log_likelihood(candidates)
+        spread = float(np.sqrt(np.mean(np.var(self.familiarity.mixture_space(candidates),
+                                               axis=0))))
         self.stats["guided"] += 1
         self.stats["guide_ms"] = (time.perf_counter() - t0) * 1e3
-        return Choice(int(self.familiarity.least_familiar(candidates)), True)
+        return Choice(int(np.argmin(loglik)), True, guided=True, pred_spread=spread,
+                      loglik_range=float(loglik.max() - loglik.min()))
 
     def learn(self, step: int, tensors: dict[str, torch.Tensor]) -> dict[str, float]:
         self.learn_calls += 1

@@ -6,6 +6,18 @@ calls :meth:`Familiarity.step` (which refits G when due) and, once :attr:`Famili
 executes the action whose predicted next-state features are LEAST likely under G
 (:meth:`Familiarity.least_familiar`, the argmin of ``score_samples``).
 
+The space the mixture lives in (:class:`FeatureScaling`): a density over raw pooled pixels with
+diagonal covariances is dominated by near-constant pixels (sky, ground) whose variances are
+tiny — any prediction that differs there by a hair is "unfamiliar", whatever the action. So
+at each fit the window is standardised per feature (mean and standard deviation of the
+window, the deviation floored at ``std_floor``) and, by default, read as probabilistic PCA
+reads it: the mixture is fitted on the ``pca_components`` leading principal directions,
+whitened, and what lies outside them is an isotropic Gaussian (:class:`FeatureTransform`);
+candidates are scored after the same transform, so a prediction that is new where the window
+never varied still counts as new. Low-dimensional states (fewer features than
+``pca_components``) are only standardised: a per-feature rescale, which a diagonal mixture
+follows, so their behaviour is unchanged. ``scaling = "none"`` is the raw space of before.
+
 Deviations from the paper, both for bounded cost: S_V is a sliding window of the most recent
 ``window`` sampled states (the paper's S_V = S_V ∪ V grows without bound), and G is refitted
 every ``refit_every`` exploration steps rather than on every one (warm-started from the last
@@ -47,6 +59,14 @@ def _thread_limiter() -> ThreadpoolController:
     return ThreadpoolController()
 
 
+class FeatureScaling(enum.Enum):
+    """The space the mixture is fitted in (see the module docstring)."""
+
+    NONE = "none"  #: the raw features (before 2026-12-22: pixels dominated by constant ones)
+    STANDARDIZE = "standardize"  #: per-feature z-score over the window (std floored)
+    PCA = "pca"  #: z-score, then the leading principal directions, whitened (default)
+
+
 class CovarianceType(enum.Enum):
     """Covariance parameterisation of each mixture component (sklearn's ``covariance_type``)."""
 
@@ -82,12 +102,22 @@ class FamiliarityConfig:
     max_iter: int = 100
     """Most EM iterations per fit."""
     warm_start: bool = True
-    """Start each refit from the previous fit's parameters (sklearn ``warm_start``)."""
+    """Start each refit from the previous fit's parameters (sklearn ``warm_start``). Not
+    with ``scaling = "pca"``: each fit has its own basis, so each starts from k-means."""
     reg_covar: float = 1e-4
     """Added to the covariance diagonals (feature units squared; features lie in [0, 1] for
     images): a floor for constant pixels."""
     seed: int = 0
     """random_state of the mixture's k-means initialisation (0 <= seed < 2**32)."""
+    scaling: FeatureScaling = FeatureScaling.PCA
+    """The space the mixture is fitted and scored in (:class:`FeatureScaling`)."""
+    pca_components: int = 16
+    """Principal directions kept by ``scaling = "pca"`` (when the features have more; else
+    only standardised). 16 of the 256 pooled pixels hold most of a depth frame's variation."""
+    std_floor: float = 0.05
+    """Smallest per-feature standard deviation used when standardising (feature units: for
+    depth images a fraction of the depth range, 0.05 = 1 m of 20 m), so that a pixel that
+    never varied (sky, ground) does not turn a hair of difference into "unfamiliar"."""
     fit_threads: int | None = 1
     """BLAS/OpenMP threads during a fit (threadpoolctl); None: the libraries' default. 1,
     because more threads fight the bridge and the learner for a small machine's cores
@@ -95,13 +125,22 @@ class FamiliarityConfig:
 
     def __post_init__(self):
         try:
+            object.__setattr__(self, "scaling", FeatureScaling(self.scaling))
+        except ValueError:
+            choices = [c.value for c in FeatureScaling]
+            raise ValueError(f"scaling must be one of {choices}, got {self.scaling!r}") from None
+        floor = self.std_floor
+        if not isinstance(floor, (int, float)) or isinstance(floor, bool) \
+                or not math.isfinite(floor) or floor <= 0:
+            raise ValueError(f"std_floor must be a finite number > 0, got {floor!r}")
+        try:
             object.__setattr__(self, "covariance", CovarianceType(self.covariance))
         except ValueError:
             choices = [c.value for c in CovarianceType]
             raise ValueError(f"covariance must be one of {choices}, got {self.covariance!r}") \
                 from None
         for name in ("n_components", "window", "samples_per_explore", "refit_every",
-                     "min_points", "max_iter"):
+                     "min_points", "max_iter", "pca_components"):
             value = getattr(self, name)
             if not _is_int(value) or value < 1:
                 raise ValueError(f"{name} must be a positive int, got {value!r}")
@@ -172,6 +211,92 @@ class DiagScorer:
         return (top + np.log(np.exp(log_rho - top).sum(axis=1, keepdims=True)))[:, 0]
 
 
+class FeatureTransform:
+    """The map from raw features (n, F) to the mixture's space (n, D), fitted on a window,
+    and the part of the density the mixture does not model.
+
+    Standardise: ``z = (x − mean) / scale``, ``mean`` and ``scale`` (F,) the window's mean and
+    standard deviation, the deviation floored at ``std_floor`` (NONE: the identity). PCA then
+    reads the density of z as probabilistic PCA does (Tipping & Bishop 1999), with the
+    Gaussian of the principal subspace replaced by the mixture: ``basis`` (F, D) holds the
+    window's D leading principal directions (orthonormal; each column's sign fixed so its
+    largest entry is positive), the mixture sees the whitened coordinates ``z @ basis / sd``
+    (``sd`` (D,) the directions' standard deviations, floored at σ), and the residual of z
+    outside the subspace is an isotropic Gaussian of variance σ² = the mean variance of the
+    discarded directions, at least 1 (one ``std_floor`` of raw deviation). Without the
+    residual a candidate that is new in a direction the window never varied in — a pixel
+    never lit — would look familiar; with it, that novelty counts, at the scale σ."""
+
+    def __init__(self, mean: np.ndarray, scale: np.ndarray, basis: np.ndarray | None = None,
+                 sd: np.ndarray | None = None, residual_var: float = 1.0) -> None:
+        self.mean = np.asarray(mean, dtype=np.float64)
+        self.scale = np.asarray(scale, dtype=np.float64)
+        self.basis = None if basis is None else np.asarray(basis, dtype=np.float64)
+        self.sd = None if sd is None else np.asarray(sd, dtype=np.float64)
+        self.residual_var = float(residual_var)
+
+    @property
+    def dim(self) -> int:
+        """D, the width of the transformed rows."""
+        return len(self.mean) if self.basis is None else self.basis.shape[1]
+
+    @classmethod
+    def identity(cls, feature_dim: int) -> "FeatureTransform":
+        return cls(np.zeros(feature_dim), np.ones(feature_dim))
+
+    @classmethod
+    def fit(cls, window: np.ndarray, config: "FamiliarityConfig") -> "FeatureTransform":
+        f = window.shape[1]
+        if config.scaling is FeatureScaling.NONE:
+            return cls.identity(f)
+        mean = window.mean(axis=0)
+        scale = np.maximum(window.std(axis=0), config.std_floor)
+        if config.scaling is FeatureScaling.STANDARDIZE or config.pca_components >= f:
+            return cls(mean, scale)
+        z = (window - mean) / scale
+        _, sv, vt = np.linalg.svd(z, full_matrices=False)
+        k = config.pca_components
+        var = sv ** 2 / max(len(window) - 1, 1)  # eigenvalues of z's covariance
+        residual_var = max(float(var[k:].sum()) / (f - k), 1.0)
+        comps = vt[:k].T  # (F, k)
+        signs = np.sign(comps[np.abs(comps).argmax(axis=0), np.arange(k)])
+        signs[signs == 0] = 1.0
+        sd = np.sqrt(np.maximum(var[:k], residual_var))
+        return cls(mean, scale, comps * signs, sd, residual_var)
+
+    def _z(self, x: np.ndarray) -> np.ndarray:
+        return (x - self.mean) / self.scale
+
+    def apply(self, x: np.ndarray) -> np.ndarray:
+        """(n, F) → (n, D) float64: the mixture's coordinates."""
+        z = self._z(x)
+        return z if self.basis is None else (z @ self.basis) / self.sd
+
+    def extra_log_density(self, x: np.ndarray) -> np.ndarray:
+        """(n, F) → (n,): what the density of z adds to the mixture's log density of
+        :meth:`apply` (x): the whitening's Jacobian and the residual's isotropic Gaussian
+        (PCA); 0 otherwise."""
+        if self.basis is None:
+            return np.zeros(len(x))
+        z = self._z(x)
+        r = z - (z @ self.basis) @ self.basis.T
+        n_res = len(self.mean) - self.basis.shape[1]
+        return (-0.5 * np.einsum("nf,nf->n", r, r) / self.residual_var
+                - 0.5 * n_res * math.log(2.0 * math.pi * self.residual_var)
+                - float(np.log(self.sd).sum()))
+
+    def state_dict(self) -> dict:
+        return {"mean": self.mean.copy(), "scale": self.scale.copy(),
+                "basis": None if self.basis is None else self.basis.copy(),
+                "sd": None if self.sd is None else self.sd.copy(),
+                "residual_var": self.residual_var}
+
+    @classmethod
+    def from_state_dict(cls, d: dict) -> "FeatureTransform":
+        return cls(d["mean"], d["scale"], d.get("basis"), d.get("sd"),
+                   float(d.get("residual_var", 1.0)))
+
+
 _MIXTURE_ATTRIBUTES = (
     # what score_samples reads
     "n_features_in_", "weight_concentration_", "mean_precision_", "means_",
@@ -210,6 +335,8 @@ class Familiarity:
         self._mixture = self._new_mixture()
         self._fitted = False
         self._scorer: DiagScorer | None = None
+        self.transform = FeatureTransform.identity(self.feature_dim)
+        """Raw features → the mixture's space, refitted with the mixture."""
         self.explore_steps = 0
         """Calls of :meth:`step` so far."""
         self.steps_since_fit = 0
@@ -274,9 +401,15 @@ class Familiarity:
         start = time.perf_counter()
         threads = (contextlib.nullcontext() if self.config.fit_threads is None
                    else _thread_limiter().limit(limits=self.config.fit_threads))
+        transform = FeatureTransform.fit(self._window, self.config)
+        if transform.dim != self.transform.dim or transform.basis is not None:
+            # a new basis: the last fit's parameters live in other coordinates, so they are
+            # no start for EM (k-means initialisation instead)
+            self._mixture = self._new_mixture()
+        self.transform = transform
         with threads, warnings.catch_warnings():
             warnings.simplefilter("ignore", ConvergenceWarning)
-            self._mixture.fit(self._window)
+            self._mixture.fit(self.transform.apply(self._window))
         self._scorer = self._make_scorer()
         elapsed_ms = (time.perf_counter() - start) * 1e3
         self._fitted = True
@@ -298,10 +431,16 @@ class Familiarity:
         diagonal covariances its equal, :class:`DiagScorer`)."""
         if not self._fitted:
             raise RuntimeError("the familiarity mixture is not fitted yet (see ready)")
-        rows = self._rows(features, "features")
+        raw = self._rows(features, "features")
+        rows = self.transform.apply(raw)
+        extra = self.transform.extra_log_density(raw)
         if self._scorer is not None:
-            return self._scorer.log_density(rows)
-        return self._mixture.score_samples(rows)
+            return self._scorer.log_density(rows) + extra
+        return self._mixture.score_samples(rows) + extra
+
+    def mixture_space(self, features: np.ndarray) -> np.ndarray:
+        """(n, feature_dim) raw features → (n, D) rows in the space the mixture is fitted in."""
+        return self.transform.apply(self._rows(features, "features"))
 
     def least_familiar(self, candidates: np.ndarray) -> int:
         """Index of the candidate row (n, feature_dim) least likely under G (argmin of
@@ -325,6 +464,7 @@ class Familiarity:
             "n_fits": self.n_fits,
             "n_unconverged": self.n_unconverged,
             "mixture": mixture,
+            "transform": self.transform.state_dict(),
         }
 
     def load_state_dict(self, d: dict) -> None:
@@ -347,9 +487,15 @@ class Familiarity:
             missing = [name for name in _MIXTURE_ATTRIBUTES if name not in saved]
             if missing:
                 raise ValueError(f"familiarity state_dict mixture lacks {missing}")
+            t = d.get("transform")
+            transform = (FeatureTransform.identity(self.feature_dim) if t is None
+                         else FeatureTransform.from_state_dict(t))
+            if len(transform.mean) != self.feature_dim:
+                raise ValueError(f"familiarity state_dict transform is for "
+                                 f"{len(transform.mean)} features, not {self.feature_dim}")
             means = np.asarray(saved["means_"])
-            expected = (self.config.n_components, self.feature_dim)
-            if means.shape != expected or saved["n_features_in_"] != self.feature_dim:
+            expected = (self.config.n_components, transform.dim)
+            if means.shape != expected or saved["n_features_in_"] != transform.dim:
                 raise ValueError(f"familiarity state_dict mixture means_ must be {expected}, "
                                  f"got {means.shape}")
             for name in _MIXTURE_ATTRIBUTES:
@@ -360,6 +506,8 @@ class Familiarity:
                     value = tuple(np.array(v) for v in value)  # sklearn keeps (alpha, beta)
                 setattr(mixture, name, value)
         self._mixture = mixture
+        self.transform = (transform if saved is not None
+                          else FeatureTransform.identity(self.feature_dim))
         self._fitted = saved is not None
         self._scorer = self._make_scorer() if self._fitted else None
         self._window = window[-self.config.window:].copy()

@@ -6,10 +6,15 @@ action space). Per env step: the exploration strategy picks the action, the tran
 into the replay (only the newest frame is stored), and every ``train_every_steps`` steps one
 D3QN update (and, for guidance, one domain-network update on the same batch) runs.
 
-Writes in ``run_dir``: ``config.toml`` (the resolved config), ``episodes.csv`` and
-``eval.csv`` (one row per episode, flushed as it ends), TensorBoard events (CleanRL's keys)
-and ``checkpoints/``. World seeds: training episode i flies ``train_world_seed(seed, i)``,
-evaluation episode j ``eval_world_seed(seed, j)``; the two ranges never meet.
+Writes in ``run_dir``: ``config.toml`` (the resolved config), ``episodes.csv`` (one row per
+training episode, flushed as it ends, with what the exploration did:
+:mod:`agent.learn.diagnostics`), ``choices.csv`` (every training step's action, whether it
+was explored and what guided it), ``eval.csv`` (greedy episodes: ``split`` ``val`` during
+training, ``test`` once at the end for ``best.pt``), TensorBoard events (CleanRL's keys)
+and ``checkpoints/``. Worlds (:mod:`agent.learn.world_seeds`): training episode i flies
+``train_world_seed(seed, i)``; evaluations fly the validation worlds, which pick ``best.pt``;
+the final test flies ``best.pt`` on the test worlds. The three sets never meet, and the
+held-out ones are the same for every trial.
 
 Resume: the newest readable checkpoint is loaded (every counter, network, optimiser, replay,
 exploration state and RNG); rows of the CSVs after it are dropped and TensorBoard purges the
@@ -36,29 +41,31 @@ import torch
 from .checkpoint import CheckpointManager
 from .config import Device, ExploreKind, LearnThread, TargetUpdate, TrainConfig, to_toml
 from .d3qn import D3QN, Diverged
+from .diagnostics import DIAG_FIELDS, EpisodeDiagnostics
 from .explore import make_explorer
 from .memory import keep_freed_memory
 from .replay import FrameReplay, ReplayConfig, StorageDtype
+from .world_seeds import (SEED_SPACE, WorldSet, test_world_seed, train_world_seed,
+                          validation_world_seed)
 
 log = logging.getLogger(__name__)
 
-SEED_SPACE = 8_000_000
-"""World seeds go through a float32 MAVLink param: keep them below 2**24 (exact)."""
+__all__ = ["SEED_SPACE", "Trainer", "train_world_seed", "validation_world_seed",
+           "test_world_seed", "eval_world_seed"]
 
 EPISODE_FIELDS = ("episode", "global_step", "steps", "reward", "status", "explore_share",
-                  "epsilon", "wall_s", "sim_s", "world_seed")
-EVAL_FIELDS = ("after_episode", "global_step", "eval_episode", "steps", "reward", "status",
-               "world_seed")
-
-
-def train_world_seed(seed: int, episode: int) -> int:
-    """World seed of training episode ``episode`` (from 0) in [0, SEED_SPACE)."""
-    return (int(seed) * 100_003 + int(episode)) % SEED_SPACE
+                  "epsilon", "wall_s", "sim_s", "world_seed") + DIAG_FIELDS
+EVAL_FIELDS = ("after_episode", "global_step", "split", "eval_episode", "steps", "reward",
+               "status", "world_seed")
+CHOICE_FIELDS = ("global_step", "episode", "action", "explored", "guided", "loglik_range",
+                 "pred_spread")
+"""choices.csv: one row per training step (global_step counts from 1)."""
 
 
 def eval_world_seed(seed: int, j: int) -> int:
-    """World seed of evaluation episode ``j`` in [SEED_SPACE, 2·SEED_SPACE): never trained on."""
-    return SEED_SPACE + (int(seed) * 1_009 + int(j)) % SEED_SPACE
+    """World seed of validation episode ``j`` (the trial seed no longer matters: every trial
+    is evaluated on the same worlds). Kept for callers of the old name."""
+    return validation_world_seed(j)
 
 
 class RunStatus(enum.Enum):
@@ -77,6 +84,10 @@ class EnvSource(Protocol):
 
     def make(self) -> gym.Env: ...
 
+    def reset_options(self, world_seed: int, episode: int | None) -> dict | None:
+        """The ``options`` of the reset that starts world ``world_seed`` (e.g. its layout)."""
+        ...
+
     def recover(self) -> bool:
         """After a lost link: make the vehicle reachable again; True if it was restarted."""
         ...
@@ -92,6 +103,9 @@ class GymEnvSource:
     def __init__(self, env_id: str, max_episode_steps: int | None = None) -> None:
         self.env_id = env_id
         self.max_episode_steps = max_episode_steps
+        if env_id.startswith("Kestrel/"):
+            from agent.env.chain import register
+            register()
         try:
             gym.spec(env_id)
         except gym.error.Error as exc:
@@ -100,6 +114,9 @@ class GymEnvSource:
     def make(self) -> gym.Env:
         kw = {"max_episode_steps": self.max_episode_steps} if self.max_episode_steps else {}
         return gym.make(self.env_id, **kw)
+
+    def reset_options(self, world_seed: int, episode: int | None) -> dict | None:
+        return {"episode": episode} if episode is not None else None
 
     def recover(self) -> bool:
         return False
@@ -122,11 +139,14 @@ class EpisodeRow:
     wall_s: float
     sim_s: float
     world_seed: int
+    diag: dict = field(default_factory=dict)
+    """What the exploration did (:data:`agent.learn.diagnostics.DIAG_FIELDS`)."""
 
     def as_dict(self) -> dict:
-        d = dict(self.__dict__)
+        d = {k: v for k, v in self.__dict__.items() if k != "diag"}
         for k in ("reward", "explore_share", "epsilon", "wall_s", "sim_s"):
             d[k] = round(float(d[k]), 5)
+        d.update(self.diag)
         return d
 
 
@@ -140,6 +160,8 @@ class TrainResult:
     rows: list[EpisodeRow] = field(default_factory=list)
     message: str = ""
     best_eval_return: float | None = None
+    test_return: float | None = None
+    """Mean return of ``best.pt`` (or the final weights) on the test worlds; None: no test."""
 
 
 def _status_name(info: dict, terminated: bool, truncated: bool) -> str:
@@ -231,7 +253,8 @@ class Trainer:
         self.replay = FrameReplay(rcfg, frame_shape, stack, seed=cfg.seed + 1)
         if self.replay.obs_shape != self.obs_shape:
             raise ValueError(f"replay rebuilds {self.replay.obs_shape}, env gives {self.obs_shape}")
-        self.agent = D3QN(self.obs_shape, int(space.n), cfg.d3qn, self.device)
+        self.n_actions = int(space.n)
+        self.agent = D3QN(self.obs_shape, self.n_actions, cfg.d3qn, self.device)
         self.explorer = make_explorer(cfg.explore, self.agent, cfg.seed + 2, self.replay,
                                       self.obs_shape)
         self.stack = stack
@@ -315,6 +338,9 @@ class Trainer:
         self._csv = self._open_csv("episodes.csv", EPISODE_FIELDS, "episode", self.episode)
         self._eval_csv = self._open_csv("eval.csv", EVAL_FIELDS, "after_episode", self.episode,
                                         inclusive=True)
+        self._choices_csv = self._open_csv("choices.csv", CHOICE_FIELDS, "global_step",
+                                           self.global_step, inclusive=True)
+        self._choices: list[tuple] = []
         self.writer = None
         if self.tensorboard:
             from torch.utils.tensorboard import SummaryWriter
@@ -342,7 +368,10 @@ class Trainer:
             w.writerow({k: row.get(k, "") for k in fields})
         f.flush()
         if name == "episodes.csv":
-            self.rows = [EpisodeRow(**{k: _parse(k, row[k]) for k in fields}) for row in kept]
+            base = [k for k in fields if k not in DIAG_FIELDS]
+            self.rows = [EpisodeRow(**{k: _parse(k, row[k]) for k in base},
+                                    diag={k: row.get(k, "") for k in DIAG_FIELDS})
+                         for row in kept]
         return f, w
 
     def _scalar(self, key: str, value: float, step: int | None = None) -> None:
@@ -367,6 +396,8 @@ class Trainer:
         self._open_outputs()
         bar = self._progress_bar()
         status, message = RunStatus.COMPLETED, ""
+        test_return = None
+        self._last_eval_step = self._last_eval_step_in_csv()
         t_start = time.perf_counter()
         self._sps_t0, self._sps_step0 = t_start, self.global_step
         try:
@@ -380,15 +411,17 @@ class Trainer:
                     status, message = RunStatus.STOPPED, "stopped on request"
                     self.checkpoint()
                     break
-                if cfg.eval_every_episodes and self.episode % cfg.eval_every_episodes == 0:
+                if self._eval_due():
                     self._evaluate()
                 if cfg.checkpoint_every_episodes and \
                         self.episode % cfg.checkpoint_every_episodes == 0:
                     self.checkpoint()
             else:
-                if cfg.eval_every_episodes and self.episode % cfg.eval_every_episodes:
+                if self._evaluating() and self._last_eval_step != self.global_step:
                     self._evaluate()
                 self.checkpoint()
+                if cfg.test_episodes:
+                    test_return = self._test()
         except Diverged as exc:
             status, message = RunStatus.DIVERGED, str(exc)
             log.error("training stopped: %s (last good checkpoint kept)", exc)
@@ -400,7 +433,31 @@ class Trainer:
         dt = time.perf_counter() - t_start
         self.steps_per_s = (self.global_step - self._sps_step0) / dt if dt > 0 else 0.0
         return TrainResult(status, self.episode, self.global_step, list(self.rows), message,
-                           self.best_eval)
+                           self.best_eval, test_return)
+
+    def _evaluating(self) -> bool:
+        return bool(self.cfg.eval_every_steps or self.cfg.eval_every_episodes)
+
+    def _eval_due(self) -> bool:
+        """After an episode: by env steps (``eval_every_steps``: the first episode end at or
+        past each multiple), else by episodes (``eval_every_episodes``)."""
+        c = self.cfg
+        if c.eval_every_steps:
+            return (self.global_step // c.eval_every_steps
+                    > self._last_eval_step // c.eval_every_steps)
+        return bool(c.eval_every_episodes) and self.episode % c.eval_every_episodes == 0
+
+    def _last_eval_step_in_csv(self) -> int:
+        """The global step of the last validation kept in eval.csv (0: none)."""
+        steps = [0]
+        try:
+            with open(self.run_dir / "eval.csv", newline="") as f:
+                for row in csv.DictReader(f):
+                    if row.get("split", "val") == "val":
+                        steps.append(int(row["global_step"]))
+        except (OSError, KeyError, ValueError):
+            pass
+        return max(steps)
 
     def _budget_done(self) -> bool:
         c = self.cfg
@@ -437,7 +494,8 @@ class Trainer:
             self._pool.shutdown(wait=True)
             self._pool = None
         self._unpin()
-        for f, _ in (getattr(self, "_csv", (None, None)), getattr(self, "_eval_csv", (None, None))):
+        for f, _ in (getattr(self, "_csv", (None, None)), getattr(self, "_eval_csv", (None, None)),
+                     getattr(self, "_choices_csv", (None, None))):
             if f is not None:
                 f.close()
         if getattr(self, "writer", None) is not None:
@@ -451,7 +509,7 @@ class Trainer:
     def _reset(self, world_seed: int, episode: int | None):
         """Reset to ``world_seed``; a lost link is recovered (up to 3 tries)."""
         from agent.link import LinkError
-        options = {"episode": episode} if episode is not None else None
+        options = self.envs.reset_options(world_seed, episode)
         for _ in range(3):
             if self.env is None:
                 self.env = self.envs.make()
@@ -479,6 +537,8 @@ class Trainer:
         obs, info = self._reset(world_seed, ep_index)
         _check_finite("observation at reset", obs)
         self.replay.start_episode(self._frame(obs))
+        diag = EpisodeDiagnostics(self.n_actions)
+        diag.position(info.get("position_ned_m"))
         steps, total, explored, sim_s = 0, 0.0, 0, 0.0
         status = "running"
         tm = self.timers
@@ -497,6 +557,11 @@ class Trainer:
             explored += int(choice.explored)
             sim_s = float(info.get("sim_time_s", sim_s))
             self.global_step += 1
+            diag.choice(choice)
+            diag.position(info.get("position_ned_m"))
+            self._choices.append((self.global_step, ep_index, choice.action, int(choice.explored),
+                                  int(choice.guided), _round(choice.loglik_range, 4),
+                                  _round(choice.pred_spread, 6)))
             self.replay.add(choice.action, float(reward), self._frame(obs), bool(terminated),
                             bool(truncated))
             tm.add("replay_add", time.perf_counter() - tc)
@@ -522,7 +587,7 @@ class Trainer:
         return EpisodeRow(ep_index, self.global_step, steps, total, status,
                           explored / max(steps, 1),
                           self.explorer.rate(self.global_step, ep_index + 1),
-                          time.perf_counter() - t0, sim_s, world_seed)
+                          time.perf_counter() - t0, sim_s, world_seed, diag.row())
 
     def _learn(self) -> None:
         """Sample ``gradient_steps`` batches and update on them: in line, or on the learner
@@ -630,6 +695,11 @@ class Trainer:
         f, w = self._csv
         w.writerow(row.as_dict())
         f.flush()
+        cf, cw = self._choices_csv
+        for c in self._choices:
+            cw.writerow(dict(zip(CHOICE_FIELDS, c)))
+        cf.flush()
+        self._choices = []
         s = self.global_step
         self._scalar("charts/episodic_return", row.reward, s)
         self._scalar("charts/episodic_length", row.steps, s)
@@ -639,6 +709,18 @@ class Trainer:
         self._scalar("charts/learning_rate", self.agent.optimizer.param_groups[0]["lr"], s)
         for k, v in self.explorer.stats.items():
             self._scalar(f"explore/{k}", v, s)
+        for k in ("explore_top_share", "explore_entropy", "guide_pred_spread",
+                  "guide_loglik_range", "repicks", "all_converged", "alt_min_m", "alt_max_m",
+                  "coverage_cells"):
+            v = row.diag.get(k)
+            if isinstance(v, (int, float)):
+                self._scalar(f"diagnostics/{k}", float(v), s)
+        counts = row.diag.get("explore_counts")
+        if isinstance(counts, str) and counts:
+            c = np.array([int(x) for x in counts.split("|")], float)
+            if c.sum() > 0:
+                for a, share in enumerate(c / c.sum()):
+                    self._scalar(f"explore_actions/{a}", float(share), s)
 
     def _log_link(self, info: dict) -> None:
         link = info.get("link")
@@ -649,20 +731,19 @@ class Trainer:
                 self._scalar(f"link/{k}", float(link[k]))
 
     # ------------------------------------------------------------------ evaluation
-    def _evaluate(self) -> float:
-        """``eval_episodes`` greedy episodes on evaluation seeds; keeps best.pt."""
-        cfg = self.cfg
-        self._join()
-        t0 = time.perf_counter()
+    def _greedy_episodes(self, which: WorldSet, n: int, greedy: Callable[[np.ndarray], int]
+                         ) -> tuple[list[float], list[int]]:
+        """``n`` greedy episodes on the first ``n`` worlds of ``which``; rows → eval.csv."""
         rets, lens = [], []
         f, w = self._eval_csv
-        for j in range(cfg.eval_episodes):
-            ws = eval_world_seed(cfg.seed, j)
+        for j in range(n):
+            ws = (validation_world_seed(j) if which is WorldSet.VALIDATION
+                  else test_world_seed(j))
             obs, info = self._reset(ws, None)
             _check_finite("observation at reset", obs)
             total, steps = 0.0, 0
             while True:
-                obs, r, term, trunc, info = self.env.step(self.agent.greedy(obs))
+                obs, r, term, trunc, info = self.env.step(greedy(obs))
                 _check_finite("observation", obs)
                 total += float(r)
                 steps += 1
@@ -674,9 +755,37 @@ class Trainer:
             rets.append(total)
             lens.append(steps)
             w.writerow({"after_episode": self.episode, "global_step": self.global_step,
-                        "eval_episode": j, "steps": steps, "reward": round(total, 5),
-                        "status": status, "world_seed": ws})
+                        "split": which.value, "eval_episode": j, "steps": steps,
+                        "reward": round(total, 5), "status": status, "world_seed": ws})
         f.flush()
+        return rets, lens
+
+    def _test(self) -> float:
+        """The final test: ``best.pt`` (the best validation return; the final weights if no
+        validation ran) greedy on ``test_episodes`` test worlds. Returns the mean return."""
+        t0 = time.perf_counter()
+        self._join()
+        greedy = self.agent.greedy
+        best = self.ckpts.dir / "best.pt"
+        if best.exists():
+            from .policy import GreedyPolicy
+            policy = GreedyPolicy.load(best)
+            greedy = lambda obs: policy.act(obs)  # noqa: E731
+        rets, lens = self._greedy_episodes(WorldSet.TEST, self.cfg.test_episodes, greedy)
+        mean_ret = statistics.fmean(rets)
+        self._scalar("test/episodic_return", mean_ret)
+        self._scalar("test/episodic_length", statistics.fmean(lens))
+        self.timers.add("test", time.perf_counter() - t0)
+        return mean_ret
+
+    def _evaluate(self) -> float:
+        """``eval_episodes`` greedy episodes on the validation worlds; keeps best.pt."""
+        cfg = self.cfg
+        self._join()
+        t0 = time.perf_counter()
+        self._last_eval_step = self.global_step
+        rets, lens = self._greedy_episodes(WorldSet.VALIDATION, cfg.eval_episodes,
+                                           self.agent.greedy)
         mean_ret = statistics.fmean(rets)
         self._scalar("eval/episodic_return", mean_ret)
         self._scalar("eval/episodic_length", statistics.fmean(lens))
@@ -688,6 +797,10 @@ class Trainer:
                                    config=self.config_toml)
         self.timers.add("eval", time.perf_counter() - t0)
         return mean_ret
+
+
+def _round(v: float, digits: int):
+    return round(v, digits) if math.isfinite(v) else ""
 
 
 def _parse(key: str, value: str) -> Any:
