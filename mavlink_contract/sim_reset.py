@@ -6,12 +6,22 @@ Params (NaN = not given, as MAVSDK sends unused params):
 p1   world seed, an integer 0…``MAX_SEED``; NaN or < 0: the next world of the sequence
 p2   start state (:class:`StartState`); NaN: ``DEFAULT_START_STATE``
 p3   episode index to record; NaN: the vehicle counts
-p4-7 unused (NaN)
+p4   layout seed, an integer 0…``MAX_SEED``: the obstacle layout (a built-in world's
+     procedural layout is generated from it); NaN or < 0: keep the current layout
+p5-7 unused (NaN)
 ==== ==================================================================================
+
+The world seed picks an episode within a layout (start pose, lighting, the person); the
+layout seed picks the layout itself (where the obstacles stand). A vehicle starts in the
+layout of its own configured seed; a reset with a layout seed rebuilds that layout (and stays
+in it for later resets that give none). Same layout seed and world seed → the same episode,
+whatever was flown before.
 
 A real autopilot answers UNSUPPORTED. A Kestrel vehicle answers DENIED (with a STATUSTEXT)
 for params :func:`decode_sim_reset` refuses, else ACCEPTED with ``result_param2`` = the seed
-used, then the new episode's first step reply (ending with the clock's step-end marker).
+used (the world seed: the ACK does not echo the layout seed), then the new episode's first
+step reply (ending with the clock's step-end marker). Seeds above 2**24 (world or layout)
+arrive rounded to a float32 integer.
 """
 from __future__ import annotations
 
@@ -63,6 +73,8 @@ class SimResetRequest(NamedTuple):
     """Start state of the vehicle."""
     episode: int | None
     """Episode index to record; None: the vehicle counts."""
+    layout: int | None = None
+    """Layout seed (where the obstacles stand); None: keep the current layout."""
 
 
 class SimResetParamError(ValueError):
@@ -70,10 +82,13 @@ class SimResetParamError(ValueError):
 
 
 def encode_sim_reset(seed: int | None = None, start: StartState = DEFAULT_START_STATE,
-                     episode: int | None = None) -> tuple[float, ...]:
-    """The seven COMMAND_LONG params (p1…p7) of a reset. Raises ValueError for a seed outside
-    0…MAX_SEED, a start state that is not a :class:`StartState` or a negative episode."""
+                     episode: int | None = None, layout: int | None = None
+                     ) -> tuple[float, ...]:
+    """The seven COMMAND_LONG params (p1…p7) of a reset. Raises ValueError for a seed or a
+    layout seed outside 0…MAX_SEED (or not an integer), a start state that is not a
+    :class:`StartState` or a negative episode."""
     seed = _index_or_none(seed, "seed", MAX_SEED)
+    layout = _index_or_none(layout, "layout", MAX_SEED)
     try:
         start = StartState(start)
     except ValueError:
@@ -81,7 +96,8 @@ def encode_sim_reset(seed: int | None = None, start: StartState = DEFAULT_START_
     episode = _index_or_none(episode, "episode", MAX_SEED)
     nan = math.nan
     return (nan if seed is None else float(seed), float(int(start)),
-            nan if episode is None else float(episode), nan, nan, nan, nan)
+            nan if episode is None else float(episode),
+            nan if layout is None else float(layout), nan, nan, nan)
 
 
 def _index_or_none(v, what: str, most: int) -> int | None:
@@ -98,14 +114,13 @@ def _index_or_none(v, what: str, most: int) -> int | None:
 
 def decode_sim_reset(params: Sequence[float]) -> SimResetRequest:
     """The reset that params p1…p7 ask for. Raises :class:`SimResetParamError` (its text
-    fits a STATUSTEXT) for a seed that is not an integer in 0…MAX_SEED, a start state that
-    is not one of :class:`StartState` (±inf included) or an infinite episode index."""
+    fits a STATUSTEXT) for a seed or layout seed that is not an integer in 0…MAX_SEED, a
+    start state that is not one of :class:`StartState` (±inf included) or an infinite
+    episode index."""
     seed_p, start_p, episode_p = params[0], params[1], params[2]
-    seed = None
-    if seed_p == seed_p and seed_p >= 0:
-        if seed_p > MAX_SEED or seed_p != int(seed_p):  # (inf is caught before int())
-            raise SimResetParamError("Sim reset: seed must be an integer")
-        seed = int(seed_p)
+    layout_p = params[3] if len(params) > 3 else math.nan
+    seed = _seed_param(seed_p, "seed")
+    layout = _seed_param(layout_p, "layout")
     if start_p != start_p:
         start_code = int(DEFAULT_START_STATE)
     elif not math.isfinite(start_p):
@@ -118,4 +133,15 @@ def decode_sim_reset(params: Sequence[float]) -> SimResetRequest:
         raise SimResetParamError(f"Sim reset: unknown start state {start_code}") from None
     if episode_p == episode_p and not math.isfinite(episode_p):
         raise SimResetParamError("Sim reset: episode must be finite")
-    return SimResetRequest(seed, start, int(episode_p) if episode_p == episode_p else None)
+    return SimResetRequest(seed, start, int(episode_p) if episode_p == episode_p else None,
+                           layout)
+
+
+def _seed_param(v: float, what: str) -> int | None:
+    """A seed param: None for NaN or < 0, else the integer (SimResetParamError if it is not
+    one in 0…MAX_SEED)."""
+    if v != v or v < 0:
+        return None
+    if v > MAX_SEED or v != int(v):  # (inf is caught before int())
+        raise SimResetParamError(f"Sim reset: {what} must be an integer")
+    return int(v)

@@ -4,9 +4,13 @@ Without ``--connect`` a lockstep bridge is started (``BridgeRunner``; ``--clock 
 real-time one) and supervised: if it crashes, the episode is marked ``bridge_restarted`` and the
 run goes on with a new bridge. ``--clock realtime`` flies a vehicle in real time (each step
 0.2 s of its clock while the setpoint streams; ``kestrel proxy`` makes its link lossy).
-Writes ``OUT/episodes.csv`` (episode, steps, reward, status, sim_s, wall_s, world_seed; the
-header before anything flies, each row as its episode ends) and ``OUT/summary.json`` (also
-after an interruption, with ``complete`` false); prints a summary table. SIGTERM stops the
+Writes ``OUT/episodes.csv`` (episode, steps, reward, status, sim_s, wall_s, world_seed,
+layout_seed; the header before anything flies, each row as its episode ends) and
+``OUT/summary.json`` (also after an interruption, with ``complete`` false); prints a summary
+table. ``--worlds``: ``sequence`` (default) flies world seed ``--seed``+i in the bridge's own
+layout (layout_seed empty); ``test`` / ``validation`` fly episode j in the held-out world
+``agent.learn.world_seeds.test_world_seed(j)`` / ``validation_world_seed(j)`` — as world seed
+and layout seed — the worlds a trained policy is tested / validated on. SIGTERM stops the
 bridge and exits 143; a SIGKILL takes the bridge down too (``mission.child``).
 ``--video FILE``: RGB with the detection box beside the shaped depth state (MP4 needs an
 ffmpeg plugin for imageio; else GIF).
@@ -29,7 +33,9 @@ from rich.console import Console
 from rich.table import Table
 from tqdm import tqdm
 
-FIELDS = ("episode", "steps", "reward", "status", "sim_s", "wall_s", "world_seed")
+FIELDS = ("episode", "steps", "reward", "status", "sim_s", "wall_s", "world_seed", "layout_seed")
+WORLDS = ("sequence", "test", "validation")
+"""``--worlds`` choices."""
 
 
 class FlyError(RuntimeError):
@@ -48,7 +54,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--world", default="simple",
                    help="empty | simple | complex | world file (own bridge only; default simple)")
     p.add_argument("--seed", type=int, default=0,
-                   help="first episode's world seed; episode i uses seed+i (default 0)")
+                   help="the bridge's seed (its layout) and the policy's; with --worlds "
+                        "sequence also the first episode's world seed: episode i uses seed+i "
+                        "(default 0)")
+    p.add_argument("--worlds", choices=WORLDS, default="sequence",
+                   help="which worlds the episodes fly: sequence (default; world seed "
+                        "--seed+i in the bridge's layout), test or validation (episode j: the "
+                        "held-out world agent.learn.world_seeds.test_world_seed(j) / "
+                        "validation_world_seed(j), its world and layout seed)")
     p.add_argument("--episodes", type=int, default=3, help="number of episodes (default 3)")
     p.add_argument("--max-steps", type=int, default=500, help="steps per episode (default 500)")
     p.add_argument("--connect", metavar="URL", default=None,
@@ -208,17 +221,30 @@ def _make_env(url: str, args, detector, env_config):
         raise FlyError(f"cannot connect to {url}: {why}") from None
 
 
-def fly_episode(env, policy, seed: int, episode: int, video=None, pbar=None) -> dict:
-    """One episode; returns a row of episodes.csv. LinkLost during reset → status link_lost."""
+def episode_worlds(worlds: str, seed: int, episode: int) -> tuple[int, int | None]:
+    """(world seed, layout seed or None: the bridge's layout) of episode ``episode`` (from 0)
+    for ``--worlds`` ``worlds``."""
+    if worlds == "sequence":
+        return seed + episode, None
+    from agent.learn.world_seeds import test_world_seed, validation_world_seed
+    s = (test_world_seed if worlds == "test" else validation_world_seed)(episode)
+    return s, s
+
+
+def fly_episode(env, policy, seed: int, episode: int, video=None, pbar=None,
+                layout: int | None = None) -> dict:
+    """One episode in world ``seed`` (and layout ``layout``; None: the vehicle's current one);
+    returns a row of episodes.csv. LinkLost during reset → status link_lost."""
     from agent.env import EpisodeStatus
     from agent.link import LinkError
     t0 = time.perf_counter()
     steps, total, sim_s = 0, 0.0, 0.0
     status = EpisodeStatus.LINK_LOST
-    world_seed = seed
+    world_seed, layout_seed = seed, layout
     try:
-        obs, info = env.reset(seed=seed, options={"episode": episode})
+        obs, info = env.reset(seed=seed, options={"episode": episode, "layout": layout})
         world_seed = info.get("world_seed", seed)
+        layout_seed = info.get("layout_seed", layout)
         if video is not None:
             video.add(env.render())
         while True:
@@ -237,7 +263,7 @@ def fly_episode(env, policy, seed: int, episode: int, video=None, pbar=None) -> 
         status = EpisodeStatus.LINK_LOST
     return {"episode": episode, "steps": steps, "reward": round(total, 4), "status": status.value,
             "sim_s": round(sim_s, 3), "wall_s": round(time.perf_counter() - t0, 3),
-            "world_seed": world_seed}
+            "world_seed": world_seed, "layout_seed": layout_seed}
 
 
 def link_counters(env) -> dict:
@@ -271,7 +297,8 @@ def summarise(rows: list[dict], args, restarts: int, link: dict | None = None) -
     rewards = [r["reward"] for r in rows] or [0.0]
     steps = [r["steps"] for r in rows] or [0]
     wall = sum(r["wall_s"] for r in rows)
-    return {"policy": args.policy, "world": args.world, "seed": args.seed, "episodes": len(rows),
+    return {"policy": args.policy, "world": args.world, "seed": args.seed,
+            "worlds": getattr(args, "worlds", "sequence"), "episodes": len(rows),
             "mean_reward": statistics.fmean(rewards), "mean_steps": statistics.fmean(steps),
             "max_steps": args.max_steps, "statuses": statuses,
             "steps_per_s": (sum(steps) / wall) if wall > 0 else 0.0,
@@ -435,7 +462,8 @@ def _run(args, console: Console) -> int:
         with open(out / "episodes.csv", "a", newline="") as f:  # the header is written
             w = csv.DictWriter(f, fieldnames=FIELDS)
             for ep in range(args.episodes):
-                row = fly_episode(env, policy, args.seed + ep, ep, video, pbar)
+                world_seed, layout = episode_worlds(args.worlds, args.seed, ep)
+                row = fly_episode(env, policy, world_seed, ep, video, pbar, layout)
                 pbar.update(args.max_steps - row["steps"])
                 if row["status"] == EpisodeStatus.LINK_LOST.value:
                     # a dead bridge is restarted (episode marked); a live one is reconnected

@@ -134,14 +134,17 @@ class Simulation:
         """What the vehicle hit in this episode (see :attr:`Crash.collision_id`), else None."""
         self._dt_s = 1.0 / config.control_rate_hz
         self.params.set(KS_CAM_MAX_M, config.camera.max_depth_m, force=True)
-        # PX4's geofence is a circle around home: the circle around the world's square bounds,
-        # so that nothing inside the square (or its fence) counts as a breach.
-        half = self.world.spec.bounds_half_extent_m or 0.0
-        self.params.set("GF_MAX_HOR_DIST", min(half * math.sqrt(2.0), 10000.0), force=True)
+        self._set_geofence()
         self.apply_params()
         self._place_vehicle(config.start)
 
     # ------------------------------------------------------------------ setup
+    def _set_geofence(self) -> None:
+        # PX4's geofence is a circle around home: the circle around the world's square bounds,
+        # so that nothing inside the square (or its fence) counts as a breach.
+        half = self.world.spec.bounds_half_extent_m or 0.0
+        self.params.set("GF_MAX_HOR_DIST", min(half * math.sqrt(2.0), 10000.0), force=True)
+
     def warm_up(self) -> None:
         """Compile every numba kernel of a step now (seconds on a cold cache): a compile
         inside a loop would stall its first step. Side-effect free: queries only, a throwaway controller, frames rendered
@@ -173,15 +176,40 @@ class Simulation:
 
     # ----------------------------------------------------------------- episodes
     def reset(self, seed: int | None = None, start: StartState = StartState.HOVER_HOLD,
-              episode: int | None = None) -> int:
+              episode: int | None = None, layout: int | None = None) -> int:
         """Start an episode: the world rebuilt for ``seed`` (None: the next seed of the
         sequence, :func:`episode_seed`), the vehicle put in ``start`` at the world's start
         pose, the commander with it. ``episode``: the index to record (None: the next one).
-        Takes no simulated time. Returns the seed used."""
+        Takes no simulated time. Returns the seed used.
+
+        ``layout``: the layout seed — the spec is rebuilt by ``load_world(config.world,
+        layout)`` when it differs from the current spec's seed (a new :class:`World`; the
+        camera repacks its geometry on the next render, as it keys it on the spec object);
+        None or the current one: the same World, only reset for ``seed``. For ``simple`` and
+        ``complex`` the layout seed places the obstacles; ``empty`` has none. A world *file*
+        keeps its obstacles (it has no procedural part, and it is read again): its layout
+        seed only becomes the spec seed mixed into every episode's draws (a randomised start,
+        varied lighting, the person), so a file's episode is (layout, seed), as a built-in
+        world's. The layout stays for later resets that give none. Same (layout, seed) →
+        the same episode, whatever was flown before (:meth:`World.reset` draws from the spec
+        seed and ``seed`` alone). A rebuild (spec, World, its first episode) takes ≈ 1 ms for
+        ``simple`` and ≈ 12 ms for ``complex`` (median of 20, wall, on 2 cores shared with
+        other work — 0.8–1.6 ms and 12–18 ms over runs, complex ≈ 8.5 ms of CPU; nearly all
+        of it ``complex``'s rejection-sampled placement in ``load_world``); the camera's repack
+        at the next render adds 0.04 / 0.3 ms. A reset that keeps its layout does none of it.
+        A world file that can no longer be read raises WorldFileError before anything
+        changes."""
         if seed is None:
             seed = episode_seed(self.config.seed, self.episode + 1)
+        new_world = None
+        if layout is not None and int(layout) != self.world.spec.seed:
+            new_world = World(load_world(self.config.world, int(layout)), seed)
         self.episode = self.episode + 1 if episode is None else int(episode)
-        self.world.reset(seed)
+        if new_world is None:
+            self.world.reset(seed)
+        else:  # World() has reset itself for seed: the same state as world.reset(seed)
+            self.world = new_world
+            self._set_geofence()
         self._place_vehicle(start)
         return seed
 

@@ -101,11 +101,11 @@ def test_sim_reset_params_decode_to_what_was_encoded(seed, start, episode):
     p = mc.encode_sim_reset(seed, start, episode)
     assert len(p) == 7 and all(math.isnan(v) for v in p[3:])
     got = mc.decode_sim_reset(p)
-    assert got == (seed, StartState(start), episode) and got.start is StartState(start)
+    assert got == (seed, StartState(start), episode, None) and got.start is StartState(start)
 
 
 def test_sim_reset_defaults_and_refusals_are_the_documented_ones():
-    assert mc.decode_sim_reset([NAN] * 7) == (None, mc.DEFAULT_START_STATE, None)
+    assert mc.decode_sim_reset([NAN] * 7) == (None, mc.DEFAULT_START_STATE, None, None)
     assert mc.DEFAULT_START_STATE is StartState.HOVER_HOLD
     assert mc.decode_sim_reset([-1.0, 0.0, NAN, NAN, NAN, NAN, NAN]).seed is None
     for p, text in (([1.5, 1, NAN], "seed must be an integer"),

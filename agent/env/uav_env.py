@@ -131,6 +131,7 @@ class KestrelAvoidEnv(gym.Env):
         self._ended = True
         self._seeded = False
         self.world_seed: int | None = None
+        self.layout_seed: int | None = None
         self._t0_sim_s = 0.0
         self.last_rgb: np.ndarray | None = None
         self.last_state: np.ndarray | None = None
@@ -166,8 +167,11 @@ class KestrelAvoidEnv(gym.Env):
     # ------------------------------------------------------------------ gym API
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         """Kestrel sim reset (world ``seed``; None → drawn from the env's RNG) to start
-        state 2 (hovering armed in OFFBOARD). Raises VehicleResetUnsupported on a real
-        vehicle, LinkLost when the bridge does not answer."""
+        state 2 (hovering armed in OFFBOARD). ``options``: ``episode`` (the index the vehicle
+        records), ``layout`` (the layout seed, an int; None or absent: the vehicle keeps its
+        current layout; ``info["layout_seed"]`` says which was asked for). Raises
+        VehicleResetUnsupported on a real vehicle, LinkLost when the bridge does not
+        answer."""
         if seed is None and not self._seeded and self.config.seed is not None:
             seed_rng = self.config.seed
             super().reset(seed=seed_rng)
@@ -176,9 +180,12 @@ class KestrelAvoidEnv(gym.Env):
         self._seeded = self._seeded or seed is not None or self.config.seed is not None
         world_seed = int(seed) if seed is not None else int(self.np_random.integers(0, 2**31 - 1))
         episode = (options or {}).get("episode")
+        layout = (options or {}).get("layout")
+        # only a given layout is passed: links without one (e.g. mission.realtime_steps) work
+        by_layout = {} if layout is None else {"layout": layout}
         try:
             r = self.link.sim_reset(seed=world_seed, start_state=StartState.HOVER_OFFBOARD,
-                                    episode=episode)
+                                    episode=episode, **by_layout)
         except SimResetUnsupported as exc:
             raise VehicleResetUnsupported(
                 "KestrelAvoidEnv.reset() needs a Kestrel simulator: this autopilot refused the "
@@ -186,6 +193,7 @@ class KestrelAvoidEnv(gym.Env):
                 "yourself (fly it back, hover it in OFFBOARD) before an episode; the env will "
                 "not move it.") from exc
         self.world_seed = r.seed if r.seed is not None else world_seed
+        self.layout_seed = None if layout is None else int(layout)
         self._steps = 0
         self._episode_return = 0.0
         self._ended = False
@@ -315,6 +323,7 @@ class KestrelAvoidEnv(gym.Env):
 
     def _info(self, r, status: EpisodeStatus, det, feats, terms: RewardTerms | None) -> dict:
         info = {"status": status, "step": self._steps, "world_seed": self.world_seed,
+                "layout_seed": self.layout_seed,
                 "bb_distance": feats.bb_distance, "bb_penalty": feats.bb_penalty,
                 "detection_box_px": self.last_box_rgb if det is not None else None,
                 "detection_score": float(det.score) if det is not None else None,

@@ -534,14 +534,15 @@ class PymavlinkLink:
 
     def sim_reset(self, seed: int | None = None,
                   start_state: StartState = StartState.HOVER_HOLD,
-                  episode: int | None = None) -> StepResult:
+                  episode: int | None = None, layout: int | None = None) -> StepResult:
         """Kestrel sim reset (``mavlink_contract.sim_reset``): rebuild the world for ``seed``
-        (None = next of the sequence), put the vehicle in ``start_state``; returns the first
+        (None = next of the sequence) in the obstacle layout of ``layout`` (None = keep the
+        vehicle's current layout), put the vehicle in ``start_state``; returns the first
         observation (telemetry + one frame per stream, up to the SYSTEM_TIME after the ACK).
-        Raises ValueError for a seed, start state or episode the command cannot carry, and
-        SimResetUnsupported on a real autopilot."""
+        Raises ValueError for a seed, start state, episode or layout the command cannot
+        carry, and SimResetUnsupported on a real autopilot."""
         cfg = self.config
-        params = encode_sim_reset(seed, start_state, episode)
+        params = encode_sim_reset(seed, start_state, episode, layout)
         start_state = StartState(start_state)
         # a resent reset is the same reset only when it names its world (seed); without one it
         # would draw the next world of the sequence again: one attempt then

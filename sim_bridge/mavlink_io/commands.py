@@ -19,6 +19,7 @@ from sim_bridge.mavlink_io.nav_commands import NAV_COMMANDS, execute_nav
 from sim_bridge.mavlink_io.streams import REQUESTABLE_ONCE, IntervalError, MessageStreams
 from sim_bridge.mavlink_io.telemetry import HOME_ALT_AMSL_M
 from sim_bridge.simulation import Simulation
+from sim_bridge.world import WorldFileError
 
 MAV_CMD_KESTREL_SIM_RESET = SIM_RESET_COMMAND
 """Kestrel's sim reset (params: mavlink_contract.sim_reset)."""
@@ -102,5 +103,8 @@ def _sim_reset(sim: Simulation, p: list[float]) -> CommandReply:
         req = decode_sim_reset(p)
     except SimResetParamError as exc:
         return _reply(CommandResult.DENIED, str(exc))
-    used = sim.reset(req.seed, req.start, req.episode)
+    try:
+        used = sim.reset(req.seed, req.start, req.episode, layout=req.layout)
+    except WorldFileError:  # a layout of a world file deleted or broken since the start
+        return _reply(CommandResult.FAILED, "Sim reset: world file unreadable")
     return CommandReply(CommandOutcome(CommandResult.ACCEPTED, None, used), was_reset=True)
