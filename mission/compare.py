@@ -26,12 +26,10 @@ Exit codes: 0 done, 2 bad mission/flag, 4 some trial failed (the others' results
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import os
 import shutil
 import signal
-import statistics
 import subprocess
 import sys
 import time
@@ -255,160 +253,33 @@ def run_ray(jobs: list[Job], address: str | None, console: Console, cpus_per_job
 
 
 # ----------------------------------------------------------------------------- results
-@dataclass
-class BaselineResult:
-    """A baseline's episodes over the seeds it flew."""
-
-    policy: str
-    reward: list[float] = field(default_factory=list)
-    steps: list[int] = field(default_factory=list)
+# The report itself lives in mission/compare_report.py (statistics: mission/stats.py).
+_STARTED = (time.time(), time.process_time())
+"""When this module was imported (the CLI's start): the provenance's wall and CPU origin."""
 
 
-def load_baselines(out: Path, mission: Mission) -> list[BaselineResult]:
-    res = []
-    for policy in mission.baselines:
-        b = BaselineResult(policy)
-        for seed in mission.seeds:
-            p = out / "baselines" / f"{policy}-s{seed}" / "episodes.csv"
-            if not p.exists():
-                continue
-            with open(p, newline="") as f:
-                for row in csv.DictReader(f):
-                    b.reward.append(float(row["reward"]))
-                    b.steps.append(int(row["steps"]))
-        if b.reward:
-            res.append(b)
-    return res
+def comparison_table(mission: Mission, out: Path, *, reps: int | None = None) -> tuple[str, dict]:
+    """The per-arm and baseline tables (Markdown) and every number of the report as a dict
+    (``summary.json``'s content less ``files`` and ``provenance``):
+    :func:`mission.compare_report.build_report`."""
+    from mission.compare_report import build_report
+    from mission.stats import DEFAULT_REPS
+    rep = build_report(mission, out, reps=DEFAULT_REPS if reps is None else reps)
+    return rep.table, rep.numbers
 
 
-def _final_eval(run_dir: Path) -> float | None:
-    """Mean return of a trial's last evaluation (greedy, on evaluation world seeds): the rows
-    of eval.csv with the largest ``after_episode``."""
-    p = run_dir / "eval.csv"
-    if not p.exists():
-        return None
-    with open(p, newline="") as f:
-        rows = list(csv.DictReader(f))
-    if not rows:
-        return None
-    last = max(int(r["after_episode"]) for r in rows)
-    return statistics.fmean(float(r["reward"]) for r in rows if int(r["after_episode"]) == last)
-
-
-def _ms(xs: list[float], digits: int = 2) -> str:
-    if not xs:
-        return "–"
-    if len(xs) == 1:
-        return f"{xs[0]:.{digits}f}"
-    return f"{statistics.fmean(xs):.{digits}f} ± {statistics.stdev(xs):.{digits}f}"
-
-
-PAPER_BLOCK_EPISODES = 100
-"""Roghair et al. average reward and steps over blocks of 100 episodes (Figures 5 and 6)."""
-
-
-def _ratio(xs: list[float], base: float | None, is_base: bool) -> str:
-    if is_base:
-        return "1.00" if xs else "–"
-    return f"{statistics.fmean(xs) / base:.2f}" if base and xs else "–"
-
-
-def comparison_table(mission: Mission, out: Path) -> tuple[str, dict]:
-    """Markdown table of the last block per exploration (mean ± sd over seeds, ratio to
-    ε-greedy, final greedy evaluation), the paper's measure (mean reward over the last
-    ``PAPER_BLOCK_EPISODES`` episodes, or all of a shorter run, and its ratio to ε-greedy) and
-    the baselines; also the numbers as a dict."""
-    from mission.report import load_run
-    block = mission.block_episodes
-    rows, numbers = [], {}
-    last_r: dict[str, list[float]] = {}
-    paper_r: dict[str, list[float]] = {}
-    for explore in mission.explorations:
-        runs = []
-        for seed in mission.seeds:
-            d = out / "trials" / f"{explore}-s{seed}"
-            if (d / "episodes.csv").exists() and (d / "config.toml").exists():
-                runs.append((d, load_run(d)))
-        lr = [statistics.fmean(r.reward[-block:]) for _, r in runs if r.reward]
-        ls = [statistics.fmean(r.steps[-block:]) for _, r in runs if r.steps]
-        fr = [statistics.fmean(r.reward[:block]) for _, r in runs if r.reward]
-        pr = [statistics.fmean(r.reward[-PAPER_BLOCK_EPISODES:]) for _, r in runs if r.reward]
-        ev = [v for v in (_final_eval(d) for d, _ in runs) if v is not None]
-        eps = [len(r.reward) for _, r in runs]
-        last_r[explore] = lr
-        paper_r[explore] = pr
-        numbers[explore] = {"seeds": len(runs), "episodes": eps, "last_block_reward": lr,
-                            "last_block_steps": ls, "first_block_reward": fr,
-                            "paper_block_reward": pr, "final_eval_return": ev}
-        rows.append((explore, len(runs), eps, fr, lr, ls, pr, ev))
-    base = statistics.fmean(last_r["epsilon"]) if last_r.get("epsilon") else None
-    paper_base = statistics.fmean(paper_r["epsilon"]) if paper_r.get("epsilon") else None
-    pb = PAPER_BLOCK_EPISODES
-    lines = [f"| policy | seeds | episodes | reward, first {block} | reward, last {block} | "
-             f"steps per episode, last {block} | last-block reward / ε-greedy | reward, last "
-             f"{pb} (the paper's block) | last-{pb} reward / ε-greedy | final greedy eval "
-             f"return |", "|---|---|---|---|---|---|---|---|---|---|"]
-    for explore, n, eps, fr, lr, ls, pr, ev in rows:
-        ratio = _ratio(lr, base, explore == "epsilon")
-        paper_ratio = _ratio(pr, paper_base, explore == "epsilon")
-        numbers[explore]["ratio_to_epsilon"] = ratio
-        numbers[explore]["paper_block_ratio_to_epsilon"] = paper_ratio
-        lines.append(f"| D3QN + {explore} | {n} | {','.join(map(str, eps)) or '–'} | {_ms(fr)} | "
-                     f"{_ms(lr)} | {_ms(ls, 1)} | {ratio} | {_ms(pr)} | {paper_ratio} | "
-                     f"{_ms(ev)} |")
-    for b in load_baselines(out, mission):
-        numbers[f"baseline:{b.policy}"] = {"reward": statistics.fmean(b.reward),
-                                           "steps": statistics.fmean(b.steps),
-                                           "episodes": len(b.reward)}
-        what = "hand-written" if b.policy == "reactive" else "uniform"
-        lines.append(f"| baseline: {b.policy} ({what}, evaluation seeds) | {len(mission.seeds)} | "
-                     f"{len(b.reward)} | – | {_ms(b.reward)} (per episode) | "
-                     f"{_ms([float(s) for s in b.steps], 1)} | – | – | – | – |")
-    return "\n".join(lines) + "\n", numbers
-
-
-def paper_lines(mission: Mission) -> str:
-    p = mission.paper
-    out = []
-    if p.reward_ratio_guidance_vs_epsilon:
-        out.append(f"- guidance / ε-greedy average reward, last {PAPER_BLOCK_EPISODES} "
-                   f"episodes: **{p.reward_ratio_guidance_vs_epsilon:g}×**")
-    if p.steps_guidance and p.steps_epsilon:
-        out.append(f"- steps per episode, last {PAPER_BLOCK_EPISODES} episodes: guidance "
-                   f"~{p.steps_guidance:g}, ε-greedy ~{p.steps_epsilon:g}")
-    if p.note:
-        out.append(f"- {p.note}")
-    return "\n".join(out) + "\n" if out else "(none given)\n"
-
-
-def write_report(mission: Mission, out: Path) -> tuple[str, list[Path]]:
-    """Figures 5 and 6 and summary.md from whatever trials have episodes; → (table, files)."""
-    from mission.report import load_run, plot
-    groups: dict[tuple[str, str], list] = {}
-    for explore in mission.explorations:
-        for seed in mission.seeds:
-            d = out / "trials" / f"{explore}-s{seed}"
-            if (d / "episodes.csv").exists() and (d / "config.toml").exists():
-                r = load_run(d)
-                if r.reward:
-                    groups.setdefault((r.env, r.explore), []).append(r)
-    table, numbers = comparison_table(mission, out)
-    files = []
-    if groups:
-        files.append(plot(groups, "reward", mission.block_episodes, out / "reward.png"))
-        files.append(plot(groups, "steps", mission.block_episodes, out / "steps.png"))
-    md = [f"# {mission.name}: {mission.description}\n\n",
-          f"Blocks of {mission.block_episodes} episodes; mean ± sd over seeds "
-          f"({', '.join(map(str, mission.seeds))}). Baselines fly each seed's evaluation world "
-          f"seeds ({mission.baseline_episodes} episodes each).\n\n", table,
-          "\nThe paper (Roghair et al.) for this setup:\n\n", paper_lines(mission),
-          "\n![average reward per block](reward.png)\n![average steps per block](steps.png)\n",
-          "\nTrials: `trials/<exploration>-s<seed>/` (run directories: episodes.csv, eval.csv, "
-          "TensorBoard in tb/, checkpoints/); baselines: `baselines/<policy>-s<seed>/`.\n"]
-    (out / "summary.md").write_text("".join(md))
-    (out / "summary.json").write_text(json.dumps(numbers, indent=2))
-    files += [out / "summary.md", out / "summary.json"]
-    return table, files
+def write_report(mission: Mission, out: Path, *, reps: int | None = None,
+                 started: tuple[float, float] | None = None) -> tuple[str, list[Path]]:
+    """summary.md, summary.json (with ``provenance``), reward_steps.png, eval_steps.png,
+    reward.png and steps.png from whatever trials and baselines have results; → (tables,
+    files). ``started``: (``time.time()``, ``time.process_time()``) at the start of the work
+    (default: when this module was imported)."""
+    from mission.compare_report import write_report as _write
+    from mission.provenance import provenance
+    from mission.stats import DEFAULT_REPS
+    wall, cpu = started or _STARTED
+    return _write(mission, out, reps=DEFAULT_REPS if reps is None else reps,
+                  provenance=lambda: provenance(wall, cpu))
 
 
 # ----------------------------------------------------------------------------- CLI

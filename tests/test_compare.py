@@ -97,14 +97,19 @@ def test_table_blocks_ratios_and_the_papers_100_episode_block(tmp_path):
             with open(d / "episodes.csv", "w") as f:
                 f.write("episode,steps,reward\n")
                 f.writelines(f"{i},{10 + seed},{scale * (i + 4 * seed)}\n" for i in range(120))
-    _, numbers = comparison_table(mission, tmp_path)
-    eps, gui = numbers["epsilon"], numbers["guidance"]
+    _, numbers = comparison_table(mission, tmp_path, reps=200)
+    eps, gui = numbers["arms"]["epsilon"], numbers["arms"]["guidance"]
     # last 10 of 0..119: mean 114.5 (+4 for seed 1); last 100: mean 69.5 (+4)
-    assert eps["last_block_reward"] == [114.5, 118.5] and eps["first_block_reward"] == [4.5, 8.5]
-    assert eps["paper_block_reward"] == [69.5, 73.5] and gui["paper_block_reward"] == [139.0, 147.0]
+    assert eps["last_block_reward"]["scores"] == [114.5, 118.5]
+    assert eps["first_block_reward"] == [4.5, 8.5]
+    assert eps["paper_block_reward"]["scores"] == [69.5, 73.5]
+    assert gui["paper_block_reward"]["scores"] == [139.0, 147.0]
     assert eps["last_block_steps"] == [10.0, 11.0]
-    assert gui["ratio_to_epsilon"] == gui["paper_block_ratio_to_epsilon"] == "2.00"
-    assert eps["paper_block_ratio_to_epsilon"] == "1.00"
+    assert gui["ratio_to_epsilon"] == pytest.approx(2.0)
+    assert gui["paper_block_ratio_to_epsilon"] == pytest.approx(2.0)
+    assert eps["paper_block_ratio_to_epsilon"] == 1.0
+    # no eval.csv in these directories: no test return, said so rather than invented
+    assert eps["test_return"]["n"] == 0 and eps["test_return"]["iqm"] is None
 
 
 def test_two_jobs_then_nothing_rerun(tmp_path, capsys):
@@ -116,12 +121,14 @@ def test_two_jobs_then_nothing_rerun(tmp_path, capsys):
         run = out / "trials" / f"{e}-s0"
         assert _episodes(run) == [0, 1, 2, 3]
         assert json.loads((run / "summary.json").read_text())["status"] == "completed"
-    for f in ("reward.png", "steps.png", "summary.md", "summary.json", "mission.toml"):
+    for f in ("reward.png", "steps.png", "reward_steps.png", "eval_steps.png", "summary.md",
+              "summary.json", "mission.toml"):
         assert (out / f).stat().st_size > 0, f
     md = (out / "summary.md").read_text()
-    assert "| D3QN + epsilon | 1 | 4 |" in md and "| D3QN + guidance | 1 | 4 |" in md
+    assert "| epsilon | 0 | 4 |" in md and "| guidance | 0 | 4 |" in md
     numbers = json.loads((out / "summary.json").read_text())
-    assert numbers["epsilon"]["ratio_to_epsilon"] == "1.00"
+    assert numbers["arms"]["epsilon"]["ratio_to_epsilon"] == 1.0
+    assert numbers["provenance"]["libraries"]["kestrel"]
     before = (out / "trials" / "epsilon-s0" / "episodes.csv").stat().st_mtime_ns
     # the rerun in this process: it has nothing to start (the CLI process: the run above)
     code = cli.main(["compare", "--mission", str(_mission(tmp_path)), "--out", str(out),
@@ -217,7 +224,7 @@ def test_ray_backend_two_trials(tmp_path):
     assert p.returncode == 0, p.stdout + p.stderr
     for s in (0, 1):
         assert _episodes(out / "trials" / f"epsilon-s{s}") == [0, 1, 2]
-    assert "| D3QN + epsilon | 2 | 3,3 |" in (out / "summary.md").read_text()
+    assert "| epsilon | 0,1 | 3,3 |" in (out / "summary.md").read_text()
 
 
 @pytest.mark.parametrize("value", ["0", "-2", "many"])
