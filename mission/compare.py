@@ -83,39 +83,55 @@ def trial_state(run_dir: Path) -> str:
     return "fresh"
 
 
-def plan(mission: Mission, out: Path, episodes: int | None) -> list[Job]:
-    """The trials and baseline jobs still to run (finished ones left out)."""
-    from agent.learn.trainer import eval_world_seed
+def _arm_args(arm: str) -> list[str]:
+    """``kestrel train`` flags of an arm (mission_file.ARMS)."""
+    from mission.mission_file import ARMS
+    over = ARMS[arm]
+    return ["--explore", over["explore.kind"],
+            "--set", f"d3qn.prioritized_replay={'true' if over['d3qn.prioritized_replay'] else 'false'}"]
+
+
+def plan(mission: Mission, out: Path, episodes: int | None,
+         total_steps: int | None = None) -> list[Job]:
+    """The trials and baseline jobs still to run (finished ones left out).
+
+    Every trial of seed s flies the same training worlds whatever its arm, and every trial
+    and baseline is tested on the same held-out test worlds (agent/learn/world_seeds.py); a
+    baseline flies those test worlds once (``OUT/baselines/<policy>-s0``: the worlds do not
+    depend on the seed)."""
     jobs: list[Job] = []
-    for explore in mission.explorations:
+    for arm in mission.explorations:
         for seed in mission.seeds:
-            run_dir = out / "trials" / f"{explore}-s{seed}"
+            run_dir = out / "trials" / f"{arm}-s{seed}"
             state = trial_state(run_dir)
             if state == "done":
                 continue
             if state == "fresh" and run_dir.exists():
                 shutil.rmtree(run_dir)  # died before its first checkpoint: nothing to keep
-            args = ["train", "--mission", str(mission.path), "--explore", explore,
+            args = ["train", "--mission", str(mission.path), *_arm_args(arm),
                     "--seed", str(seed), "--run-dir", str(run_dir), "--quiet"]
             if episodes is not None:
                 args += ["--episodes", str(episodes)]
+            if total_steps is not None:
+                args += ["--total-steps", str(total_steps)]
             if state == "resume":
                 args = ["train", "--run-dir", str(run_dir), "--resume", "--quiet"]
-            jobs.append(Job(f"{explore}-s{seed}", run_dir, "mission.cli", args))
+            jobs.append(Job(f"{arm}-s{seed}", run_dir, "mission.cli", args))
     cfg = mission.train_config()
     world, max_steps = cfg.kestrel.world, cfg.env.max_steps
+    n_test = cfg.test_episodes or mission.baseline_episodes
     for policy in mission.baselines:
-        for seed in mission.seeds:
-            d = out / "baselines" / f"{policy}-s{seed}"
-            if (d / "summary.json").exists():
-                continue
-            if d.exists():
-                shutil.rmtree(d)
-            args = ["fly", "--policy", policy, "--world", world,
-                    "--seed", str(eval_world_seed(seed, 0)),
-                    "--episodes", str(mission.baseline_episodes), "--max-steps", str(max_steps),
-                    "--out", str(d), "--quiet"]
-            jobs.append(Job(f"{policy}-s{seed}", d, "mission.cli", args, kind="baseline"))
+        d = out / "baselines" / f"{policy}-s0"
+        if (d / "summary.json").exists():
+            continue
+        if d.exists():
+            shutil.rmtree(d)
+        args = ["fly", "--policy", policy, "--world", world, "--worlds", "test", "--seed", "0",
+                "--episodes", str(n_test), "--max-steps", str(max_steps),
+                "--out", str(d), "--quiet"]
+        if not cfg.kestrel.detector:
+            args.append("--no-detector")
+        jobs.append(Job(f"{policy}-s0", d, "mission.cli", args, kind="baseline"))
     return jobs
 
 
@@ -288,7 +304,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="mission (default paper-simple; shipped: quickstart, paper-simple, "
                         "paper-complex)")
     p.add_argument("--seeds", type=int, metavar="N", help="seeds 0…N-1 instead of the mission's")
-    p.add_argument("--episodes", type=int, metavar="N", help="episodes per trial instead of the mission's")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--episodes", type=int, metavar="N",
+                   help="episodes per trial instead of the mission's budget")
+    g.add_argument("--total-steps", type=int, metavar="N",
+                   help="env steps per trial instead of the mission's budget (the same for "
+                        "every arm)")
     p.add_argument("--explore", metavar="LIST", help="comma-separated subset of the explorations")
     p.add_argument("--jobs", metavar="N|auto",
                    help="trials at once, or auto: one per CPU (default: the mission's)")
@@ -317,10 +338,10 @@ def _mission_for(args) -> Mission:
         over["seeds"] = tuple(range(args.seeds))
     if args.explore:
         wanted = tuple(x.strip() for x in args.explore.split(",") if x.strip())
-        bad = [x for x in wanted if x not in ("epsilon", "convergence", "guidance")]
+        from mission.mission_file import ARMS
+        bad = [x for x in wanted if x not in ARMS]
         if bad or not wanted:
-            raise CompareError(f"--explore {args.explore!r}: choose from epsilon, convergence, "
-                               "guidance")
+            raise CompareError(f"--explore {args.explore!r}: choose from {', '.join(ARMS)}")
         over["explorations"] = wanted
     if args.jobs is not None:
         try:
@@ -329,6 +350,8 @@ def _mission_for(args) -> Mission:
             raise CompareError(f"--jobs {args.jobs!r}: must be an integer >= 1 or auto") from None
     if args.episodes is not None and args.episodes < 1:
         raise CompareError("--episodes must be >= 1")
+    if args.total_steps is not None and args.total_steps < 1:
+        raise CompareError("--total-steps must be >= 1")
     return dataclasses.replace(m, **over) if over else m
 
 
@@ -355,10 +378,10 @@ def _run(args, console: Console) -> int:
         plan_file = out / "plan.json"
         plan_file.write_text(json.dumps({
             "mission": str(mission.path), "explorations": mission.explorations,
-            "seeds": mission.seeds, "episodes": args.episodes, "jobs": n_jobs,
-            "backend": args.backend}, indent=2))
+            "seeds": mission.seeds, "episodes": args.episodes, "total_steps": args.total_steps,
+            "jobs": n_jobs, "backend": args.backend}, indent=2))
         shutil.copyfile(mission.path, out / "mission.toml")
-        jobs = plan(mission, out, args.episodes)
+        jobs = plan(mission, out, args.episodes, args.total_steps)
         n_trials = sum(j.kind == "trial" for j in jobs)
         console.print(f"{mission.name}: {n_trials} trial(s) and "
                       f"{len(jobs) - n_trials} baseline job(s) to run → {out}")

@@ -42,7 +42,25 @@ from pathlib import Path
 from typing import Any
 
 MISSIONS_DIR = Path(__file__).resolve().parent / "missions"
-EXPLORATIONS = ("epsilon", "convergence", "guidance")
+ARMS: dict[str, dict[str, Any]] = {
+    "epsilon": {"explore.kind": "epsilon", "d3qn.prioritized_replay": False},
+    "epsilon_per": {"explore.kind": "epsilon", "d3qn.prioritized_replay": True},
+    "convergence": {"explore.kind": "convergence", "d3qn.prioritized_replay": False},
+    "guidance": {"explore.kind": "guidance", "d3qn.prioritized_replay": True},
+}
+"""The arms a mission can compare, as TrainConfig overrides. ``epsilon_per`` is ε-greedy with
+guidance's rank-based prioritized replay: beside ``guidance`` it tells the exploration's
+effect from the replay's (guidance uses prioritized replay, Algorithm 2)."""
+EXPLORATIONS = tuple(ARMS)
+
+
+def arm_of(explore_kind: str, prioritized: bool) -> str:
+    """The arm name of a run's exploration kind and replay (``epsilon`` + prioritized →
+    ``epsilon_per``; an unusual pairing gets a suffix: ``guidance_uniform``)."""
+    for name, over in ARMS.items():
+        if over["explore.kind"] == explore_kind and over["d3qn.prioritized_replay"] == prioritized:
+            return name
+    return f"{explore_kind}_{'per' if prioritized else 'uniform'}"
 BASELINES = ("reactive", "random")
 
 
@@ -75,7 +93,7 @@ class Mission:
     description: str = ""
     """One paragraph for people."""
     explorations: tuple[str, ...] = ("guidance",)
-    """Exploration strategies to train (epsilon | convergence | guidance)."""
+    """Arms to train (:data:`ARMS`: epsilon | epsilon_per | convergence | guidance)."""
     seeds: tuple[int, ...] = (0,)
     """Seeds of the trials (each exploration is trained once per seed)."""
     jobs: int | None = 1
@@ -84,9 +102,11 @@ class Mission:
     block_episodes: int = 100
     """Episodes per block of the paper's curves (Figures 5 and 6 use 100)."""
     baselines: tuple[str, ...] = ()
-    """Hand-written policies flown on the trials' evaluation seeds (reactive | random)."""
+    """Hand-written policies flown on the test worlds the trials' ``best.pt`` is tested on
+    (reactive | random)."""
     baseline_episodes: int = 10
-    """Episodes each baseline flies per seed."""
+    """Test worlds each baseline flies (the trials' ``train.test_episodes`` when that is
+    set: the same worlds)."""
     paper: PaperFigures = field(default_factory=PaperFigures)
     """The paper's figures for this setup."""
     train: dict[str, Any] = field(default_factory=dict)
@@ -100,7 +120,7 @@ class Mission:
         cfg = config_from_dict(self.train)
         over: dict[str, Any] = {}
         if explore is not None:
-            over["explore.kind"] = explore
+            over.update(ARMS[explore] if explore in ARMS else {"explore.kind": explore})
         if seed is not None:
             over["seed"] = seed
         if "block_episodes" not in self.train:

@@ -200,8 +200,55 @@ def default_run_dir(cfg) -> Path:
                            f"{datetime.now():%Y%m%d-%H%M%S}")
 
 
+def exploration_summary(rows) -> dict:
+    """What the exploration did over the run, from the episodes' diagnostics: the share of
+    each action among exploration choices and among all choices, the normalised entropy of
+    the exploration choices, the altitude range and the coverage (see
+    agent/learn/diagnostics.py)."""
+    import math
+
+    import numpy as np
+
+    from agent.learn.diagnostics import normalised_entropy, parse_counts
+
+    def total(key: str) -> np.ndarray:
+        out = None
+        for r in rows:
+            c = parse_counts(str(r.diag.get(key, "")))
+            if len(c):
+                out = c if out is None else out + c
+        return np.zeros(0, np.int64) if out is None else out
+
+    def fin(key: str) -> list[float]:
+        vals = []
+        for r in rows:
+            try:
+                v = float(r.diag.get(key, "nan"))
+            except (TypeError, ValueError):
+                continue
+            if math.isfinite(v):
+                vals.append(v)
+        return vals
+
+    exp, act = total("explore_counts"), total("action_counts")
+    alt_lo, alt_hi, cov = fin("alt_min_m"), fin("alt_max_m"), fin("coverage_cells")
+    return {
+        "explore_share_by_action": ([round(float(v), 4) for v in exp / exp.sum()]
+                                    if exp.sum() else []),
+        "action_share_by_action": ([round(float(v), 4) for v in act / act.sum()]
+                                   if act.sum() else []),
+        "explore_choices": int(exp.sum()), "explore_entropy": normalised_entropy(exp),
+        "explore_top_share": float(exp.max() / exp.sum()) if exp.sum() else float("nan"),
+        "guided_choices": int(sum(fin("guided"))),
+        "repicks": int(sum(fin("repicks"))), "all_converged": int(sum(fin("all_converged"))),
+        "alt_min_m": min(alt_lo) if alt_lo else None, "alt_max_m": max(alt_hi) if alt_hi else None,
+        "coverage_cells_mean": statistics.fmean(cov) if cov else None,
+    }
+
+
 def summarise(result, cfg, timers: dict, steps_per_s: float) -> dict:
     """The numbers a reader wants from a run (also written to summary.json)."""
+    from mission.mission_file import arm_of
     rows = result.rows
     n = min(20, len(rows))
 
@@ -213,7 +260,9 @@ def summarise(result, cfg, timers: dict, steps_per_s: float) -> dict:
     blocks = [rows[i:i + b] for i in range(0, len(rows), b)]
     return {
         "status": result.status.value, "message": result.message,
-        "explore": cfg.explore.kind.value, "env": cfg.env_id or cfg.kestrel.world,
+        "explore": cfg.explore.kind.value,
+        "arm": arm_of(cfg.explore.kind.value, bool(cfg.replay.prioritized)),
+        "env": cfg.env_id or cfg.kestrel.world,
         "seed": cfg.seed, "episodes": result.episodes, "global_step": result.global_step,
         "first20_reward": mean(r.reward for r in rows[:n]),
         "last20_reward": mean(r.reward for r in rows[-n:]),
@@ -223,6 +272,8 @@ def summarise(result, cfg, timers: dict, steps_per_s: float) -> dict:
         "block_reward": [mean(r.reward for r in blk) for blk in blocks],
         "block_steps": [mean(r.steps for r in blk) for blk in blocks],
         "best_eval_return": result.best_eval_return,
+        "test_return": result.test_return,
+        "exploration": exploration_summary(rows),
         "steps_per_s": steps_per_s,
         "stage_s": {k: round(v, 3) for k, v in timers.items()},
     }
@@ -286,6 +337,10 @@ def _run(args, console: Console) -> int:
         raise TrainCliError(f"--run-dir {run_dir}: {exc.strerror or exc}") from None
     if not cfg.env_id:
         envs = KestrelEnvSource(cfg, run_dir)
+    import time
+
+    from mission.provenance import provenance
+    t_wall, t_cpu = time.time(), time.process_time()
     with _StopFlag() as stop:
         trainer = Trainer(cfg, run_dir, envs, resume=args.resume, progress=not args.quiet,
                           should_stop=stop)
@@ -298,6 +353,7 @@ def _run(args, console: Console) -> int:
                 raise
             raise TrainCliError(str(exc)) from None
     summary = summarise(result, cfg, trainer.timers.s, trainer.steps_per_s)
+    summary["provenance"] = provenance(t_wall, t_cpu)
     (run_dir / "summary.json").write_text(json.dumps(summary, indent=2))
     png = plot_curve(result.rows, run_dir / "curve.png",
                      f"{cfg.explore.kind.value} on {cfg.env_id or cfg.kestrel.world}, seed {cfg.seed}")
@@ -310,7 +366,7 @@ def _print_summary(console: Console, s: dict, run_dir: Path, png: Path | None) -
     t.add_column("metric")
     t.add_column("value", justify="right")
     for k in ("episodes", "global_step", "steps_per_s", "first20_reward", "last20_reward", "first20_steps",
-              "last20_steps", "best_eval_return"):
+              "last20_steps", "best_eval_return", "test_return"):
         v = s[k]
         t.add_row(k, f"{v:.3f}" if isinstance(v, float) else str(v))
     console.print(t)

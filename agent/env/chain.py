@@ -3,11 +3,12 @@
 ``Kestrel/ImageChain-v0`` (and ``Kestrel/VectorChain-v0``, the same task with the position
 as a one-hot vector) check an exploration strategy where the right answer is known. The agent
 stands on one of ``length`` cells in a row; it starts on cell 1. Actions: 0 steps right, 1
-steps left, 2 and 3 stay. Reaching the last cell gives +1 and ends the episode; every step
-on cell 0 gives +0.001 (a small, easy distractor); an episode ends after ``2 × length``
-steps. A uniformly random policy moves right with probability 1/4 and left with 1/4, so it
-almost never reaches the far end within the time limit (it needs ``length − 2`` more right
-than left moves), and ε-greedy DQN learns the distractor. An exploration that seeks
+steps left, 2…7 stay. Reaching the last cell gives +1 and ends the episode; every step on
+cell 0 gives +0.001 (a small, easy distractor); an episode ends after ``2 × length`` steps.
+A uniformly random policy moves right with probability 1/8 and left with 1/8, so it never
+reaches the far end within the time limit in practice (it needs ``length − 2`` more right
+than left moves), and ε-greedy DQN finds the goal only when its untrained greedy action
+happens to be "right" for long enough. An exploration that seeks
 unfamiliar states finds the goal by going right, because right is where the unseen states
 are — exactly what guidance exploration's domain network + density are for.
 
@@ -26,6 +27,8 @@ GOAL_REWARD = 1.0
 """Reward on reaching the last cell (the episode ends)."""
 DISTRACTOR_REWARD = 0.001
 """Reward of each step spent on cell 0."""
+N_ACTIONS = 8
+"""0 right, 1 left, 2…7 stay."""
 
 
 class ChainEnv(gym.Env):
@@ -41,7 +44,7 @@ class ChainEnv(gym.Env):
         self.length = length
         self.obs_kind = obs
         self.max_steps = 2 * length
-        self.action_space = gym.spaces.Discrete(4)
+        self.action_space = gym.spaces.Discrete(N_ACTIONS)
         if obs == "image":
             self.observation_space = gym.spaces.Box(0.0, 1.0, (1, IMAGE_HW, IMAGE_HW), np.float32)
         else:
@@ -65,7 +68,7 @@ class ChainEnv(gym.Env):
 
     def step(self, action):
         if not self.action_space.contains(action):
-            raise ValueError(f"invalid action {action!r}: expected 0..3")
+            raise ValueError(f"invalid action {action!r}: expected 0..{N_ACTIONS - 1}")
         a = int(action)
         if a == 0:
             self.pos = min(self.pos + 1, self.length - 1)

@@ -10,11 +10,11 @@ The space the mixture lives in (:class:`FeatureScaling`): a density over raw poo
 diagonal covariances is dominated by near-constant pixels (sky, ground) whose variances are
 tiny — any prediction that differs there by a hair is "unfamiliar", whatever the action. So
 at each fit the window is standardised per feature (mean and standard deviation of the
-window, the deviation floored at ``std_floor``) and, by default, read as probabilistic PCA
-reads it: the mixture is fitted on the ``pca_components`` leading principal directions,
-whitened, and what lies outside them is an isotropic Gaussian (:class:`FeatureTransform`);
-candidates are scored after the same transform, so a prediction that is new where the window
-never varied still counts as new. Low-dimensional states (fewer features than
+window, the deviation floored at ``std_floor``) and, by default, projected on the window's
+``pca_components`` leading principal directions, whitened (each direction's deviation
+floored at one ``std_floor``); the mixture is fitted there and candidates are scored after
+the same transform (:class:`FeatureTransform`; ``pca_residual`` adds the probabilistic-PCA
+term for what lies outside the subspace). Low-dimensional states (fewer features than
 ``pca_components``) are only standardised: a per-feature rescale, which a diagonal mixture
 follows, so their behaviour is unchanged. ``scaling = "none"`` is the raw space of before.
 
@@ -114,6 +114,12 @@ class FamiliarityConfig:
     pca_components: int = 16
     """Principal directions kept by ``scaling = "pca"`` (when the features have more; else
     only standardised). 16 of the 256 pooled pixels hold most of a depth frame's variation."""
+    pca_residual: bool = False
+    """With ``scaling = "pca"``: also score what lies outside the principal subspace, as an
+    isotropic Gaussian (probabilistic PCA). Off by default: outside the subspace lie the
+    directions the window never varied in, where the domain network's small, action-specific
+    errors then decide the argmin (measured on the image chain, 2026-12-22: guidance took one
+    'stay' action 28 times of 28 per episode and never reached the goal)."""
     std_floor: float = 0.05
     """Smallest per-feature standard deviation used when standardising (feature units: for
     depth images a fraction of the depth range, 0.05 = 1 m of 20 m), so that a pixel that
@@ -223,12 +229,16 @@ class FeatureTransform:
     largest entry is positive), the mixture sees the whitened coordinates ``z @ basis / sd``
     (``sd`` (D,) the directions' standard deviations, floored at σ), and the residual of z
     outside the subspace is an isotropic Gaussian of variance σ² = the mean variance of the
-    discarded directions, at least 1 (one ``std_floor`` of raw deviation). Without the
-    residual a candidate that is new in a direction the window never varied in — a pixel
-    never lit — would look familiar; with it, that novelty counts, at the scale σ."""
+    discarded directions, at least 1 (one ``std_floor`` of raw deviation) — when
+    ``pca_residual`` is on. Off (the default), the density is the mixture's over the
+    subspace alone: novelty along the directions the window varies in counts (a bar past the
+    last position seen), novelty where it never varied does not (and neither does the domain
+    network's noise there)."""
 
     def __init__(self, mean: np.ndarray, scale: np.ndarray, basis: np.ndarray | None = None,
-                 sd: np.ndarray | None = None, residual_var: float = 1.0) -> None:
+                 sd: np.ndarray | None = None, residual_var: float = 1.0,
+                 residual: bool = False) -> None:
+        self.residual = bool(residual)
         self.mean = np.asarray(mean, dtype=np.float64)
         self.scale = np.asarray(scale, dtype=np.float64)
         self.basis = None if basis is None else np.asarray(basis, dtype=np.float64)
@@ -262,7 +272,7 @@ class FeatureTransform:
         signs = np.sign(comps[np.abs(comps).argmax(axis=0), np.arange(k)])
         signs[signs == 0] = 1.0
         sd = np.sqrt(np.maximum(var[:k], residual_var))
-        return cls(mean, scale, comps * signs, sd, residual_var)
+        return cls(mean, scale, comps * signs, sd, residual_var, config.pca_residual)
 
     def _z(self, x: np.ndarray) -> np.ndarray:
         return (x - self.mean) / self.scale
@@ -278,6 +288,8 @@ class FeatureTransform:
         (PCA); 0 otherwise."""
         if self.basis is None:
             return np.zeros(len(x))
+        if not self.residual:
+            return np.full(len(x), -float(np.log(self.sd).sum()))
         z = self._z(x)
         r = z - (z @ self.basis) @ self.basis.T
         n_res = len(self.mean) - self.basis.shape[1]
@@ -289,12 +301,12 @@ class FeatureTransform:
         return {"mean": self.mean.copy(), "scale": self.scale.copy(),
                 "basis": None if self.basis is None else self.basis.copy(),
                 "sd": None if self.sd is None else self.sd.copy(),
-                "residual_var": self.residual_var}
+                "residual_var": self.residual_var, "residual": self.residual}
 
     @classmethod
     def from_state_dict(cls, d: dict) -> "FeatureTransform":
         return cls(d["mean"], d["scale"], d.get("basis"), d.get("sd"),
-                   float(d.get("residual_var", 1.0)))
+                   float(d.get("residual_var", 1.0)), bool(d.get("residual", False)))
 
 
 _MIXTURE_ATTRIBUTES = (
