@@ -183,14 +183,15 @@ def test_kestrel_env_trials_and_baselines(tmp_path):
     f.write_text("""
 [mission]
 name = "k"
-explorations = ["epsilon"]
+explorations = ["epsilon", "epsilon_per"]
 seeds = 1
 block_episodes = 1
 baselines = ["reactive", "random"]
 baseline_episodes = 1
 [train]
-episodes = 1
+episodes = 2
 eval_every_episodes = 0
+test_episodes = 1
 [train.d3qn]
 learning_starts_steps = 5
 [train.env]
@@ -203,12 +204,26 @@ detector = false
     p = _compare("--mission", str(f), "--out", str(out))
     assert p.returncode == 0, p.stdout + p.stderr + "".join(
         x.read_text() for x in out.rglob("*.log"))
-    assert _episodes(out / "trials" / "epsilon-s0") == [0]
-    from agent.learn.trainer import eval_world_seed
+    from agent.learn.world_seeds import test_world_seed, train_world_seed
+    # the fair protocol: both arms of seed 0 fly the same training worlds, are tested on the
+    # same held-out world, and the baselines fly exactly that world (layout included)
+    tested = {}
+    for arm in ("epsilon", "epsilon_per"):
+        run = out / "trials" / f"{arm}-s0"
+        assert _episodes(run) == [0, 1]
+        with open(run / "episodes.csv", newline="") as fh:
+            assert [int(r["world_seed"]) for r in csv.DictReader(fh)] == \
+                [train_world_seed(0, 0), train_world_seed(0, 1)]
+        with open(run / "eval.csv", newline="") as fh:
+            tested[arm] = [(r["split"], int(r["world_seed"])) for r in csv.DictReader(fh)]
+        summary = json.loads((run / "summary.json").read_text())
+        assert summary["arm"] == arm and summary["test_return"] is not None
+    assert tested["epsilon"] == tested["epsilon_per"] == [("test", test_world_seed(0))]
     for policy in ("reactive", "random"):
         with open(out / "baselines" / f"{policy}-s0" / "episodes.csv", newline="") as fh:
             rows = list(csv.DictReader(fh))
-        assert [int(r["world_seed"]) for r in rows] == [eval_world_seed(0, 0)]
+        assert [int(r["world_seed"]) for r in rows] == [test_world_seed(0)]
+        assert [int(r["layout_seed"]) for r in rows] == [test_world_seed(0)]
         assert int(rows[0]["steps"]) <= 12
     md = (out / "summary.md").read_text()
     assert "baseline: reactive" in md and "baseline: random" in md

@@ -110,6 +110,7 @@ def _guidance(tmp_feature_rows):
                             min_points=64, seed=0)
     cfg = ExploreConfig(kind=ExploreKind.GUIDANCE, epsilon_start=1.0, epsilon_end=1.0,
                         familiarity=fam)
+    cfg.guide_after_domain_updates = 0
     return GuidanceExploration(cfg, agent, seed=0, replay=replay, obs_shape=(4,)), agent
 
 

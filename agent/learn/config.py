@@ -157,6 +157,11 @@ class ExploreConfig:
     zeta: float = 0.01
     """ζ of Algorithm 1: an action whose convergence error (y − Q(s, a))² is below ζ counts
     as converged and is re-picked (at most |A| re-picks); y = Q_tar(s, a), see docs."""
+    guide_after_domain_updates: int = 100
+    """Guidance: random exploration until the domain network has had this many updates (an
+    untrained D predicts nearly the same state for every action, and guiding by the argmin
+    of that noise locked the image chain onto one 'stay' action, 2026-12-22); 0: guide from
+    the mixture's first fit, as before."""
     domain_train_every_updates: int = 1
     """Guidance: one domain-network update every this many Q updates, on the same replay
     batch (Algorithm 2 optimises D beside Q on each batch)."""
@@ -272,6 +277,8 @@ class TrainConfig:
         _check(e, "tau_explore_steps", e.tau_explore_steps >= 0, ">= 0", "explore")
         _check(e, "zeta", e.zeta >= 0 and math.isfinite(e.zeta), ">= 0", "explore")
         _check(e, "domain_train_every_updates", e.domain_train_every_updates >= 1, ">= 1",
+               "explore")
+        _check(e, "guide_after_domain_updates", e.guide_after_domain_updates >= 0, ">= 0",
                "explore")
         prioritized = (e.kind is ExploreKind.GUIDANCE if d.prioritized_replay is None
                        else bool(d.prioritized_replay))

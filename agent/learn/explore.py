@@ -15,7 +15,9 @@ batches (``learn``), and can save and restore its whole state (``state_dict``).
 - ``GuidanceExploration`` — Algorithm 2: explore with probability ε; then V states are drawn
   from the prioritized replay into the sliding window S_V, the Bayesian Gaussian mixture is
   refitted on its schedule, and the action whose predicted next state D(s, a) is least likely
-  under the mixture is taken (a random action until the mixture has its first fit). The
+  under the mixture is taken (a random action until the mixture has its first fit and the
+  domain network its first ``guide_after_domain_updates`` updates: an untrained D predicts
+  the same blur for every action, and the argmin of its noise is no guidance). The
   domain network learns from the same replay batches as the Q network. The mixture is
   fitted in a standardised, PCA-whitened feature space (agent/learn/familiarity.py).
 
@@ -176,6 +178,9 @@ class GuidanceExploration(_Base):
         self.familiarity = Familiarity(cfg.familiarity, self.domain.net.feature_dim)
         self.stats = {"bgmm_fit_ms": float("nan"), "guided": 0.0, "random_fallback": 0.0}
         self.learn_calls = 0
+        self.domain_updates = 0
+        """Updates of the domain network so far (on the learner thread under overlap: the
+        acting thread only compares it with a threshold, so one update's lag is harmless)."""
 
     def features(self, obs: np.ndarray) -> np.ndarray:
         """Feature vectors (n, F) float64 of states (n, *obs_shape) (the mixture's space)."""
@@ -196,7 +201,7 @@ class GuidanceExploration(_Base):
         fit_ms = self.familiarity.step()
         if fit_ms is not None:
             self.stats["bgmm_fit_ms"] = fit_ms
-        if not self.familiarity.ready:
+        if not self.familiarity.ready or self.domain_updates < self.cfg.guide_after_domain_updates:
             self.stats["random_fallback"] += 1
             return Choice(self.random_action(), True)
         candidates = self.domain.predict_all_actions(obs)
@@ -216,13 +221,15 @@ class GuidanceExploration(_Base):
             loss = self.domain.update(tensors["obs"], tensors["actions"], tensors["next_obs"])
         except FloatingPointError as exc:  # a run stops on Diverged with its last checkpoint
             raise Diverged(f"domain network: {exc}") from None
+        self.domain_updates += 1
         return {"domain": loss}
 
     def state_dict(self) -> dict:
         return super().state_dict() | {"domain": self.domain.state_dict(),
                                        "familiarity": self.familiarity.state_dict(),
                                        "stats": dict(self.stats),
-                                       "learn_calls": self.learn_calls}
+                                       "learn_calls": self.learn_calls,
+                                       "domain_updates": self.domain_updates}
 
     def load_state_dict(self, d: dict) -> None:
         super().load_state_dict(d)
@@ -230,6 +237,7 @@ class GuidanceExploration(_Base):
         self.familiarity.load_state_dict(d["familiarity"])
         self.stats.update(d.get("stats", {}))
         self.learn_calls = int(d.get("learn_calls", 0))
+        self.domain_updates = int(d.get("domain_updates", self.learn_calls))
 
 
 def make_explorer(cfg: ExploreConfig, agent: D3QN, seed: int, replay: FrameReplay,
