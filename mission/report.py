@@ -4,7 +4,8 @@ Runs are grouped by (env, exploration) from their ``config.toml``; each group's 
 mean and a band (min–max over seeds) of the average reward and steps per block of episodes
 (the paper's Figures 5 and 6 use 100-episode blocks; ``--block`` sets it). Writes
 ``OUT/reward.png``, ``OUT/steps.png`` and ``OUT/summary.md`` (first and last ``--window``
-episodes per seed, mean ± spread over seeds, ratio to the ε-greedy group).
+episodes per seed, mean ± spread over seeds, ratio to the ε-greedy group; and per run what
+its exploration did: mission/exploration_report.py).
 """
 from __future__ import annotations
 
@@ -144,7 +145,10 @@ def run(args: argparse.Namespace) -> int:
         out = Path(args.out)
         out.mkdir(parents=True, exist_ok=True)
         table = summary_table(groups, args.window)
+        from mission.exploration_report import exploration_table
+        explore_md = exploration_table(args.runs)
         md = [f"# Training report ({len(args.runs)} runs)\n", table,
+              ("\n## What the exploration did\n\n" + explore_md) if explore_md else "",
               f"\nBlocks of {args.block} episodes: ![reward](reward.png) ![steps](steps.png)\n",
               "\nRuns:\n"] + [f"- `{r.path}` ({r.explore}, seed {r.seed}, {len(r.reward)} "
                               f"episodes)\n" for rs in groups.values() for r in rs]
@@ -155,6 +159,8 @@ def run(args: argparse.Namespace) -> int:
         console.print(f"[red]kestrel report: {exc}[/]")
         return 2
     console.print(table)
+    if explore_md:
+        console.print(explore_md)
     console.print(f"written: {out / 'summary.md'}, {out / 'reward.png'}, {out / 'steps.png'}")
     return 0
 
