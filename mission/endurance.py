@@ -57,6 +57,9 @@ from mission.fly import (
 from mission.realtime_steps import RealtimeStepper, RunDeadline, realtime_link_config
 
 EXIT_OK, EXIT_USAGE, EXIT_FLAGGED = 0, 2, 3
+_STARTED = (time.time(), time.process_time())
+"""When this process imported the command (the start of its provenance's wall and CPU time)."""
+
 DEFAULT_THRESHOLD_MB_PER_H = 20.0
 
 
@@ -419,6 +422,8 @@ class Endurance:
                 if code == EXIT_OK and flags:
                     code = EXIT_FLAGGED
                 s = summarise(rec, samples, self.args, growth, flags, complete, duration, code)
+                from mission.provenance import provenance
+                s["provenance"] = provenance(*_STARTED)
                 try:
                     (self.out / "summary.json").write_text(json.dumps(s, indent=2))
                     what = "monitor only" if self.args.monitor_only else self.args.policy

@@ -509,8 +509,13 @@ def _run(args, console: Console) -> int:
     return 0
 
 
+_STARTED = (time.time(), time.process_time())
+"""When this process imported the command (the start of its provenance's wall and CPU time)."""
+
+
 def _write_summary(out: Path, s: dict, complete: bool) -> None:
-    s = dict(s, complete=complete)
+    from mission.provenance import provenance
+    s = dict(s, complete=complete, provenance=provenance(*_STARTED))
     try:
         (out / "summary.json").write_text(json.dumps(s, indent=2))
     except OSError:

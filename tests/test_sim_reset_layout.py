@@ -174,3 +174,5 @@ def test_fly_worlds_test_flies_and_records_the_test_world_and_layout_seeds(tmp_p
     assert [r["layout_seed"] for r in rows] == want
     s = json.loads((out / "summary.json").read_text())
     assert s["worlds"] == "test" and s["episodes"] == 2 and s["complete"]
+    prov = s["provenance"]  # where the result came from and what it cost
+    assert prov["cpu_count"] >= 1 and prov["wall_s"] > 0 and "numpy" in prov["libraries"]
