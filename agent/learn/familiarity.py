@@ -264,9 +264,16 @@ class FeatureTransform:
         if config.scaling is FeatureScaling.STANDARDIZE or config.pca_components >= f:
             return cls(mean, scale)
         z = (window - mean) / scale
-        _, sv, vt = np.linalg.svd(z, full_matrices=False)
+        n = max(len(window) - 1, 1)
+        try:
+            _, sv, vt = np.linalg.svd(z, full_matrices=False)
+            var = sv ** 2 / n  # eigenvalues of z's covariance, largest first
+        except np.linalg.LinAlgError:  # LAPACK's gesdd does not always converge (seen on a
+            # Kestrel window, 2026-12-22): the covariance's eigendecomposition instead
+            w, v = np.linalg.eigh(z.T @ z / n)
+            order = np.argsort(w)[::-1]
+            var, vt = np.maximum(w[order], 0.0), v[:, order].T
         k = config.pca_components
-        var = sv ** 2 / max(len(window) - 1, 1)  # eigenvalues of z's covariance
         residual_var = max(float(var[k:].sum()) / (f - k), 1.0)
         comps = vt[:k].T  # (F, k)
         signs = np.sign(comps[np.abs(comps).argmax(axis=0), np.arange(k)])
