@@ -587,13 +587,13 @@ def build_report(mission: Mission, out: Path, *, reps: int = st.DEFAULT_REPS,
         "comparisons": comparisons,
         "curves": curves_numbers,
         "paper": {"block_episodes": pb, **dataclasses.asdict(mission.paper), "ours": ours},
-        "sources": {"root": str(out.resolve()),
+        "sources": {"root": _shown_root(out),
                     "trials": {_rel(t.path, out): t.files for a in arms for t in trials[a]},
                     "baselines": [_rel(p, out) for b in baselines for p in b.paths],
                     "missing": missing, "unreadable": unreadable},
     }
     table = _tables(mission, arm_numbers, stats, base_numbers, block)
-    md = _markdown(mission, numbers, table, comparisons, ours, block)
+    md = _markdown(mission, numbers, table, comparisons, ours, block, out)
     return Report(_clean(numbers), table, md, [t for a in arms for t in trials[a]],
                   {"reward_steps": (r_grid, r_stats), "eval_steps": (v_grid, v_stats)})
 
@@ -639,8 +639,31 @@ def _tables(mission: Mission, arm_numbers: dict, stats: dict, base_numbers: dict
     return "\n".join(lines) + "\n"
 
 
+def _shown_root(out: Path) -> str:
+    """The output folder as a reader can find it: relative to the working directory when it
+    lies below it (a results folder in the repository), else absolute."""
+    try:
+        return str(out.resolve().relative_to(Path.cwd().resolve()))
+    except ValueError:
+        return str(out.resolve())
+
+
+def _exploration_md(mission: Mission, out: Path) -> str:
+    """What each trial's exploration did (mission/exploration_report.py), "" without
+    diagnostics."""
+    from mission.exploration_report import exploration_table
+    dirs = [out / "trials" / f"{arm}-s{seed}" for arm in mission.explorations
+            for seed in mission.seeds]
+    table = exploration_table([d for d in dirs if (d / "episodes.csv").exists()])
+    return ("\n## What the exploration did\n\n" + table + "\nShares are of the exploration "
+            "choices over the whole run; the worst window is the largest share one action took "
+            "of the exploration choices in a 500-step window after the first 1,000 steps "
+            "(windows with at least 20 choices); altitude in m above home; cells: distinct "
+            "1 m cells flown over per episode (mean).\n") if table else ""
+
+
 def _markdown(mission: Mission, numbers: dict, table: str, comparisons: list, ours: dict,
-              block: int) -> str:
+              block: int, out: Path | None = None) -> str:
     pb = PAPER_BLOCK_EPISODES
     s = numbers["statistics"]
     arms = numbers["arms"]
@@ -673,6 +696,7 @@ def _markdown(mission: Mission, numbers: dict, table: str, comparisons: list, ou
                   f"{_ms(a['paper_block_steps'], 1)} | {_ms(a['first_block_reward'])} | "
                   f"{_f(a['ratio_to_epsilon'])} | {fv_s} |\n")
     md += ["\nThe paper (Roghair et al.) for this setup:\n\n", paper_lines(mission, ours),
+           _exploration_md(mission, out) if out is not None else "",
            "\n## Curves\n\n",
            f"Training return against env steps (trailing mean of {block} episodes, IQM over "
            "seeds, 95 % band): ![reward against env steps](reward_steps.png)\n\n",
