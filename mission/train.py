@@ -6,14 +6,19 @@ episode marked ``bridge_restarted``. ``--env-id ID`` trains on any registered gy
 with a Discrete action space instead. SIGINT/SIGTERM stop cleanly with a checkpoint;
 ``--resume`` goes on from the newest readable checkpoint of ``--run-dir``.
 
-Exit codes: 0 done, 2 bad config/flag, 3 diverged (NaN/Inf; last good checkpoint kept),
-130 stopped on request.
+Exit codes: 0 done (or a finished run resumed: nothing to do), 2 bad config/flag/run
+directory (including one locked by another process, or a resume that cannot continue
+exactly), 3 diverged (NaN/Inf; last good checkpoint kept), 4 file-system fault (disk full,
+read-only run directory: nothing already written is lost; free space and ``--resume``),
+5 the budget ended without a single gradient update, 130 stopped on request (or aborted by
+a second Ctrl-C).
 """
 from __future__ import annotations
 
 import argparse
 import json
 import logging
+import os
 import signal
 import statistics
 import sys
@@ -29,7 +34,7 @@ log = logging.getLogger("kestrel.train")
 DEFAULT_MISSION = "quickstart"
 """What ``kestrel train`` with no --config/--mission trains (mission/missions/quickstart.toml)."""
 
-EXIT_CODES = {"completed": 0, "stopped": 130, "diverged": 3}
+EXIT_CODES = {"completed": 0, "stopped": 130, "diverged": 3, "no_updates": 5}
 
 
 class TrainCliError(RuntimeError):
@@ -51,6 +56,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--run-dir", metavar="DIR", help="run directory (default runs/train-…)")
     p.add_argument("--resume", action="store_true",
                    help="go on from the newest readable checkpoint in --run-dir")
+    p.add_argument("--allow-config-change", action="store_true",
+                   help="with --resume: accept a config.toml or flags that differ from the "
+                        "checkpoint's config (each change is recorded in config-changes.log)")
     p.add_argument("--connect", metavar="URL", help="a running lockstep bridge instead of our own")
     p.add_argument("--device", choices=["cpu", "cuda", "auto"], help="default auto")
     p.add_argument("--no-detector", action="store_true", help="train without the person detector")
@@ -70,6 +78,24 @@ _FLAG_KEYS = (("world", "kestrel.world"), ("env_id", "env_id"), ("explore", "exp
               ("episodes", "episodes"), ("total_steps", "total_steps"), ("seed", "seed"),
               ("connect", "kestrel.connect"), ("device", "device"))
 """Command-line flags → the config field each sets."""
+
+
+def _overrides(args: argparse.Namespace) -> dict:
+    """The config fields the command line sets (flags, then ``--set``)."""
+    overrides: dict = {key: getattr(args, attr) for attr, key in _FLAG_KEYS
+                       if getattr(args, attr) is not None}
+    if args.episodes is not None:
+        overrides["total_steps"] = None
+    if args.total_steps is not None:
+        overrides["episodes"] = None
+    if args.no_detector:
+        overrides["kestrel.detector"] = False
+    for item in args.set:
+        if "=" not in item:
+            raise TrainCliError(f"--set {item!r}: expected KEY=VALUE")
+        k, v = item.split("=", 1)
+        overrides[k.strip()] = _literal(v.strip())
+    return overrides
 
 
 def resolve_config(args: argparse.Namespace):
@@ -95,19 +121,7 @@ def resolve_config(args: argparse.Namespace):
             # is the Kestrel env's); a mission named with it keeps its [train] setup
             cfg = (mission.train_config(seed=mission.seeds[0])
                    if args.mission or not args.env_id else TrainConfig())
-        overrides: dict = {key: getattr(args, attr) for attr, key in _FLAG_KEYS
-                           if getattr(args, attr) is not None}
-        if args.episodes is not None:
-            overrides["total_steps"] = None
-        if args.total_steps is not None:
-            overrides["episodes"] = None
-        if args.no_detector:
-            overrides["kestrel.detector"] = False
-        for item in args.set:
-            if "=" not in item:
-                raise TrainCliError(f"--set {item!r}: expected KEY=VALUE")
-            k, v = item.split("=", 1)
-            overrides[k.strip()] = _literal(v.strip())
+        overrides = _overrides(args)
         if overrides:
             cfg = apply_overrides(cfg, overrides)
     except MissionError as exc:
@@ -115,6 +129,90 @@ def resolve_config(args: argparse.Namespace):
     except ConfigError as exc:
         raise TrainCliError(f"config: {exc}") from None
     return cfg
+
+
+def config_diff(old, new) -> list[tuple[str, object, object]]:
+    """(dotted field, old value, new value) for every field where two configs differ."""
+    from agent.learn.config import config_to_dict
+
+    def flat(d: dict, prefix: str = "") -> dict:
+        out = {}
+        for k, v in d.items():
+            key = f"{prefix}{k}"
+            out.update(flat(v, key + ".") if isinstance(v, dict) else {key: v})
+        return out
+
+    a, b = flat(config_to_dict(old)), flat(config_to_dict(new))
+    return [(k, a.get(k), b.get(k)) for k in sorted(set(a) | set(b)) if a.get(k) != b.get(k)]
+
+
+def resolve_resume(args: argparse.Namespace, run_dir: Path):
+    """``--resume``: (config, the checkpoint found or None, the changes asked for).
+
+    The newest readable checkpoint's own config is the run's; ``config.toml`` (or
+    ``--config``) and the flags must agree with it: a field that differs is refused, naming
+    it, unless ``--allow-config-change`` (then the change is returned, to be recorded). With
+    no checkpoint: refused when the directory holds episodes; else a fresh start from
+    ``config.toml`` and the flags."""
+    import tomllib
+
+    from agent.learn.checkpoint import CheckpointError, CheckpointManager
+    from agent.learn.config import ConfigError, apply_overrides, config_from_dict, load_config
+    from agent.learn.trainer import count_rows
+    if not run_dir.is_dir():
+        raise TrainCliError(f"--resume: {run_dir} is not a run directory")
+    if args.mission:
+        raise TrainCliError("--resume takes the config from the run's checkpoint: drop --mission")
+    try:
+        found = CheckpointManager(run_dir).load_latest()
+    except CheckpointError as exc:
+        found = None
+        bad = str(exc)
+    else:
+        bad = "" if found is not None else "no periodic checkpoint (checkpoints/ckpt-*.pt)"
+    if found is None:
+        n = count_rows(run_dir / "episodes.csv")
+        if n:
+            raise TrainCliError(f"--resume: {run_dir} holds {n} episodes but {bad}: nothing to go "
+                                f"on from exactly; start fresh with another --run-dir (or delete "
+                                f"{run_dir})")
+        return resolve_config(args), None, []
+    try:
+        ckpt_cfg = config_from_dict(tomllib.loads(found[1]["config"]))
+    except (KeyError, TypeError, tomllib.TOMLDecodeError, ConfigError) as exc:
+        raise TrainCliError(f"--resume: {found[0]} carries no usable config ({exc}): start "
+                            "fresh with another --run-dir") from None
+    base_file = Path(args.config) if args.config else run_dir / "config.toml"
+    try:
+        asked = load_config(base_file) if base_file.exists() else ckpt_cfg
+        overrides = _overrides(args)
+        if overrides:
+            asked = apply_overrides(asked, overrides)
+    except ConfigError as exc:
+        raise TrainCliError(f"config: {exc} (the checkpoint holds the run's config: remove "
+                            f"{base_file} to use it)") from None
+    changes = config_diff(ckpt_cfg, asked)
+    if changes and not args.allow_config_change:
+        fields = ", ".join(f"{k} ({a!r} -> {b!r})" for k, a, b in changes)
+        raise TrainCliError(f"--resume: {base_file.name if base_file.exists() else 'the flags'}"
+                            f"{' and flags' if overrides and base_file.exists() else ''} "
+                            f"differ from the checkpoint's config in {fields}: drop those "
+                            "flags (or restore config.toml), or pass --allow-config-change "
+                            "to change them (recorded in config-changes.log)")
+    return (asked if changes else ckpt_cfg), found, changes
+
+
+def record_changes(run_dir: Path, changes: list, step: int) -> list[dict]:
+    """Append the config changes of a resume to ``RUN/config-changes.log`` (one line each)
+    and return them with what came before (for summary.json's ``config_changes``)."""
+    from agent.learn import atomic
+    log_path = run_dir / "config-changes.log"
+    old = log_path.read_text() if log_path.exists() else ""
+    stamp = datetime.now().isoformat(timespec="seconds")
+    lines = [f"{stamp} step {step}: {k} {a!r} -> {b!r}\n" for k, a, b in changes]
+    if lines:
+        atomic.write_text(log_path, old + "".join(lines))
+    return [{"line": ln.rstrip("\n")} for ln in (old + "".join(lines)).splitlines()]
 
 
 class KestrelEnvSource:
@@ -174,6 +272,9 @@ class _StopFlag:
 
     def __init__(self) -> None:
         self.requested = False
+        self.finishing = False
+        """True once training has returned: signals then only mark the stop, so a second
+        Ctrl-C cannot cut the writing of summary.json and the plot."""
         self._old = {}
 
     def __enter__(self):
@@ -182,7 +283,7 @@ class _StopFlag:
         return self
 
     def _handle(self, signum, frame) -> None:
-        if self.requested and signum == signal.SIGINT:
+        if self.requested and signum == signal.SIGINT and not self.finishing:
             raise KeyboardInterrupt
         self.requested = True
 
@@ -301,62 +402,174 @@ def plot_curve(rows, path: Path, title: str, window: int = 20) -> Path | None:
     axes[1].set_xlabel("episode")
     axes[0].set_title(title)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    from agent.learn import atomic
+    tmp = atomic.tmp_path(path)
+    try:
+        fig.savefig(tmp, dpi=110, format="png")
+        os.replace(tmp, path)  # a whole plot or the old one
+    finally:
+        plt.close(fig)
+        tmp.unlink(missing_ok=True)
     return path
 
 
 def run(args: argparse.Namespace) -> int:
+    from agent.learn.run_lock import RunLocked
     console = Console()
     try:
         return _run(args, console)
-    except TrainCliError as exc:
-        console.print(f"[red]kestrel train: {exc}[/]")
+    except (TrainCliError, RunLocked) as exc:
+        _say(console, f"kestrel train: {exc}")
         return 2
+    except OSError as exc:
+        from agent.learn.atomic import describe_os_error
+        _say(console, f"kestrel train: {describe_os_error(exc)}")
+        return EXIT_IO
+    except KeyboardInterrupt:
+        _say(console, "kestrel train: aborted by a second Ctrl-C; what was written is kept: "
+                      "go on with --resume from the last checkpoint")
+        return 130
+
+
+EXIT_IO = 4
+"""Exit code of a file-system fault (disk full, read-only run directory)."""
+
+
+def _say(console: Console, line: str) -> None:
+    """One line, never wrapped (the cause and the fix stay on it)."""
+    console.print(line, style="red", markup=False, highlight=False, soft_wrap=True)
+
+
+def check_inputs(cfg) -> None:
+    """Everything that can be checked before the run directory is touched: the device, the
+    env id (its extras: Box2D, MuJoCo…), the ``--connect`` URL."""
+    from agent.learn.trainer import _resolve_device
+    try:
+        _resolve_device(cfg.device)
+    except ValueError as exc:
+        raise TrainCliError(f"--device: {exc}") from None
+    if cfg.env_id:
+        import gymnasium as gym
+        try:
+            gym.make(cfg.env_id).close()
+        except (ImportError, gym.error.DependencyNotInstalled) as exc:
+            name = getattr(exc, "name", None) or str(exc).splitlines()[0][:120]
+            raise TrainCliError(f"--env-id {cfg.env_id}: needs a package that is not installed "
+                                f"({name}): install the env's extra (e.g. pip install "
+                                f"'gymnasium[box2d]') or pick another env") from None
+        except gym.error.Error:
+            pass  # not registered: GymEnvSource says so
+    elif cfg.kestrel.connect:
+        from mission.fly import FlyError, check_connect_url
+        try:
+            check_connect_url(cfg.kestrel.connect)
+        except FlyError as exc:
+            raise TrainCliError(str(exc)) from None
+
+
+def _finished(run_dir: Path, cfg, found) -> bool:
+    """A run whose summary says completed and whose checkpoint reached the budget."""
+    if found is None:
+        return False
+    try:
+        done = json.loads((run_dir / "summary.json").read_text()).get("status") == "completed"
+    except (OSError, ValueError):
+        return False
+    c = found[1]["counters"]
+    return done and ((cfg.episodes is not None and int(c["episode"]) >= cfg.episodes) or
+                     (cfg.total_steps is not None and int(c["global_step"]) >= cfg.total_steps))
 
 
 def _run(args, console: Console) -> int:
-    from agent.learn.checkpoint import CheckpointError
-    from agent.learn.trainer import GymEnvSource, Trainer
+    from agent.learn.run_lock import RunLock
+    from agent.learn.trainer import GymEnvSource
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
-    cfg = resolve_config(args)
-    run_dir = Path(args.run_dir) if args.run_dir else default_run_dir(cfg)
-    if args.resume and not run_dir.is_dir():
-        raise TrainCliError(f"--resume: {run_dir} is not a run directory")
-    if not args.resume and (run_dir / "episodes.csv").exists():
-        raise TrainCliError(f"{run_dir} already holds a run: pass --resume to go on with it, "
-                            "or another --run-dir")
-    if cfg.env_id:  # checked before anything is written
+    found, changes = None, []
+    if args.resume:
+        if not args.run_dir:
+            raise TrainCliError("--resume needs --run-dir (the run to go on with)")
+        run_dir = Path(args.run_dir)
+        if not run_dir.is_dir():
+            raise TrainCliError(f"--resume: {run_dir} is not a run directory")
+        lock = RunLock(run_dir, "kestrel train").acquire()  # before reading: no resume races
         try:
-            envs = GymEnvSource(cfg.env_id)
-        except ValueError as exc:
-            raise TrainCliError(str(exc)) from None
+            cfg, found, changes = resolve_resume(args, run_dir)
+        except BaseException:
+            lock.release()
+            raise
+    else:
+        cfg = resolve_config(args)
+        run_dir = Path(args.run_dir) if args.run_dir else default_run_dir(cfg)
+        lock = None
     try:
-        run_dir.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise TrainCliError(f"--run-dir {run_dir}: {exc.strerror or exc}") from None
-    if not cfg.env_id:
-        envs = KestrelEnvSource(cfg, run_dir)
+        if not args.resume and (run_dir / "episodes.csv").exists():
+            raise TrainCliError(f"{run_dir} already holds a run: pass --resume to go on with "
+                                "it, or another --run-dir")
+        check_inputs(cfg)
+        if cfg.env_id:  # checked before anything is written
+            try:
+                envs = GymEnvSource(cfg.env_id)
+            except ValueError as exc:
+                raise TrainCliError(str(exc)) from None
+        if args.resume and not changes and _finished(run_dir, cfg, found):
+            console.print(f"{run_dir} is already complete ({found[1]['counters']['episode']} "
+                          f"episodes, {found[1]['counters']['global_step']} steps): nothing to "
+                          "do", markup=False, highlight=False, soft_wrap=True)
+            return 0
+        if lock is None:
+            created = not run_dir.exists()
+            try:
+                run_dir.mkdir(parents=True, exist_ok=True)
+            except OSError as exc:
+                raise TrainCliError(f"--run-dir {run_dir}: {exc.strerror or exc}") from None
+            try:
+                lock = RunLock(run_dir, "kestrel train").acquire()
+            except OSError as exc:
+                if created:
+                    run_dir.rmdir()
+                raise TrainCliError(f"--run-dir {run_dir}: cannot write there "
+                                    f"({exc.strerror or exc})") from None
+            if (run_dir / "episodes.csv").exists():  # another process started it meanwhile
+                raise TrainCliError(f"{run_dir} already holds a run: pass --resume to go on "
+                                    "with it, or another --run-dir")
+        return _train(args, console, cfg, run_dir, envs if cfg.env_id else None, found,
+                      changes)
+    finally:
+        if lock is not None:
+            lock.release()
+
+
+def _train(args, console: Console, cfg, run_dir: Path, envs, found, changes) -> int:
     import time
 
+    from agent.learn import atomic
+    from agent.learn.checkpoint import CheckpointError
+    from agent.learn.trainer import Trainer
     from mission.provenance import provenance
+    if envs is None:
+        envs = KestrelEnvSource(cfg, run_dir)
+    step = int(found[1]["counters"]["global_step"]) if found else 0
+    history = record_changes(run_dir, changes, step)
     t_wall, t_cpu = time.time(), time.process_time()
     with _StopFlag() as stop:
         trainer = Trainer(cfg, run_dir, envs, resume=args.resume, progress=not args.quiet,
-                          should_stop=stop)
+                          should_stop=stop, resume_state=found)
         try:
             result = trainer.run()
         except CheckpointError as exc:
             raise TrainCliError(f"resume: {exc}") from None
-        except (ValueError, RuntimeError) as exc:
-            if isinstance(exc, TrainCliError):
-                raise
+        except (ValueError, RuntimeError) as exc:  # ResumeError, a bad env, a lost bridge
             raise TrainCliError(str(exc)) from None
-    summary = summarise(result, cfg, trainer.timers.s, trainer.steps_per_s)
-    summary["provenance"] = provenance(t_wall, t_cpu)
-    (run_dir / "summary.json").write_text(json.dumps(summary, indent=2))
-    png = plot_curve(result.rows, run_dir / "curve.png",
-                     f"{cfg.explore.kind.value} on {cfg.env_id or cfg.kestrel.world}, seed {cfg.seed}")
+        stop.finishing = True
+        # the end, still under the stop flag: a second Ctrl-C here cannot cut summary.json
+        summary = summarise(result, cfg, trainer.timers.s, trainer.steps_per_s)
+        summary["provenance"] = provenance(t_wall, t_cpu)
+        if history:
+            summary["config_changes"] = [h["line"] for h in history]
+        atomic.write_text(run_dir / "summary.json", json.dumps(summary, indent=2))
+        png = plot_curve(result.rows, run_dir / "curve.png",
+                         f"{cfg.explore.kind.value} on {cfg.env_id or cfg.kestrel.world}, "
+                         f"seed {cfg.seed}")
     _print_summary(console, summary, run_dir, png)
     return EXIT_CODES[result.status.value]
 

@@ -12,14 +12,17 @@ Files in ``RUN/checkpoints/``: ``ckpt-EEEEEE.pt`` (after episode E, the last
 """
 from __future__ import annotations
 
+import io
 import logging
-import os
+import pickle
 import re
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
+
+from . import atomic
 
 log = logging.getLogger(__name__)
 
@@ -58,25 +61,15 @@ def decode(obj: Any) -> Any:
 
 
 def atomic_save(obj: Any, path: str | Path) -> Path:
-    """``torch.save(encode(obj))`` to ``path`` atomically (tmp file, fsync, rename, fsync dir)."""
+    """``torch.save(encode(obj))`` to ``path`` atomically (tmp file, fsync, rename, fsync dir).
+
+    The file is serialised in memory first, so a full disk is an ``OSError`` (ENOSPC) from
+    the write, with the path, instead of a torch zip-writer error."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    try:
-        with open(tmp, "wb") as f:
-            torch.save(encode(obj), f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
-    fd = os.open(path.parent, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
-    return path
+    buf = io.BytesIO()
+    torch.save(encode(obj), buf)
+    return atomic.write_bytes(path, buf.getvalue())
 
 
 def safe_load(path: str | Path, expected_format: str | None = None) -> dict:
@@ -87,9 +80,17 @@ def safe_load(path: str | Path, expected_format: str | None = None) -> dict:
         raw = torch.load(path, map_location="cpu", weights_only=True)
     except FileNotFoundError:
         raise CheckpointError(f"{path}: no such file") from None
-    except Exception as exc:  # noqa: BLE001 - a truncated zip, a pickle with code, garbage
+    except pickle.UnpicklingError:  # weights_only refused an object: never advise to lift it
+        raise CheckpointError(f"{path}: holds objects other than tensors and plain containers "
+                              "(refused: loading it could run code); use a file written by "
+                              "kestrel train") from None
+    except Exception as exc:  # noqa: BLE001 - a truncated zip, garbage
+        first = str(exc).splitlines()[0][:200] if str(exc) else ""
+        if "weights_only" in first or "Weights only" in first:
+            first = "refused by the safe loader"
         raise CheckpointError(f"{path}: not a readable checkpoint ({type(exc).__name__}: "
-                              f"{str(exc).splitlines()[0][:200] if str(exc) else ''})") from None
+                              f"{first}); it may be cut or not a Kestrel file: use another "
+                              "one") from None
     if not isinstance(raw, dict) or "format" not in raw:
         raise CheckpointError(f"{path}: not a Kestrel checkpoint (no format tag)")
     if expected_format is not None and raw["format"] != expected_format:

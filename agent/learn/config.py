@@ -256,6 +256,11 @@ class TrainConfig:
         if self.total_steps is not None:
             _check(self, "total_steps", self.total_steps >= 1, ">= 1")
         d, e = self.d3qn, self.explore
+        for section, obj in (("d3qn", d), ("explore", e), ("replay", self.replay)):
+            for f in dataclasses.fields(obj):
+                v = getattr(obj, f.name)
+                if isinstance(v, float) and not math.isfinite(v):
+                    raise ConfigError(f"{section}.{f.name} = {v!r}: must be a finite number")
         _check(d, "learning_rate", d.learning_rate > 0, "> 0", "d3qn")
         if d.learning_rate_end is not None:
             _check(d, "learning_rate_end", 0 <= d.learning_rate_end <= d.learning_rate,
@@ -280,6 +285,13 @@ class TrainConfig:
                "explore")
         _check(e, "guide_after_domain_updates", e.guide_after_domain_updates >= 0, ">= 0",
                "explore")
+        if d.batch_size > self.replay.capacity:
+            raise ConfigError(f"d3qn.batch_size = {d.batch_size}: must be <= replay.capacity "
+                              f"({self.replay.capacity}), or no batch can ever be drawn")
+        if self.total_steps is not None and self.episodes is None and \
+                d.learning_starts_steps >= self.total_steps:
+            raise ConfigError(f"d3qn.learning_starts_steps = {d.learning_starts_steps}: must be "
+                              f"< total_steps ({self.total_steps}), or nothing is ever learnt")
         prioritized = (e.kind is ExploreKind.GUIDANCE if d.prioritized_replay is None
                        else bool(d.prioritized_replay))
         self.replay.prioritized = prioritized
@@ -376,7 +388,10 @@ def load_config(path: str | Path) -> TrainConfig:
     """Read a TOML file into a TrainConfig (ConfigError on a bad file, key or value)."""
     p = Path(path)
     try:
-        data = tomllib.loads(p.read_text())
+        data = tomllib.loads(p.read_text(encoding="utf-8"))
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"{p}: not a text file (byte {exc.start} is not UTF-8): give a TOML "
+                          "config") from None
     except OSError as exc:
         raise ConfigError(f"{p}: cannot read ({exc.strerror or exc})") from None
     except tomllib.TOMLDecodeError as exc:
@@ -393,8 +408,11 @@ def apply_overrides(cfg: TrainConfig, overrides: dict[str, Any]) -> TrainConfig:
     for dotted, value in overrides.items():
         node = data
         *parents, leaf = dotted.split(".")
-        for p in parents:
+        for i, p in enumerate(parents):
             node = node.setdefault(p, {})
+            if not isinstance(node, dict):
+                raise ConfigError(f"{dotted!r}: {'.'.join(parents[:i + 1])} is a value, not a "
+                                  "table (no field below it)")
         node[leaf] = value.value if isinstance(value, enum.Enum) else value
     return config_from_dict(data)
 

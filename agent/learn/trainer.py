@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import csv
 import enum
+import io
 from concurrent.futures import Future, ThreadPoolExecutor
 import logging
 import math
@@ -38,6 +39,7 @@ import gymnasium as gym
 import numpy as np
 import torch
 
+from . import atomic
 from .checkpoint import CheckpointManager
 from .config import Device, ExploreKind, LearnThread, TargetUpdate, TrainConfig, to_toml
 from .d3qn import D3QN, Diverged
@@ -74,6 +76,20 @@ class RunStatus(enum.Enum):
     COMPLETED = "completed"  #: the episode / step budget was reached
     STOPPED = "stopped"  #: a clean stop was asked (SIGINT/SIGTERM); checkpoint written
     DIVERGED = "diverged"  #: a NaN/Inf appeared; the last good checkpoint is kept
+    NO_UPDATES = "no_updates"  #: the budget was reached without a single gradient update
+
+
+class ResumeError(ValueError):
+    """``resume=True`` but the run cannot go on exactly (rows without a checkpoint)."""
+
+
+def count_rows(path: Path) -> int:
+    """Data rows of a CSV file (0 when it does not exist or cannot be read)."""
+    try:
+        with open(path, newline="") as f:
+            return max(sum(1 for _ in f) - 1, 0)
+    except OSError:
+        return 0
 
 
 class EnvSource(Protocol):
@@ -205,8 +221,11 @@ class Trainer:
     def __init__(self, config: TrainConfig, run_dir: str | Path, envs: EnvSource, *,
                  resume: bool = False, progress: bool = True,
                  should_stop: Callable[[], bool] | None = None,
-                 tensorboard: bool = True) -> None:
+                 tensorboard: bool = True,
+                 resume_state: tuple[Path, dict] | None = None) -> None:
         self.cfg = config
+        self._resume_state = resume_state
+        """With ``resume``: the checkpoint already loaded by the caller (path, state)."""
         self.config_toml = to_toml(config)
         """The resolved config as TOML: the run's config.toml, and the copy every checkpoint
         and policy file carries (``kestrel fly --policy`` rebuilds the env from it)."""
@@ -224,6 +243,7 @@ class Trainer:
         self.global_step = 0
         self.best_eval: float | None = None
         self.rows: list[EpisodeRow] = []
+        self._kept_test: list[float] = []
         self.steps_per_s = 0.0
         self._pool: ThreadPoolExecutor | None = None
         self._pending: tuple[Future, list, list | None] | None = None
@@ -349,7 +369,13 @@ class Trainer:
 
     def _open_csv(self, name: str, fields: tuple[str, ...], key: str, upto: int,
                   inclusive: bool = False):
-        """Open ``name`` for appending; on resume first keep only rows with key < upto (≤)."""
+        """Open ``name`` for appending; on resume first keep only rows with key < upto (≤).
+
+        The trimmed copy is written to a temp file and renamed over the old one
+        (:mod:`agent.learn.atomic`), so a kill at any moment leaves the old rows or the kept
+        ones, never an empty or cut file. In eval.csv, ``test`` rows are kept only when the
+        test is complete (``test_episodes`` of them at this step): a test cut by a kill is
+        flown again, a complete one is not flown twice."""
         path = self.run_dir / name
         kept: list[dict] = []
         if self.resume and path.exists():
@@ -359,19 +385,30 @@ class Trainer:
                         k = int(row[key])
                     except (KeyError, TypeError, ValueError):
                         continue
+                    if None in row.values():
+                        continue  # a row cut short by a kill
                     if k < upto or (inclusive and k == upto):
                         kept.append(row)
-        f = open(path, "w", newline="")
-        w = csv.DictWriter(f, fieldnames=fields)
+            if name == "eval.csv":
+                tests = [r for r in kept if r.get("split") == "test"]
+                if tests and (len(tests) != self.cfg.test_episodes
+                              or any(int(r["global_step"]) != self.global_step for r in tests)):
+                    kept = [r for r in kept if r.get("split") != "test"]
+        buf = io.StringIO(newline="")
+        w = csv.DictWriter(buf, fieldnames=fields)
         w.writeheader()
         for row in kept:
             w.writerow({k: row.get(k, "") for k in fields})
-        f.flush()
+        atomic.write_text(path, buf.getvalue())  # a fresh run: the header alone
+        f = open(path, "a", newline="")
+        w = csv.DictWriter(f, fieldnames=fields)
         if name == "episodes.csv":
             base = [k for k in fields if k not in DIAG_FIELDS]
             self.rows = [EpisodeRow(**{k: _parse(k, row[k]) for k in base},
                                     diag={k: row.get(k, "") for k in DIAG_FIELDS})
                          for row in kept]
+        if name == "eval.csv":
+            self._kept_test = [float(r["reward"]) for r in kept if r.get("split") == "test"]
         return f, w
 
     def _scalar(self, key: str, value: float, step: int | None = None) -> None:
@@ -382,17 +419,27 @@ class Trainer:
     def run(self) -> TrainResult:
         cfg = self.cfg
         self._setup()
+        atomic.clean_stale(self.run_dir)
+        atomic.clean_stale(self.ckpts.dir)
         if self.resume:
-            found = self.ckpts.load_latest()
+            found = self._resume_state or self.ckpts.load_latest()
             if found is None:
-                log.warning("--resume: no checkpoint in %s; starting from scratch", self.run_dir)
+                n = count_rows(self.run_dir / "episodes.csv")
+                if n:
+                    raise ResumeError(
+                        f"--resume: {self.run_dir} holds {n} episodes but no periodic "
+                        f"checkpoint (checkpoints/ckpt-*.pt) to go on from: start fresh with "
+                        f"another --run-dir (or delete {self.run_dir})")
+                log.info("--resume: no checkpoint and no episode in %s: starting from scratch",
+                         self.run_dir)
                 self.resume = False
             else:
                 path, state = found
                 self.load_state_dict(state)
                 log.info("resumed from %s (episode %d, step %d)", path.name, self.episode,
                          self.global_step)
-        (self.run_dir / "config.toml").write_text(self.config_toml)
+        self._resume_state = None
+        atomic.write_text(self.run_dir / "config.toml", self.config_toml)
         self._open_outputs()
         bar = self._progress_bar()
         status, message = RunStatus.COMPLETED, ""
@@ -401,6 +448,8 @@ class Trainer:
         t_start = time.perf_counter()
         self._sps_t0, self._sps_step0 = t_start, self.global_step
         try:
+            if self.resume and self._missed_eval():
+                self._evaluate()  # due when the run stopped (Ctrl-C): as the run would have
             while not self._budget_done():
                 row = self._train_episode()
                 self._record(row)
@@ -420,8 +469,16 @@ class Trainer:
                 if self._evaluating() and self._last_eval_step != self.global_step:
                     self._evaluate()
                 self.checkpoint()
-                if cfg.test_episodes:
+                if cfg.test_episodes and len(self._kept_test) == cfg.test_episodes:
+                    test_return = statistics.fmean(self._kept_test)  # tested already
+                elif cfg.test_episodes:
                     test_return = self._test()
+                if self._updates_due() and self.agent.updates == 0:
+                    status = RunStatus.NO_UPDATES
+                    message = (f"no gradient update in {self.global_step} steps (learning "
+                               f"starts after {cfg.d3qn.learning_starts_steps} steps, batches of "
+                               f"{cfg.d3qn.batch_size}): lower d3qn.learning_starts_steps or "
+                               "d3qn.batch_size, or give a larger budget")
         except Diverged as exc:
             status, message = RunStatus.DIVERGED, str(exc)
             log.error("training stopped: %s (last good checkpoint kept)", exc)
@@ -434,6 +491,30 @@ class Trainer:
         self.steps_per_s = (self.global_step - self._sps_step0) / dt if dt > 0 else 0.0
         return TrainResult(status, self.episode, self.global_step, list(self.rows), message,
                            self.best_eval, test_return)
+
+    def _updates_due(self) -> bool:
+        """Whether this run's steps were enough for at least one update."""
+        d = self.cfg.d3qn
+        return self.global_step >= max(d.learning_starts_steps + d.train_every_steps,
+                                       d.batch_size + d.train_every_steps)
+
+    def _missed_eval(self) -> bool:
+        """After loading a checkpoint: the validation due at its step had not run (the run
+        was stopped right after that episode, before evaluating)."""
+        c = self.cfg
+        if not self._evaluating() or self.global_step == 0:
+            return False
+        if c.eval_every_steps:
+            return self._eval_due()
+        if self.episode % c.eval_every_episodes:
+            return False
+        try:
+            with open(self.run_dir / "eval.csv", newline="") as f:
+                return not any(r.get("split", "val") == "val"
+                               and int(r["after_episode"]) == self.episode
+                               for r in csv.DictReader(f))
+        except (OSError, KeyError, ValueError):
+            return True
 
     def _evaluating(self) -> bool:
         return bool(self.cfg.eval_every_steps or self.cfg.eval_every_episodes)
