@@ -70,7 +70,9 @@ class Job:
 
 # ----------------------------------------------------------------------------- planning
 def trial_state(run_dir: Path) -> str:
-    """done | resume | fresh for a trial's run directory."""
+    """done | resume | fresh for a trial's run directory: resume when it holds a checkpoint
+    or any episode row (``kestrel train --resume`` then goes on, or refuses with exit 2
+    when the rows have no checkpoint: a trial with rows is never deleted)."""
     summary = run_dir / "summary.json"
     if summary.exists():
         try:
@@ -80,7 +82,21 @@ def trial_state(run_dir: Path) -> str:
             pass
     if any((run_dir / "checkpoints").glob("ckpt-*.pt")):
         return "resume"
+    from agent.learn.trainer import count_rows
+    if count_rows(run_dir / "episodes.csv"):
+        return "resume"
     return "fresh"
+
+
+def _remove_empty_trial(run_dir: Path) -> None:
+    """Delete a trial directory without a single row, unless a live process holds its lock."""
+    from agent.learn.run_lock import RunLock, RunLocked
+    try:
+        with RunLock(run_dir, "kestrel compare (cleaning)"):
+            pass
+    except RunLocked as exc:
+        raise CompareError(str(exc)) from None
+    shutil.rmtree(run_dir)
 
 
 def _arm_args(arm: str) -> list[str]:
@@ -107,7 +123,7 @@ def plan(mission: Mission, out: Path, episodes: int | None,
             if state == "done":
                 continue
             if state == "fresh" and run_dir.exists():
-                shutil.rmtree(run_dir)  # died before its first checkpoint: nothing to keep
+                _remove_empty_trial(run_dir)  # died before its first episode: nothing to keep
             args = ["train", "--mission", str(mission.path), *_arm_args(arm),
                     "--seed", str(seed), "--run-dir", str(run_dir), "--quiet"]
             if episodes is not None:
@@ -356,31 +372,47 @@ def _mission_for(args) -> Mission:
 
 
 def run(args: argparse.Namespace) -> int:
+    from agent.learn.run_lock import RunLocked
     console = Console()
     try:
         return _run(args, console)
-    except (CompareError, MissionError) as exc:
-        console.print(f"[red]kestrel compare: {exc}[/]")
+    except (CompareError, MissionError, RunLocked) as exc:
+        console.print(f"kestrel compare: {exc}", style="red", markup=False, soft_wrap=True)
         return 2
+    except OSError as exc:
+        from agent.learn.atomic import describe_os_error
+        console.print(f"kestrel compare: {describe_os_error(exc)}", style="red", markup=False,
+                      soft_wrap=True)
+        return 4
 
 
 def _run(args, console: Console) -> int:
+    from agent.learn.run_lock import RunLock
     mission = _mission_for(args)
     n_jobs = resolve_jobs(mission.jobs)
     out = Path(args.out) if args.out else Path("runs") / f"compare-{mission.name}"
     try:
         out.mkdir(parents=True, exist_ok=True)
+        lock = RunLock(out, "kestrel compare").acquire()
     except OSError as exc:
         raise CompareError(f"--out {out}: {exc.strerror or exc}") from None
+    try:
+        return _run_locked(args, console, mission, n_jobs, out)
+    finally:
+        lock.release()
+
+
+def _run_locked(args, console: Console, mission, n_jobs: int, out: Path) -> int:
+    from agent.learn import atomic
     stop = _Stop()
     code = 0
     if not args.report_only:
         plan_file = out / "plan.json"
-        plan_file.write_text(json.dumps({
+        atomic.write_text(plan_file, json.dumps({
             "mission": str(mission.path), "explorations": mission.explorations,
             "seeds": mission.seeds, "episodes": args.episodes, "total_steps": args.total_steps,
             "jobs": n_jobs, "backend": args.backend}, indent=2))
-        shutil.copyfile(mission.path, out / "mission.toml")
+        atomic.write_bytes(out / "mission.toml", Path(mission.path).read_bytes())
         jobs = plan(mission, out, args.episodes, args.total_steps)
         n_trials = sum(j.kind == "trial" for j in jobs)
         console.print(f"{mission.name}: {n_trials} trial(s) and "

@@ -39,6 +39,7 @@ from pathlib import Path
 
 import numpy as np
 
+from agent.learn import atomic
 from mission import stats as st
 from mission.mission_file import Mission
 
@@ -286,7 +287,7 @@ def plot_curves(grid: np.ndarray, curves: dict[str, st.CurveStats], title: str, 
     if curves:
         ax.legend()
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    atomic.save_figure(fig, path, dpi=110)
     plt.close(fig)
     return path
 
@@ -741,7 +742,7 @@ def write_report(mission: Mission, out: Path, *, reps: int = st.DEFAULT_REPS,
         prov = provenance() if callable(provenance) else provenance
         numbers["provenance"] = _clean(prov)
         md += _provenance_md(prov)
-    (out / "summary.md").write_text(md)
-    (out / "summary.json").write_text(json.dumps(numbers, indent=2, allow_nan=False))
+    atomic.write_text(out / "summary.md", md)
+    atomic.write_text(out / "summary.json", json.dumps(numbers, indent=2, allow_nan=False))
     files += [out / "summary.md", out / "summary.json"]
     return rep.table, files

@@ -42,12 +42,14 @@ from pathlib import Path
 from rich.console import Console
 from tqdm import tqdm
 
+from agent.learn import atomic
 from mission.endurance_record import EPISODE_FIELDS, Recorder, judge, plot, print_summary, summarise
 from mission.fly import (
     FlyError,
     Terminated,
     _on_sigterm_raise,
     check_connect_url,
+    claim_out,
     check_policy_fits,
     flight_env_config,
     load_detector,
@@ -95,6 +97,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="steps per episode (default 500)")
     p.add_argument("--out", metavar="DIR", default=None,
                    help="output folder (default runs/endurance-<timestamp>)")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace the results of an earlier run in --out (refused without it)")
     p.add_argument("--sample-s", type=float, default=d["sample_s"],
                    help="wall seconds between rows of endurance.csv (default 10)")
     p.add_argument("--max-rss-growth-mb-per-h", type=float,
@@ -173,15 +177,11 @@ def _check_args(args) -> None:
 
 
 def _prepare_out(args) -> Path:
+    """The output folder, locked for this run (``args._out_lock``), episodes.csv's header
+    written, no stale results of an earlier run (refused without --overwrite)."""
     out = Path(args.out or f"runs/endurance-{datetime.now():%Y%m%d-%H%M%S}")
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-        with open(out / "episodes.csv", "w", newline="") as f:
-            csv.DictWriter(f, fieldnames=EPISODE_FIELDS).writeheader()
-        for name in ("summary.json", "endurance.png"):  # no stale results of an earlier run
-            (out / name).unlink(missing_ok=True)
-    except OSError as exc:
-        raise FlyError(f"--out {out}: cannot write there: {exc.strerror or exc}") from None
+    args._out_lock = claim_out(out, EPISODE_FIELDS, args.overwrite, "kestrel endurance",
+                               stale=("summary.json", "endurance.png"))
     return out
 
 
@@ -246,7 +246,6 @@ class Endurance:
         from mission.runner import BridgeRunner, BridgeStartError
         args = self.args
         _check_args(args)
-        self.out = _prepare_out(args)
         policy_env = None
         if not args.monitor_only:
             self.policy = make_policy(args.policy, args.seed, 10)
@@ -254,6 +253,7 @@ class Endurance:
         cfg = self.env_config = flight_env_config(args, policy_env)
         if not args.monitor_only:
             self.detector = load_detector(args, cfg)  # before the bridge: fail fast
+        self.out = _prepare_out(args)  # everything checked before the output is touched
         if args.connect is None:
             self.runner = BridgeRunner(args.world, seed=args.seed, clock="realtime",
                                        log_path=self.out / "bridge.log")
@@ -425,7 +425,7 @@ class Endurance:
                 from mission.provenance import provenance
                 s["provenance"] = provenance(*_STARTED)
                 try:
-                    (self.out / "summary.json").write_text(json.dumps(s, indent=2))
+                    atomic.write_text(self.out / "summary.json", json.dumps(s, indent=2))
                     what = "monitor only" if self.args.monitor_only else self.args.policy
                     plot(samples, self.out / "endurance.png",
                          f"kestrel endurance — {what}, {duration / 60:.1f} min")
@@ -480,6 +480,9 @@ def run(args: argparse.Namespace) -> int:
     finally:
         if previous is not None:
             signal.signal(signal.SIGTERM, previous)
+        lock = getattr(args, "_out_lock", None)
+        if lock is not None:
+            lock.release()
 
 
 def main(argv: list[str] | None = None) -> int:

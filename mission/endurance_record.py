@@ -18,6 +18,7 @@ import time
 from array import array
 from pathlib import Path
 
+from agent.learn import atomic
 from mission.proc_stats import CpuMeter
 
 FIELDS = (
@@ -545,6 +546,6 @@ def plot(samples: list[dict], path: Path, title: str = "") -> Path | None:
         fig.suptitle(title)
     fig.tight_layout()
     path = Path(path)
-    fig.savefig(path, dpi=90)
+    atomic.save_figure(fig, path, dpi=90)
     plt.close(fig)
     return path

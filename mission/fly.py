@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import io
 import json
 import os
 import signal
@@ -32,6 +33,8 @@ from pathlib import Path
 from rich.console import Console
 from rich.table import Table
 from tqdm import tqdm
+
+from agent.learn import atomic
 
 FIELDS = ("episode", "steps", "reward", "status", "sim_s", "wall_s", "world_seed", "layout_seed")
 WORLDS = ("sequence", "test", "validation")
@@ -73,6 +76,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "each step waits 0.2 s of the vehicle's clock); without --connect, the "
                         "clock of the bridge started")
     p.add_argument("--out", metavar="DIR", default=None, help="output folder (default runs/fly-<timestamp>)")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace the results of an earlier run in --out (refused without it)")
     p.add_argument("--video", metavar="FILE", default=None, help="record a video (.mp4 or .gif)")
     p.add_argument("--no-detector", action="store_true", help="fly without the person detector")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -335,6 +340,9 @@ def run(args: argparse.Namespace) -> int:
     finally:
         if previous is not None:
             signal.signal(signal.SIGTERM, previous)
+        lock = getattr(args, "_out_lock", None)
+        if lock is not None:
+            lock.release()
 
 
 def _on_sigterm_raise():
@@ -402,18 +410,47 @@ def check_connect_url(url: str) -> str:
     raise FlyError(f"--connect {url!r}: not a connection URL (expected {forms})")
 
 
-def _prepare_out(args) -> Path:
-    """The output folder, created, with episodes.csv's header written (FlyError if it cannot
-    be: a file in the way, no permission)."""
-    out = Path(args.out or f"runs/fly-{datetime.now():%Y%m%d-%H%M%S}")
+def claim_out(out: Path, fields: tuple[str, ...], overwrite: bool, what: str,
+              stale: tuple[str, ...] = ("summary.json",)):
+    """Lock the output folder (``agent.learn.run_lock``), refuse one that holds an earlier
+    run unless ``overwrite``, then write episodes.csv's header (atomically) and remove the
+    ``stale`` results of an earlier run. Returns the lock, held until the caller releases it.
+    FlyError (exit 2) naming the cause and the fix."""
+    from agent.learn.run_lock import RunLock, RunLocked
+    from agent.learn.trainer import count_rows
     try:
-        out.mkdir(parents=True, exist_ok=True)
-        with open(out / "episodes.csv", "w", newline="") as f:
-            csv.DictWriter(f, fieldnames=FIELDS).writeheader()
+        lock = RunLock(out, what).acquire()
+    except RunLocked as exc:
+        raise FlyError(str(exc)) from None
     except OSError as exc:
+        raise FlyError(f"--out {out}: cannot write there: {exc.strerror or exc}") from None
+    try:
+        n = count_rows(out / "episodes.csv")
+        if not overwrite and (n or (out / "summary.json").exists()):
+            raise FlyError(f"--out {out} holds an earlier run ({n} episodes): pass --overwrite "
+                           "to replace it, or give another --out")
+        buf = io.StringIO(newline="")
+        csv.DictWriter(buf, fieldnames=fields).writeheader()
+        atomic.write_text(out / "episodes.csv", buf.getvalue())
+        for name in stale:
+            (out / name).unlink(missing_ok=True)
+    except OSError as exc:
+        lock.release()
         why = exc.strerror or str(exc)
         where = f" ({exc.filename})" if exc.filename and str(exc.filename) != str(out) else ""
         raise FlyError(f"--out {out}: cannot write there: {why}{where}") from None
+    except BaseException:
+        lock.release()
+        raise
+    return lock
+
+
+def _prepare_out(args) -> Path:
+    """The output folder, locked for this run (``args._out_lock``), with episodes.csv's
+    header written (FlyError if it cannot be: a file in the way, no permission, an earlier
+    run without --overwrite, another process)."""
+    out = Path(args.out or f"runs/fly-{datetime.now():%Y%m%d-%H%M%S}")
+    args._out_lock = claim_out(out, FIELDS, args.overwrite, "kestrel fly")
     return out
 
 
@@ -427,10 +464,10 @@ def _run(args, console: Console) -> int:
         raise FlyError("--max-steps must be >= 1")
     if args.connect is not None:
         args.connect = check_connect_url(args.connect)
-    out = _prepare_out(args)  # episodes.csv's header is on disk before anything flies
-    policy = make_policy(args.policy, args.seed, 10)
+    policy = make_policy(args.policy, args.seed, 10)  # everything checked before --out
     env_config = flight_env_config(args, policy_env_config(policy, args.policy))
     detector = load_detector(args, env_config)  # before the bridge: a missing one fails fast
+    out = _prepare_out(args)  # episodes.csv's header is on disk before anything flies
     runner = None
     video = None
     rows: list[dict] = []
@@ -517,7 +554,7 @@ def _write_summary(out: Path, s: dict, complete: bool) -> None:
     from mission.provenance import provenance
     s = dict(s, complete=complete, provenance=provenance(*_STARTED))
     try:
-        (out / "summary.json").write_text(json.dumps(s, indent=2))
+        atomic.write_text(out / "summary.json", json.dumps(s, indent=2))
     except OSError:
         if complete:
             raise FlyError(f"--out {out}: cannot write summary.json") from None

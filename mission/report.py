@@ -18,6 +18,8 @@ from pathlib import Path
 
 from rich.console import Console
 
+from agent.learn import atomic
+
 
 class ReportError(RuntimeError):
     """A user-facing error: exit code 2."""
@@ -120,7 +122,7 @@ def plot(groups: dict[tuple[str, str], list[Run]], key: str, block: int, path: P
         ax.grid(alpha=0.3)
         ax.legend()
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    atomic.save_figure(fig, path, dpi=110)
     plt.close(fig)
     return path
 
@@ -152,7 +154,7 @@ def run(args: argparse.Namespace) -> int:
               f"\nBlocks of {args.block} episodes: ![reward](reward.png) ![steps](steps.png)\n",
               "\nRuns:\n"] + [f"- `{r.path}` ({r.explore}, seed {r.seed}, {len(r.reward)} "
                               f"episodes)\n" for rs in groups.values() for r in rs]
-        (out / "summary.md").write_text("".join(md))
+        atomic.write_text(out / "summary.md", "".join(md))
         plot(groups, "reward", args.block, out / "reward.png")
         plot(groups, "steps", args.block, out / "steps.png")
     except ReportError as exc:

@@ -18,7 +18,6 @@ from __future__ import annotations
 import argparse
 import json
 import logging
-import os
 import signal
 import statistics
 import sys
@@ -403,13 +402,10 @@ def plot_curve(rows, path: Path, title: str, window: int = 20) -> Path | None:
     axes[0].set_title(title)
     fig.tight_layout()
     from agent.learn import atomic
-    tmp = atomic.tmp_path(path)
     try:
-        fig.savefig(tmp, dpi=110, format="png")
-        os.replace(tmp, path)  # a whole plot or the old one
+        atomic.save_figure(fig, path, dpi=110)  # a whole plot or the old one
     finally:
         plt.close(fig)
-        tmp.unlink(missing_ok=True)
     return path
 
 

@@ -119,3 +119,21 @@ def describe_os_error(exc: OSError, needed_bytes: int | None = None) -> str:
         return (f"cannot write {path} ({exc.strerror}): give a writable --run-dir/--out "
                 "or fix the folder's permissions")
     return f"cannot write {path} ({exc.strerror or exc}): check the file system and run again"
+
+
+def save_figure(fig, path: str | Path, **savefig_kw) -> Path:
+    """``fig.savefig`` to a temp name beside ``path`` and rename it over: a whole plot or
+    the old one (the format is taken from ``path``'s suffix)."""
+    path = Path(path)
+    tmp = tmp_path(path)
+    fmt = savefig_kw.pop("format", None) or path.suffix.lstrip(".") or "png"
+    try:
+        fig.savefig(tmp, format=fmt, **savefig_kw)
+        os.replace(tmp, path)
+    finally:
+        try:
+            tmp.unlink()
+        except OSError:
+            pass
+    fsync_dir(path.parent)
+    return path
