@@ -46,10 +46,14 @@ def load_run(path: Path) -> Run:
     run = Run(path, cfg.env_id or Path(cfg.kestrel.world).stem, cfg.explore.kind.value, cfg.seed)
     try:
         with open(path / "episodes.csv", newline="") as f:
-            for row in csv.DictReader(f):
+            for i, row in enumerate(csv.DictReader(f), start=2):
+                if None in row.values() or None in row:
+                    raise ReportError(f"{path}/episodes.csv: line {i} is cut short (a run killed "
+                                      "mid-write?): kestrel train --resume trims it, or delete "
+                                      "that line")
                 run.reward.append(float(row["reward"]))
                 run.steps.append(int(row["steps"]))
-    except (OSError, KeyError, ValueError) as exc:
+    except (OSError, KeyError, ValueError, TypeError) as exc:
         raise ReportError(f"{path}/episodes.csv: unreadable ({exc})") from None
     return run
 
@@ -145,7 +149,12 @@ def run(args: argparse.Namespace) -> int:
             r = load_run(Path(d))
             groups.setdefault((r.env, r.explore), []).append(r)
         out = Path(args.out)
-        out.mkdir(parents=True, exist_ok=True)
+        if out.exists() and not out.is_dir():
+            raise ReportError(f"--out {out} is a file: give a folder (created if missing)")
+        try:
+            out.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise ReportError(f"--out {out}: cannot create it ({exc.strerror or exc})") from None
         table = summary_table(groups, args.window)
         from mission.exploration_report import exploration_table
         explore_md = exploration_table(args.runs)
@@ -158,8 +167,12 @@ def run(args: argparse.Namespace) -> int:
         plot(groups, "reward", args.block, out / "reward.png")
         plot(groups, "steps", args.block, out / "steps.png")
     except ReportError as exc:
-        console.print(f"[red]kestrel report: {exc}[/]")
+        console.print(f"kestrel report: {exc}", style="red", markup=False, soft_wrap=True)
         return 2
+    except OSError as exc:
+        console.print(f"kestrel report: {atomic.describe_os_error(exc)}", style="red",
+                      markup=False, soft_wrap=True)
+        return 4
     console.print(table)
     if explore_md:
         console.print(explore_md)

@@ -6,6 +6,7 @@ Exit status: 0 nothing failed, 1 a check failed, 2 bad arguments or no vehicle a
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 import time
 
@@ -61,10 +62,10 @@ def run(args: argparse.Namespace) -> int:
         checks = select(args.only)
     except (UrlError, SelectionError) as exc:
         return _error(str(exc))
-    if args.timeout_s is not None and not args.timeout_s > 0:
-        return _error(f"--timeout-s {args.timeout_s:g}: must be > 0")
-    if not args.wait_s > 0:
-        return _error(f"--wait-s {args.wait_s:g}: must be > 0")
+    if args.timeout_s is not None and not (args.timeout_s > 0 and math.isfinite(args.timeout_s)):
+        return _error(f"--timeout-s {args.timeout_s:g}: must be a finite number of seconds > 0")
+    if not (args.wait_s > 0 and math.isfinite(args.wait_s)):
+        return _error(f"--wait-s {args.wait_s:g}: must be a finite number of seconds > 0")
     key = None
     if args.signing_key:
         from mavlink_contract.signing import SigningKeyError, load_signing_key

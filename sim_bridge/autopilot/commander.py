@@ -214,16 +214,31 @@ class Commander:
             return CommandOutcome(CommandResult.DENIED, "Takeoff denied: vehicle crashed")
         if not self.armed:
             return CommandOutcome(CommandResult.DENIED, "Takeoff denied: not armed")
+        # PX4's navigator (takeoff.cpp): a suggestion below home + MIS_TAKEOFF_ALT is raised
+        # to that minimum and complained about (never refused); one below the current
+        # altitude keeps the current altitude; no altitude (NaN) takes MIS_TAKEOFF_ALT
         alt = altitude_above_home_m
+        min_alt = float(self.params["MIS_TAKEOFF_ALT"])
+        text = None
         if not math.isfinite(alt):
-            alt = self.params["MIS_TAKEOFF_ALT"]
-        if not (0.3 <= alt <= 500.0):
+            if alt == alt:  # ±inf: not a suggestion anyone meant
+                return CommandOutcome(CommandResult.DENIED, "Takeoff denied: altitude not finite")
+            alt = min_alt
+        if alt > 500.0:
             return CommandOutcome(CommandResult.DENIED, f"Takeoff denied: altitude {alt:.1f} m")
+        if alt < min_alt:
+            if alt < min_alt - 0.1:  # PX4: no complaint within 10 cm
+                text = f"Using minimum takeoff altitude: {min_alt:.2f} m"
+            alt = min_alt
+        current = -float(view.position_ned_m[2])
+        if alt < current:
+            alt = current
+            text = "Already higher than takeoff altitude"
         self._takeoff_z_m = -alt
         self._set_mode(FlightMode.TAKEOFF, view)
         self._hold_position = view.position_ned_m
         self._hold_yaw_rad = view.yaw_rad
-        return CommandOutcome(CommandResult.ACCEPTED, f"Takeoff to {alt:.1f} m")
+        return CommandOutcome(CommandResult.ACCEPTED, text or f"Takeoff to {alt:.1f} m")
 
     def land(self, view: VehicleView) -> CommandOutcome:
         if not self.armed:
