@@ -22,7 +22,7 @@ def test_toml_round_trip_is_exact(tmp_path):
 
 
 def test_none_values_survive(tmp_path):
-    cfg = apply_overrides(TrainConfig(), {"episodes": None, "total_steps": 100})
+    cfg = apply_overrides(TrainConfig(), {"episodes": None, "total_steps": 1000})
     path = tmp_path / "c.toml"
     path.write_text(to_toml(cfg))
     assert load_config(path).episodes is None

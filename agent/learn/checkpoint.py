@@ -81,7 +81,8 @@ def safe_load(path: str | Path, expected_format: str | None = None) -> dict:
     except FileNotFoundError:
         raise CheckpointError(f"{path}: no such file") from None
     except pickle.UnpicklingError:  # weights_only refused an object: never advise to lift it
-        raise CheckpointError(f"{path}: holds objects other than tensors and plain containers "
+        raise CheckpointError(f"{path}: not a readable checkpoint: it holds objects other than "
+                              "tensors and plain containers "
                               "(refused: loading it could run code); use a file written by "
                               "kestrel train") from None
     except Exception as exc:  # noqa: BLE001 - a truncated zip, garbage
