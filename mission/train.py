@@ -106,7 +106,8 @@ def resolve_config(args: argparse.Namespace):
             raise TrainCliError("--resume needs --run-dir (the run to go on with)")
         cand = Path(args.run_dir) / "config.toml"
         if not cand.exists():
-            raise TrainCliError(f"--resume: {cand} does not exist")
+            raise TrainCliError(f"--resume: {cand} does not exist (the run never started): "
+                                "start it without --resume")
         base_file = str(cand)
     from mission.mission_file import MissionError, load_mission
     if args.mission and base_file:

@@ -16,7 +16,8 @@ and ``checkpoints/``. Worlds (:mod:`agent.learn.world_seeds`): training episode 
 the final test flies ``best.pt`` on the test worlds. The three sets never meet, and the
 held-out ones are the same for every trial.
 
-Resume: the newest readable checkpoint is loaded (every counter, network, optimiser, replay,
+Resume: a fresh run writes ``ckpt-000000.pt`` before its first episode, so every row on
+disk has a checkpoint to go on from; the newest readable checkpoint is loaded (every counter, network, optimiser, replay,
 exploration state and RNG); rows of the CSVs after it are dropped and TensorBoard purges the
 events after its step, so no episode is lost or counted twice and the step axis stays one line.
 """
@@ -441,6 +442,8 @@ class Trainer:
         self._resume_state = None
         atomic.write_text(self.run_dir / "config.toml", self.config_toml)
         self._open_outputs()
+        if not self.resume:
+            self.checkpoint()  # ckpt-000000: from the first row on, there is one to resume from
         bar = self._progress_bar()
         status, message = RunStatus.COMPLETED, ""
         test_return = None
