@@ -55,8 +55,9 @@ def write_bytes(path: str | Path, data: bytes) -> Path:
             os.fsync(f.fileno())
         os.replace(tmp, path)
     except OSError as exc:
-        if exc.filename is None:
+        if exc.filename is None or str(exc.filename) == str(tmp):
             exc.filename = str(path)
+        exc.needed_bytes = len(data)  # what describe_os_error reports for a full disk
         raise
     finally:
         try:
@@ -105,6 +106,7 @@ def describe_os_error(exc: OSError, needed_bytes: int | None = None) -> str:
     """One line: which path, what the file system said, and what to do about it."""
     path = exc.filename or "?"
     code = exc.errno
+    needed_bytes = needed_bytes or getattr(exc, "needed_bytes", None)
     if code == errno.ENOSPC or code == errno.EDQUOT:
         where = Path(path).parent if path != "?" else Path(".")
         try:
