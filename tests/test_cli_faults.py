@@ -55,7 +55,7 @@ def test_a_full_disk_during_a_checkpoint_is_one_line_and_loses_nothing(tmp_path,
     def full_after_the_first_checkpoint(path, data):
         if Path(path).name.startswith("ckpt-"):
             n["ckpt"] += 1
-            if n["ckpt"] == 2:
+            if n["ckpt"] == 3:  # ckpt-000000, ckpt-000002, then the disk is full
                 raise OSError(errno.ENOSPC, "No space left on device", str(path))
         return real(path, data)
 
@@ -223,7 +223,7 @@ def test_no_completed_status_without_a_single_update(tmp_path):
 def test_check_refuses_an_infinite_wait(capsys):
     from mission.check.cli import main
     assert main(["--connect", "udpin:127.0.0.1:14999", "--wait-s", "inf"]) == 2
-    assert "--wait-s inf: must be a finite number" in capsys.readouterr().err
+    assert "--wait-s inf: must be > 0 (and finite" in capsys.readouterr().err
 
 
 def test_settings_cross_checked_at_load():

@@ -17,8 +17,8 @@ the final test flies ``best.pt`` on the test worlds. The three sets never meet, 
 held-out ones are the same for every trial.
 
 Resume: a fresh run writes ``ckpt-000000.pt`` before its first episode, so every row on
-disk has a checkpoint to go on from; the newest readable checkpoint is loaded (every counter, network, optimiser, replay,
-exploration state and RNG); rows of the CSVs after it are dropped and TensorBoard purges the
+disk has a checkpoint to go on from; the newest readable checkpoint is loaded (every
+counter, network, optimiser, replay, exploration state and RNG); rows of the CSVs after it are dropped and TensorBoard purges the
 events after its step, so no episode is lost or counted twice and the step axis stays one line.
 """
 from __future__ import annotations
@@ -419,10 +419,8 @@ class Trainer:
     # ------------------------------------------------------------------ run
     def run(self) -> TrainResult:
         cfg = self.cfg
-        self._setup()
-        atomic.clean_stale(self.run_dir)
-        atomic.clean_stale(self.ckpts.dir)
-        if self.resume:
+        found = None
+        if self.resume:  # refused before anything is built or written
             found = self._resume_state or self.ckpts.load_latest()
             if found is None:
                 n = count_rows(self.run_dir / "episodes.csv")
@@ -434,16 +432,11 @@ class Trainer:
                 log.info("--resume: no checkpoint and no episode in %s: starting from scratch",
                          self.run_dir)
                 self.resume = False
-            else:
-                path, state = found
-                self.load_state_dict(state)
-                log.info("resumed from %s (episode %d, step %d)", path.name, self.episode,
-                         self.global_step)
-        self._resume_state = None
-        atomic.write_text(self.run_dir / "config.toml", self.config_toml)
-        self._open_outputs()
-        if not self.resume:
-            self.checkpoint()  # ckpt-000000: from the first row on, there is one to resume from
+        try:
+            self._start(found)
+        except BaseException:
+            self._close()  # the env (and a bridge it started) goes with the failed start
+            raise
         bar = self._progress_bar()
         status, message = RunStatus.COMPLETED, ""
         test_return = None
@@ -494,6 +487,23 @@ class Trainer:
         self.steps_per_s = (self.global_step - self._sps_step0) / dt if dt > 0 else 0.0
         return TrainResult(status, self.episode, self.global_step, list(self.rows), message,
                            self.best_eval, test_return)
+
+    def _start(self, found: tuple[Path, dict] | None) -> None:
+        """Build everything, load ``found`` (a checkpoint), write config.toml, open the
+        records and (a fresh run) write ``ckpt-000000.pt``."""
+        self._setup()
+        atomic.clean_stale(self.run_dir)
+        atomic.clean_stale(self.ckpts.dir)
+        if found is not None:
+            path, state = found
+            self.load_state_dict(state)
+            log.info("resumed from %s (episode %d, step %d)", path.name, self.episode,
+                     self.global_step)
+        self._resume_state = None
+        atomic.write_text(self.run_dir / "config.toml", self.config_toml)
+        self._open_outputs()
+        if not self.resume:
+            self.checkpoint()  # ckpt-000000: from the first row on, there is one to resume from
 
     def _updates_due(self) -> bool:
         """Whether this run's steps were enough for at least one update."""

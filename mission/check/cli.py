@@ -63,9 +63,9 @@ def run(args: argparse.Namespace) -> int:
     except (UrlError, SelectionError) as exc:
         return _error(str(exc))
     if args.timeout_s is not None and not (args.timeout_s > 0 and math.isfinite(args.timeout_s)):
-        return _error(f"--timeout-s {args.timeout_s:g}: must be a finite number of seconds > 0")
+        return _error(f"--timeout-s {args.timeout_s:g}: must be > 0 (and finite, in seconds)")
     if not (args.wait_s > 0 and math.isfinite(args.wait_s)):
-        return _error(f"--wait-s {args.wait_s:g}: must be a finite number of seconds > 0")
+        return _error(f"--wait-s {args.wait_s:g}: must be > 0 (and finite, in seconds)")
     key = None
     if args.signing_key:
         from mavlink_contract.signing import SigningKeyError, load_signing_key
