@@ -216,3 +216,14 @@ def test_fly_and_endurance_refuse_an_earlier_run_without_overwrite(tmp_path, cap
         assert _fly("--policy", "random", "--no-detector", "--out", str(out),
                     "--overwrite") == 2
         assert f"PID {os.getpid()}" in " ".join(capsys.readouterr().out.split())
+
+
+def test_compare_locks_its_output_folder(tmp_path, capsys):
+    from mission import compare
+    out = tmp_path / "cmp"
+    with RunLock(out, "kestrel compare"):
+        assert compare.main(["--mission", "quickstart", "--out", str(out), "--report-only",
+                             "--quiet"]) == 2
+        said = " ".join(capsys.readouterr().out.split())
+        assert f"PID {os.getpid()} kestrel compare" in said
+    assert [p.name for p in out.iterdir()] == [".lock"]
