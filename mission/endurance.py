@@ -25,6 +25,9 @@ flown (one line); 3 run complete but flagged (memory growth, link failure); 130 
 143 SIGTERM. Interrupted or not, the files are written (``summary.json``'s ``complete`` says
 whether the run reached its end). The bridge dies with this process, even on SIGKILL
 (``mission.child``).
+
+As ``kestrel fly``: everything is checked before ``--out`` is touched, ``--out`` is locked for
+the run, and one that holds an earlier run is refused unless ``--overwrite``.
 """
 from __future__ import annotations
 

@@ -12,6 +12,9 @@ layout (layout_seed empty); ``test`` / ``validation`` fly episode j in the held-
 ``agent.learn.world_seeds.test_world_seed(j)`` / ``validation_world_seed(j)`` — as world seed
 and layout seed — the worlds a trained policy is tested / validated on. SIGTERM stops the
 bridge and exits 143; a SIGKILL takes the bridge down too (``mission.child``).
+Everything (the policy file, the detector, the arguments) is checked before ``--out`` is
+touched; ``--out`` is locked for the run (a second process is refused naming the holder's
+PID) and one that holds an earlier run is refused unless ``--overwrite``.
 ``--video FILE``: RGB with the detection box beside the shaped depth state (MP4 needs an
 ffmpeg plugin for imageio; else GIF).
 """
