@@ -2,8 +2,9 @@
 
 One uninterrupted CartPole-v1 run (the reference, timed) first. Then cycles: a fresh
 ``kestrel train`` in a new run directory, SIGKILLed after a delay drawn uniformly from
-[0.3, 1.1] x the reference's wall time (``--from-frac``; the first ~30 % is mostly Python's
-imports), then ``kestrel train --resume`` on it, killed the same
+[0.3, 1] x the median wall time of a whole run (the reference's and every fresh run that
+ended by itself: the load of a shared machine changes; ``--from-frac``: the first ~30 % is
+mostly Python's imports), then ``kestrel train --resume`` on it, killed the same
 way, and so on until a process ends by itself; that cycle's files are then compared with the
 reference. After every kill the run directory is checked:
 
@@ -11,7 +12,7 @@ reference. After every kill the run directory is checked:
   with no gap and no repeat, and each row equal to the reference's row of that number
   (``wall_s`` aside) — a row that differs or goes missing is a loss;
 * config.toml parses as the run's config; summary.json (when there) parses; every
-  checkpoint file loads (``safe_load``), no temp file outlives the next start.
+  checkpoint file loads (``safe_load``).
 
 At the end of each cycle, episodes.csv, eval.csv and choices.csv equal the reference's
 (``wall_s`` aside) and the final weights are bit-identical. Kills continue over as many cycles
@@ -55,7 +56,7 @@ def cpu_model() -> str:
 
 
 def _cmd(run: Path, steps: int, resume: bool) -> list[str]:
-    base = [sys.executable, "-m", "mission.cli", "train"]
+    base = [sys.executable, "-m", "mission.cli", "train"]  # `kestrel train`
     if resume:
         return [*base, "--run-dir", str(run), "--resume", "--quiet"]
     return [*base, *FLAGS, "--total-steps", str(steps), "--run-dir", str(run)]
@@ -158,7 +159,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--steps", type=int, default=1500, help="the run's env-step budget")
     p.add_argument("--seed", type=int, default=0, help="seed of the kill moments")
     p.add_argument("--from-frac", type=float, default=0.3,
-                   help="kill moments are uniform in [this, 1.1] x the reference's wall time "
+                   help="kill moments are uniform in [this, 1] x a whole run's wall time "
                         "(default 0.3: most land after the imports, in training, a resume's "
                         "trim or the end)")
     p.add_argument("--dir", default=None, help="work folder (default a temp one)")
@@ -172,15 +173,18 @@ def main(argv: list[str] | None = None) -> int:
     ref, ref_wall = reference(tmp, args.steps)
     print(f"reference: {len(ref['episodes'])} episodes in {ref_wall:.1f} s", flush=True)
     kills, lost, problems, cycles, refusals = 0, 0, [], 0, []
+    lives = [ref_wall]  # whole runs' wall times (the machine's load changes: kept up to date)
     mismatched_cycles = 0
     while kills < args.kills:
         cycles += 1
         run = tmp / f"cycle-{cycles:03d}"
         resume = False
         while True:
+            t_proc = time.monotonic()
             proc = subprocess.Popen(_cmd(run, args.steps, resume), cwd=ROOT, env=_env(),
                                     stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-            delay = rng.uniform(args.from_frac * ref_wall, 1.1 * ref_wall)
+            life = sorted(lives)[len(lives) // 2]  # median life of a whole run, as measured
+            delay = rng.uniform(args.from_frac * life, life)
             try:
                 out, _ = proc.communicate(timeout=delay)
             except subprocess.TimeoutExpired:
@@ -203,6 +207,8 @@ def main(argv: list[str] | None = None) -> int:
                                 f"{out.strip().splitlines()[-1] if out.strip() else ''}")
                 print(refusals[-1], flush=True)
                 break
+            if not resume:
+                lives.append(time.monotonic() - t_proc)
             # ended by itself: the whole cycle against the reference
             ok = (_strip(read_csv(run / "episodes.csv")) == ref["episodes"]
                   and _strip(read_csv(run / "eval.csv")) == ref["eval"]
