@@ -91,8 +91,19 @@ class EnvConfig:
     geofence_shape: GeofenceShape = GeofenceShape.CIRCLE
     """Shape of the geofence (see ``GeofenceShape``)."""
 
-    max_altitude_m: float = 30.0
-    """Altitude above home (m) beyond which the episode is OUT_OF_BOUNDS (0: no ceiling)."""
+    max_altitude_m: float = 3.0
+    """Altitude above home (m) beyond which the episode is OUT_OF_BOUNDS (0: no ceiling).
+    3 m, so that climbing over an obstacle is not a way around it: the vehicle (collision
+    sphere 0.25 m, KS_COLL_RADIUS) clears only obstacles lower than 2.75 m. In the built-in
+    worlds that leaves in the way every block (3–7 m) and the 5 m fence of ``simple`` and all
+    but its lowest walls (2.5–4 m; 14 % are under 2.75 m), and in ``complex`` every tree
+    (3.85–6.9 m), pole (3–6 m), the 3 and 4 m walls and the boxes over 2.75 m (0.8–6 m; 63 %),
+    while its 1 and 2 m walls stay passable, as that world means them to be. It leaves room:
+    the start altitude (1.5 m) is midway between the ground and the ceiling, a vehicle can
+    pass over the tallest person (1.9 m: its centre above 2.15 m) in a 0.85 m band, and PX4's
+    default takeoff altitude (MIS_TAKEOFF_ALT 2.5 m) is inside. The bridge's own vertical
+    fence (GF_MAX_VER_DIST) is 0, none, as PX4's default. (It was 30 m, above every
+    obstacle: a policy could climb over everything.)"""
 
     end_on_mode_loss: bool = True
     """End the episode (MODE_LOST, truncated) when the autopilot leaves OFFBOARD."""
