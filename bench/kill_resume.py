@@ -32,7 +32,6 @@ import signal
 import subprocess
 import sys
 import time
-import tomllib
 from datetime import date
 from pathlib import Path
 

@@ -144,7 +144,7 @@ def plan(mission: Mission, out: Path, episodes: int | None,
             shutil.rmtree(d)
         args = ["fly", "--policy", policy, "--world", world, "--worlds", "test", "--seed", "0",
                 "--episodes", str(n_test), "--max-steps", str(max_steps),
-                "--out", str(d), "--quiet"]
+                "--max-altitude-m", str(cfg.env.max_altitude_m), "--out", str(d), "--quiet"]
         if not cfg.kestrel.detector:
             args.append("--no-detector")
         jobs.append(Job(f"{policy}-s0", d, "mission.cli", args, kind="baseline"))

@@ -70,6 +70,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "validation_world_seed(j), its world and layout seed)")
     p.add_argument("--episodes", type=int, default=3, help="number of episodes (default 3)")
     p.add_argument("--max-steps", type=int, default=500, help="steps per episode (default 500)")
+    p.add_argument("--max-altitude-m", type=float, default=None, metavar="M",
+                   help="altitude above home that ends an episode out of bounds (default: the "
+                        "env's, 3 m; kestrel compare passes its mission's); the reactive "
+                        "policy keeps its climbs 0.4 m under it")
     p.add_argument("--connect", metavar="URL", default=None,
                    help="fly an already running bridge (or vehicle) at URL (e.g. "
                         "udpout:127.0.0.1:14540), lockstep unless --clock realtime")
@@ -87,14 +91,23 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 # ------------------------------------------------------------------ policies
-def make_policy(spec: str, seed: int, n_actions: int):
+def make_policy(spec: str, seed: int, n_actions: int, max_altitude_m: float | None = None):
     """random | reactive | a `kestrel train` run directory or checkpoint (.pt: its greedy
-    policy) | a TorchScript module path (obs → Q-values, act = argmax)."""
+    policy) | a TorchScript module path (obs → Q-values, act = argmax). ``max_altitude_m``:
+    the flight's ceiling, below which the reactive policy keeps its climbs (0.4 m under it,
+    cruising 0.2 m lower still, as its defaults do under the env's 3 m)."""
     from agent.policies import RandomPolicy, ReactivePolicy
     if spec == "random":
         return RandomPolicy(n_actions, seed=seed)
     if spec == "reactive":
-        return ReactivePolicy()
+        if max_altitude_m is None or max_altitude_m <= 0:
+            return ReactivePolicy()
+        from agent.policies.reactive import ReactiveConfig
+        base = ReactiveConfig()
+        climb = min(base.max_climb_altitude_m, max_altitude_m - 0.4)
+        return ReactivePolicy(ReactiveConfig(max_climb_altitude_m=climb,
+                                             cruise_altitude_m=min(base.cruise_altitude_m,
+                                                                   climb - 0.2)))
     path = Path(spec)
     if not path.exists():
         raise FlyError(f"--policy {spec!r}: not 'random', 'reactive', a run directory or an "
@@ -177,9 +190,12 @@ def flight_env_config(args, policy_env=None):
 
     from agent.env import EnvConfig
     clock = getattr(args, "clock", "lockstep")
+    over = {"max_steps": args.max_steps, "clock": clock}
+    if getattr(args, "max_altitude_m", None) is not None:
+        over["max_altitude_m"] = float(args.max_altitude_m)
     if policy_env is None:
-        return EnvConfig(max_steps=args.max_steps, clock=clock)
-    return dataclasses.replace(policy_env, max_steps=args.max_steps, clock=clock)
+        return EnvConfig(**over)
+    return dataclasses.replace(policy_env, **over)
 
 
 def policy_env_config(policy, spec: str):
@@ -308,7 +324,8 @@ def summarise(rows: list[dict], args, restarts: int, link: dict | None = None) -
     return {"policy": args.policy, "world": args.world, "seed": args.seed,
             "worlds": getattr(args, "worlds", "sequence"), "episodes": len(rows),
             "mean_reward": statistics.fmean(rewards), "mean_steps": statistics.fmean(steps),
-            "max_steps": args.max_steps, "statuses": statuses,
+            "max_steps": args.max_steps, "max_altitude_m": args.max_altitude_m,
+            "statuses": statuses,
             "steps_per_s": (sum(steps) / wall) if wall > 0 else 0.0,
             "bridge_restarts": restarts, "clock": getattr(args, "clock", "lockstep"),
             "link": dict(sorted((link or {}).items()))}
@@ -467,7 +484,7 @@ def _run(args, console: Console) -> int:
         raise FlyError("--max-steps must be >= 1")
     if args.connect is not None:
         args.connect = check_connect_url(args.connect)
-    policy = make_policy(args.policy, args.seed, 10)  # everything checked before --out
+    policy = make_policy(args.policy, args.seed, 10, args.max_altitude_m)  # checked before --out
     env_config = flight_env_config(args, policy_env_config(policy, args.policy))
     detector = load_detector(args, env_config)  # before the bridge: a missing one fails fast
     out = _prepare_out(args)  # episodes.csv's header is on disk before anything flies

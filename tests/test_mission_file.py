@@ -16,13 +16,23 @@ def test_shipped_missions_load(name):
     assert cfg.explore.kind.value == "epsilon" and cfg.seed == 2
 
 
-def test_paper_missions_compare_all_three_explorations_over_seeds():
+def test_paper_missions_follow_the_fair_protocol():
+    """Four arms (ε-greedy + prioritized replay beside guidance), >= 5 seeds, the same
+    budget in env steps for every arm, held-out validation and test worlds, a ceiling."""
     for name, world in (("paper-simple", "simple"), ("paper-complex", "complex")):
         m = load_mission(name)
-        assert m.explorations == ("epsilon", "convergence", "guidance")
-        assert len(m.seeds) >= 3
+        assert m.explorations == ("epsilon", "epsilon_per", "convergence", "guidance")
+        assert len(m.seeds) >= 5
         assert set(m.baselines) == {"reactive", "random"}
-        assert m.train_config().kestrel.world == world
+        cfgs = {arm: m.train_config(arm, 0) for arm in m.explorations}
+        assert {c.total_steps for c in cfgs.values()} == {12000}
+        assert all(c.episodes is None for c in cfgs.values())
+        assert cfgs["epsilon_per"].replay.prioritized and cfgs["guidance"].replay.prioritized
+        assert not cfgs["epsilon"].replay.prioritized
+        c = cfgs["guidance"]
+        assert c.eval_every_steps and c.eval_episodes >= 10 and c.test_episodes >= 10
+        assert c.kestrel.world == world and c.kestrel.layout_per_episode
+        assert 0 < c.env.max_altitude_m <= 3.0
         assert m.paper.reward_ratio_guidance_vs_epsilon
 
 
