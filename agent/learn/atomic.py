@@ -9,6 +9,7 @@ into the one-line message the CLIs print.
 """
 from __future__ import annotations
 
+import contextlib
 import errno
 import os
 import re
@@ -44,27 +45,36 @@ def fsync_dir(folder: Path) -> None:
         os.close(fd)
 
 
-def write_bytes(path: str | Path, data: bytes) -> Path:
-    """Write ``data`` to ``path`` atomically (temp file, fsync, ``os.replace``, fsync dir)."""
-    path = Path(path)
+@contextlib.contextmanager
+def _replacing(path: Path):
+    """Yield a temp path beside ``path``; on a clean exit rename it over ``path`` and fsync
+    the folder; a temp file left by an error is removed."""
     tmp = tmp_path(path)
     try:
-        with open(tmp, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
+        yield tmp
         os.replace(tmp, path)
-    except OSError as exc:
-        if exc.filename is None or str(exc.filename) == str(tmp):
-            exc.filename = str(path)
-        exc.needed_bytes = len(data)  # what describe_os_error reports for a full disk
-        raise
     finally:
         try:
             tmp.unlink()
         except OSError:
             pass
     fsync_dir(path.parent)
+
+
+def write_bytes(path: str | Path, data: bytes) -> Path:
+    """Write ``data`` to ``path`` atomically (temp file, fsync, ``os.replace``, fsync dir)."""
+    path = Path(path)
+    try:
+        with _replacing(path) as tmp:
+            with open(tmp, "wb") as f:
+                f.write(data)
+                f.flush()
+                os.fsync(f.fileno())
+    except OSError as exc:
+        if exc.filename is None or str(exc.filename) == str(tmp_path(path)):
+            exc.filename = str(path)
+        exc.needed_bytes = len(data)  # what describe_os_error reports for a full disk
+        raise
     return path
 
 
@@ -127,15 +137,7 @@ def save_figure(fig, path: str | Path, **savefig_kw) -> Path:
     """``fig.savefig`` to a temp name beside ``path`` and rename it over: a whole plot or
     the old one (the format is taken from ``path``'s suffix)."""
     path = Path(path)
-    tmp = tmp_path(path)
     fmt = savefig_kw.pop("format", None) or path.suffix.lstrip(".") or "png"
-    try:
+    with _replacing(path) as tmp:
         fig.savefig(tmp, format=fmt, **savefig_kw)
-        os.replace(tmp, path)
-    finally:
-        try:
-            tmp.unlink()
-        except OSError:
-            pass
-    fsync_dir(path.parent)
     return path
