@@ -205,9 +205,8 @@ class GuidanceExploration(_Base):
             self.stats["random_fallback"] += 1
             return Choice(self.random_action(), True)
         candidates = self.domain.predict_all_actions(obs)
-        loglik = self.familiarity.log_likelihood(candidates)
-        spread = float(np.sqrt(np.mean(np.var(self.familiarity.mixture_space(candidates),
-                                               axis=0))))
+        loglik, coords = self.familiarity.score(candidates)
+        spread = float(np.sqrt(np.mean(np.var(coords, axis=0))))
         self.stats["guided"] += 1
         self.stats["guide_ms"] = (time.perf_counter() - t0) * 1e3
         return Choice(int(np.argmin(loglik)), True, guided=True, pred_spread=spread,

@@ -450,12 +450,19 @@ class Familiarity:
         diagonal covariances its equal, :class:`DiagScorer`)."""
         if not self._fitted:
             raise RuntimeError("the familiarity mixture is not fitted yet (see ready)")
+        return self.score(features)[0]
+
+    def score(self, features: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(n, feature_dim) -> ((n,) log density under G, (n, D) the rows in the mixture's
+        space), transformed once (guidance needs both for each choice)."""
+        if not self._fitted:
+            raise RuntimeError("the familiarity mixture is not fitted yet (see ready)")
         raw = self._rows(features, "features")
         rows = self.transform.apply(raw)
         extra = self.transform.extra_log_density(raw)
-        if self._scorer is not None:
-            return self._scorer.log_density(rows) + extra
-        return self._mixture.score_samples(rows) + extra
+        dens = (self._scorer.log_density(rows) if self._scorer is not None
+                else self._mixture.score_samples(rows))
+        return dens + extra, rows
 
     def mixture_space(self, features: np.ndarray) -> np.ndarray:
         """(n, feature_dim) raw features → (n, D) rows in the space the mixture is fitted in."""
