@@ -245,6 +245,7 @@ class Trainer:
         self.best_eval: float | None = None
         self.rows: list[EpisodeRow] = []
         self._kept_test: list[float] = []
+        self._kept_val: list[tuple[int, int]] = []
         self.steps_per_s = 0.0
         self._pool: ThreadPoolExecutor | None = None
         self._pending: tuple[Future, list, list | None] | None = None
@@ -410,6 +411,13 @@ class Trainer:
                          for row in kept]
         if name == "eval.csv":
             self._kept_test = [float(r["reward"]) for r in kept if r.get("split") == "test"]
+            self._kept_val = []  # (after_episode, global_step) of the validation rows kept
+            for r in kept:
+                if r.get("split", "val") == "val":
+                    try:
+                        self._kept_val.append((int(r["after_episode"]), int(r["global_step"])))
+                    except (KeyError, TypeError, ValueError):
+                        continue
         return f, w
 
     def _scalar(self, key: str, value: float, step: int | None = None) -> None:
@@ -440,7 +448,7 @@ class Trainer:
         bar = self._progress_bar()
         status, message = RunStatus.COMPLETED, ""
         test_return = None
-        self._last_eval_step = self._last_eval_step_in_csv()
+        self._last_eval_step = max((step for _, step in self._kept_val), default=0)
         t_start = time.perf_counter()
         self._sps_t0, self._sps_step0 = t_start, self.global_step
         try:
@@ -521,13 +529,7 @@ class Trainer:
             return self._eval_due()
         if self.episode % c.eval_every_episodes:
             return False
-        try:
-            with open(self.run_dir / "eval.csv", newline="") as f:
-                return not any(r.get("split", "val") == "val"
-                               and int(r["after_episode"]) == self.episode
-                               for r in csv.DictReader(f))
-        except (OSError, KeyError, ValueError):
-            return True
+        return not any(ep == self.episode for ep, _ in self._kept_val)
 
     def _evaluating(self) -> bool:
         return bool(self.cfg.eval_every_steps or self.cfg.eval_every_episodes)
@@ -540,18 +542,6 @@ class Trainer:
             return (self.global_step // c.eval_every_steps
                     > self._last_eval_step // c.eval_every_steps)
         return bool(c.eval_every_episodes) and self.episode % c.eval_every_episodes == 0
-
-    def _last_eval_step_in_csv(self) -> int:
-        """The global step of the last validation kept in eval.csv (0: none)."""
-        steps = [0]
-        try:
-            with open(self.run_dir / "eval.csv", newline="") as f:
-                for row in csv.DictReader(f):
-                    if row.get("split", "val") == "val":
-                        steps.append(int(row["global_step"]))
-        except (OSError, KeyError, ValueError):
-            pass
-        return max(steps)
 
     def _budget_done(self) -> bool:
         c = self.cfg
