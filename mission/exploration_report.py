@@ -67,6 +67,46 @@ def _float(v) -> float:
         return float("nan")
 
 
+@dataclass
+class EpisodeTotals:
+    """The episodes' diagnostic columns added up over a run."""
+
+    explore_counts: np.ndarray
+    """(n_actions,) exploration choices per action (empty without diagnostics)."""
+    action_counts: np.ndarray
+    """(n_actions,) all choices per action."""
+    guided: int
+    repicks: int
+    all_converged: int
+    alt_min_m: float
+    """NaN when no episode reported a position."""
+    alt_max_m: float
+    coverage_cells_mean: float
+
+
+def episode_totals(rows) -> EpisodeTotals:
+    """Add up diagnostic rows (dicts with :data:`agent.learn.diagnostics.DIAG_FIELDS`, as
+    episodes.csv holds them or as the trainer's rows carry them)."""
+    def total(key: str) -> np.ndarray:
+        out = None
+        for r in rows:
+            c = parse_counts(str(r.get(key, "")))
+            if len(c):
+                out = c if out is None else out + c
+        return np.zeros(0, np.int64) if out is None else out
+
+    def fin(key: str) -> list[float]:
+        return [v for v in (_float(r.get(key)) for r in rows) if math.isfinite(v)]
+
+    lo, hi, cov = fin("alt_min_m"), fin("alt_max_m"), fin("coverage_cells")
+    return EpisodeTotals(
+        explore_counts=total("explore_counts"), action_counts=total("action_counts"),
+        guided=int(sum(fin("guided"))), repicks=int(sum(fin("repicks"))),
+        all_converged=int(sum(fin("all_converged"))),
+        alt_min_m=min(lo) if lo else float("nan"), alt_max_m=max(hi) if hi else float("nan"),
+        coverage_cells_mean=statistics.fmean(cov) if cov else float("nan"))
+
+
 def summarise_run(run_dir: str | Path) -> ExplorationSummary | None:
     """The summary of one run directory; None when it has no diagnostics (an older run)."""
     run = Path(run_dir)
@@ -77,12 +117,8 @@ def summarise_run(run_dir: str | Path) -> ExplorationSummary | None:
         return None
     if not rows or "explore_counts" not in rows[0]:
         return None
-    exp = None
-    for r in rows:
-        c = parse_counts(r.get("explore_counts", ""))
-        if len(c):
-            exp = c if exp is None else exp + c
-    exp = np.zeros(0, np.int64) if exp is None else exp
+    t = episode_totals(rows)
+    exp = t.explore_counts
     total = int(exp.sum())
     worst, worst_a, n_win = float("nan"), None, 0
     try:
@@ -100,20 +136,14 @@ def summarise_run(run_dir: str | Path) -> ExplorationSummary | None:
                 worst, worst_a = w["top_share"], w["top_action"]
     except (OSError, KeyError, ValueError):
         pass
-
-    def fin(key: str) -> list[float]:
-        return [v for v in (_float(r.get(key)) for r in rows) if math.isfinite(v)]
-
-    lo, hi, cov = fin("alt_min_m"), fin("alt_max_m"), fin("coverage_cells")
     return ExplorationSummary(
         path=run, explore_choices=total,
         share_by_action=[float(v) / total for v in exp] if total else [],
         entropy=normalised_entropy(exp), never_chosen=[int(a) for a in np.flatnonzero(exp == 0)],
         worst_window_share=worst, worst_window_action=worst_a, windows=n_win,
-        guided=int(sum(fin("guided"))), repicks=int(sum(fin("repicks"))),
-        all_converged=int(sum(fin("all_converged"))),
-        alt_min_m=min(lo) if lo else float("nan"), alt_max_m=max(hi) if hi else float("nan"),
-        coverage_cells_mean=statistics.fmean(cov) if cov else float("nan"))
+        guided=t.guided, repicks=t.repicks, all_converged=t.all_converged,
+        alt_min_m=t.alt_min_m, alt_max_m=t.alt_max_m,
+        coverage_cells_mean=t.coverage_cells_mean)
 
 
 def _f(v: float, digits: int = 2) -> str:

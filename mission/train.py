@@ -305,34 +305,18 @@ def exploration_summary(rows) -> dict:
     """What the exploration did over the run, from the episodes' diagnostics: the share of
     each action among exploration choices and among all choices, the normalised entropy of
     the exploration choices, the altitude range and the coverage (see
-    agent/learn/diagnostics.py)."""
+    agent/learn/diagnostics.py; added up by mission.exploration_report.episode_totals)."""
     import math
 
-    import numpy as np
+    from agent.learn.diagnostics import normalised_entropy
+    from mission.exploration_report import episode_totals
 
-    from agent.learn.diagnostics import normalised_entropy, parse_counts
+    t = episode_totals([r.diag for r in rows])
+    exp, act = t.explore_counts, t.action_counts
 
-    def total(key: str) -> np.ndarray:
-        out = None
-        for r in rows:
-            c = parse_counts(str(r.diag.get(key, "")))
-            if len(c):
-                out = c if out is None else out + c
-        return np.zeros(0, np.int64) if out is None else out
+    def opt(v: float):
+        return v if math.isfinite(v) else None
 
-    def fin(key: str) -> list[float]:
-        vals = []
-        for r in rows:
-            try:
-                v = float(r.diag.get(key, "nan"))
-            except (TypeError, ValueError):
-                continue
-            if math.isfinite(v):
-                vals.append(v)
-        return vals
-
-    exp, act = total("explore_counts"), total("action_counts")
-    alt_lo, alt_hi, cov = fin("alt_min_m"), fin("alt_max_m"), fin("coverage_cells")
     return {
         "explore_share_by_action": ([round(float(v), 4) for v in exp / exp.sum()]
                                     if exp.sum() else []),
@@ -340,10 +324,9 @@ def exploration_summary(rows) -> dict:
                                    if act.sum() else []),
         "explore_choices": int(exp.sum()), "explore_entropy": normalised_entropy(exp),
         "explore_top_share": float(exp.max() / exp.sum()) if exp.sum() else float("nan"),
-        "guided_choices": int(sum(fin("guided"))),
-        "repicks": int(sum(fin("repicks"))), "all_converged": int(sum(fin("all_converged"))),
-        "alt_min_m": min(alt_lo) if alt_lo else None, "alt_max_m": max(alt_hi) if alt_hi else None,
-        "coverage_cells_mean": statistics.fmean(cov) if cov else None,
+        "guided_choices": t.guided, "repicks": t.repicks, "all_converged": t.all_converged,
+        "alt_min_m": opt(t.alt_min_m), "alt_max_m": opt(t.alt_max_m),
+        "coverage_cells_mean": opt(t.coverage_cells_mean),
     }
 
 
