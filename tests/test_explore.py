@@ -5,7 +5,8 @@ import numpy as np
 import pytest
 import torch
 
-from agent.learn.config import D3QNConfig, EpsilonSchedule, ExploreConfig, ExploreKind
+from agent.learn.config import (D3QNConfig, EpsilonSchedule, ExploreConfig, ExploreKind,
+                                FamiliarStates)
 from agent.learn.d3qn import D3QN
 from agent.learn.explore import (ConvergenceExploration, EpsilonGreedy, GuidanceExploration,
                                  epsilon_at, make_explorer)
@@ -133,6 +134,26 @@ def test_guidance_takes_the_action_whose_predicted_state_is_least_familiar():
     assert all(c.action == 2 and c.explored for c in later)
     assert ex.stats["guided"] >= 5  # every call once the window held min_points
     assert np.isfinite(ex.stats["bgmm_fit_ms"])
+
+
+@pytest.mark.parametrize("kind", list(FamiliarStates))
+def test_guidance_s_v_holds_visited_states_or_the_domain_networks_predictions(kind):
+    rng = np.random.default_rng(3)
+    ex, _ = _guidance(rng.standard_normal((300, 4)).astype(np.float32))
+    ex.cfg.familiar_states = kind
+    idx = ex.replay.sample_indices(8)
+    visited = ex.features(ex.replay.newest_frames_at(idx))
+    predicted = ex.domain.predict(ex.replay.obs_at(idx), ex.replay.actions_at(idx))
+    assert not np.allclose(visited, predicted)
+    want = {FamiliarStates.VISITED: visited, FamiliarStates.PREDICTED: predicted,
+            FamiliarStates.BOTH: np.concatenate([visited, predicted])}[kind]
+    np.testing.assert_allclose(ex.familiar_rows(idx), want, rtol=1e-6)
+    # until D is ready (guide_after_domain_updates) every reading holds the visited states
+    ex.cfg.guide_after_domain_updates = 1
+    np.testing.assert_allclose(ex.familiar_rows(idx), visited, rtol=1e-6)
+    # D(s_i, a_i) is the prediction for the transition's own action
+    one = ex.domain.predict_all_actions(ex.replay.obs_at(idx[:1])[0])
+    np.testing.assert_allclose(predicted[0], one[ex.replay.actions_at(idx[:1])[0]], rtol=1e-5)
 
 
 def test_guidance_exploits_when_not_exploring_and_learns_the_domain():

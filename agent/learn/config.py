@@ -35,6 +35,20 @@ class ExploreKind(enum.Enum):
     GUIDANCE = "guidance"  #: Algorithm 2: domain network + Bayesian Gaussian mixture
 
 
+class FamiliarStates(enum.Enum):
+    """What guidance's S_V holds: the states the prediction is compared with."""
+
+    VISITED = "visited"
+    """The features of visited states s_t drawn from the replay (the paper's reading)."""
+    PREDICTED = "predicted"
+    """The domain network's predictions D(s_i, a_i) of the drawn transitions: a prediction
+    is compared with predictions, so the blur of an uncertain outcome is familiar once such
+    outcomes have been predicted before (docs/learning.md, "What S_V holds")."""
+    BOTH = "both"
+    """Each drawn transition adds both rows: its visited state's features and D's
+    prediction of its next state."""
+
+
 class EpsilonSchedule(enum.Enum):
     """How ε falls from ``epsilon_start`` to ``epsilon_end``."""
 
@@ -162,6 +176,9 @@ class ExploreConfig:
     untrained D predicts nearly the same state for every action, and guiding by the argmin
     of that noise locked the image chain onto one 'stay' action, 2026-12-22); 0: guide from
     the mixture's first fit, as before."""
+    familiar_states: FamiliarStates = FamiliarStates.VISITED
+    """Guidance: what S_V holds (:class:`FamiliarStates`): visited states' features, or the
+    domain network's predictions of the drawn transitions."""
     domain_train_every_updates: int = 1
     """Guidance: one domain-network update every this many Q updates, on the same replay
     batch (Algorithm 2 optimises D beside Q on each batch)."""

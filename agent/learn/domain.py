@@ -213,6 +213,16 @@ class DomainLearner:
         return float(loss.item())
 
     @torch.no_grad()
+    def predict(self, obs: torch.Tensor | np.ndarray,
+                actions: torch.Tensor | np.ndarray) -> np.ndarray:
+        """D(obs_i, actions_i) for a batch: obs (n, *obs_shape) float32, actions (n,) int ->
+        float64 numpy (n, feature_dim), by the acting network."""
+        net = self.acting_net
+        net.eval()
+        pred = net(self._tensor(obs, torch.float32), self._tensor(actions, torch.int64))
+        return pred.cpu().double().numpy()
+
+    @torch.no_grad()
     def predict_all_actions(self, obs: torch.Tensor | np.ndarray) -> np.ndarray:
         """One obs (*obs_shape) or (1, *obs_shape) -> float64 numpy (n_actions, feature_dim)."""
         net = self.acting_net

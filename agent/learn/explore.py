@@ -34,7 +34,7 @@ from typing import Protocol
 import numpy as np
 import torch
 
-from .config import EpsilonSchedule, ExploreConfig, ExploreKind
+from .config import EpsilonSchedule, ExploreConfig, ExploreKind, FamiliarStates
 from .d3qn import D3QN, Diverged
 from .domain import DomainLearner, state_features
 from .familiarity import Familiarity
@@ -188,20 +188,39 @@ class GuidanceExploration(_Base):
                            self.cfg.domain.feature_hw)
         return f.double().cpu().numpy()
 
+    @property
+    def domain_ready(self) -> bool:
+        """D has had ``guide_after_domain_updates`` updates: its predictions are guidance."""
+        return self.domain_updates >= self.cfg.guide_after_domain_updates
+
+    def familiar_rows(self, idx: np.ndarray) -> np.ndarray:
+        """S_V's new rows (n, F) for replay transitions ``idx``: the features of their states
+        s_i, or (``familiar_states = predicted`` once D is ready) D's predictions
+        D(s_i, a_i) of their next states."""
+        kind = self.cfg.familiar_states
+        if kind is not FamiliarStates.VISITED and self.domain_ready:
+            predicted = self.domain.predict(self.replay.obs_at(idx), self.replay.actions_at(idx))
+            if kind is FamiliarStates.PREDICTED:
+                return predicted
+        else:
+            predicted = None
+        newest = self.replay.newest_frames_at(idx)
+        if newest.ndim == len(self.obs_shape):  # stacked images: (n, H, W) → (n, 1, H, W)
+            newest = newest[:, None]
+        visited = self.features(newest)
+        return visited if predicted is None else np.concatenate([visited, predicted])
+
     def act(self, obs: np.ndarray, step: int, episode: int) -> Choice:
         if not self.rng.random() < self.rate(step, episode):
             return Choice(self.agent.greedy(obs), False)
         if len(self.replay) > 0:
             idx = self.replay.sample_indices(self.cfg.familiarity.samples_per_explore)
-            newest = self.replay.newest_frames_at(idx)
-            if newest.ndim == len(self.obs_shape):  # stacked images: (n, H, W) → (n, 1, H, W)
-                newest = newest[:, None]
-            self.familiarity.add(self.features(newest))
+            self.familiarity.add(self.familiar_rows(idx))
         t0 = time.perf_counter()
         fit_ms = self.familiarity.step()
         if fit_ms is not None:
             self.stats["bgmm_fit_ms"] = fit_ms
-        if not self.familiarity.ready or self.domain_updates < self.cfg.guide_after_domain_updates:
+        if not self.familiarity.ready or not self.domain_ready:
             self.stats["random_fallback"] += 1
             return Choice(self.random_action(), True)
         candidates = self.domain.predict_all_actions(obs)

@@ -308,6 +308,10 @@ class FrameReplay:
         """float32 (n, *obs_shape): the stacked s_{t+1} of transitions ``indices`` (ids)."""
         return self._decode(self._window(self._check_ids(indices), 2 - self.stack, self.stack))
 
+    def actions_at(self, indices: np.ndarray) -> np.ndarray:
+        """int64 (n,): the actions a_t of transitions ``indices`` (ids)."""
+        return self._actions[self._check_ids(indices) % self.config.capacity]
+
     def newest_frames_at(self, indices: np.ndarray) -> np.ndarray:
         """float32 (n, *frame_shape): the newest frame of s_t of transitions ``indices`` — a
         1/stack-sized gather where only the newest frame is needed (guidance's S_V)."""
