@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import math
 import socket
-import struct
 import threading
 import time
 import zlib
@@ -13,6 +12,7 @@ import cv2
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
+from mavlink_contract.param_encoding import int32_to_wire
 from mavlink_contract.px4_modes import PX4AutoSubMode, PX4MainMode, pack_custom_mode
 from mavlink_contract.sim_reset import SIM_RESET_COMMAND
 
@@ -228,9 +228,8 @@ class FakeAutopilot:
         self.sock.close()
 
 
-def px4_int32_as_float(v: int) -> float:
-    """PX4 bytewise encoding of an INT32 parameter into the float field."""
-    return struct.unpack("<f", struct.pack("<i", v))[0]
+px4_int32_as_float = int32_to_wire
+"""PX4 bytewise encoding of an INT32 parameter into the float field (the contract's)."""
 
 
 NAN = math.nan

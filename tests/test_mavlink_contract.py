@@ -293,3 +293,32 @@ def test_the_bridge_answers_every_contract_ks_param(tapped_link):
     assert values[mc.KS_CAM_MAX_M] == pytest.approx(20.0)
     assert values[mc.KS_MISSION_MAX] == 500 and isinstance(values[mc.KS_MISSION_MAX], int)
     assert all(math.isfinite(v) for v in values.values())
+
+
+# ---- parameter encoding (mavlink_contract.param_encoding): PX4 bytewise, ArduPilot C cast ----
+
+def test_param_encoding_bytewise_carries_the_integers_bytes_and_c_cast_its_value():
+    import struct
+
+    from mavlink_contract.mav_enums import ParamType
+    from mavlink_contract.param_encoding import (int32_from_wire, int32_to_wire, param_from_wire,
+                                                 param_to_wire)
+    # PX4: INT32 5 travels as the float whose bytes are 05 00 00 00 (a denormal, not 5.0)
+    wire = param_to_wire(5, ParamType.INT32, bytewise=True)
+    assert struct.pack("<f", wire) == b"\x05\x00\x00\x00" and wire != 5.0
+    assert int32_to_wire(5) == wire and int32_from_wire(wire) == 5
+    # ArduPilot: the value as a float
+    assert param_to_wire(5, ParamType.INT32, bytewise=False) == 5.0
+    for ptype, values in ((ParamType.INT8, (-128, 127)), (ParamType.UINT8, (0, 255)),
+                          (ParamType.INT16, (-32768, 32767)), (ParamType.UINT16, (0, 65535)),
+                          (ParamType.INT32, (-123456789, 2**31 - 1)),
+                          (ParamType.UINT32, (0, 2**32 - 1))):
+        for v in values:
+            raw = struct.pack("<f", param_to_wire(v, ptype, True))
+            assert param_from_wire(raw, ptype, True) == v, (ptype, v)
+            if abs(v) < 2**24:  # exact as a float
+                raw = struct.pack("<f", param_to_wire(v, ptype, False))
+                assert param_from_wire(raw, ptype, False) == v, (ptype, v)
+    # REAL32 is the value in both encodings
+    raw = struct.pack("<f", param_to_wire(0.25, ParamType.REAL32, True))
+    assert param_from_wire(raw, ParamType.REAL32, True) == 0.25

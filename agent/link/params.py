@@ -9,38 +9,11 @@ from __future__ import annotations
 import struct
 from collections.abc import Callable
 
-from mavlink_contract.mav_enums import ParamType
+from mavlink_contract.param_encoding import param_from_wire, param_to_wire
 
 from .base import ParamError
 
 __all__ = ["ParamClient", "ParamTable", "param_from_wire", "param_to_wire"]
-
-_INT_FORMATS = {ParamType.UINT8: "<B", ParamType.INT8: "<b", ParamType.UINT16: "<H",
-                ParamType.INT16: "<h", ParamType.UINT32: "<I", ParamType.INT32: "<i"}
-"""struct formats of the integer MAV_PARAM_TYPEs that fit PARAM_VALUE's 4 bytes."""
-
-
-def param_to_wire(value, param_type: int, bytewise: bool) -> float:
-    """Value → PARAM_SET float field. ``bytewise`` (PX4): integer bytes reinterpreted."""
-    if param_type in _INT_FORMATS:
-        iv = int(value)
-        if bytewise:
-            raw = struct.pack(_INT_FORMATS[param_type], iv).ljust(4, b"\0")
-            return struct.unpack("<f", raw)[0]
-        return float(iv)
-    return float(value)
-
-
-def param_from_wire(raw4: bytes, param_type: int, bytewise: bool):
-    """PARAM_VALUE's 4 raw float bytes → int (integer types) or float."""
-    fmt = _INT_FORMATS.get(param_type)
-    f = struct.unpack("<f", raw4)[0]
-    if fmt is None:
-        return f
-    if bytewise:
-        return struct.unpack(fmt, raw4[:struct.calcsize(fmt)])[0]
-    return int(round(f))
-
 
 class ParamTable:
     """The PARAM_VALUEs received: by name, the 4 raw value bytes, type, index and count (the

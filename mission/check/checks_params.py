@@ -14,7 +14,8 @@ import math
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from mission.check.link import int32_to_wire, param_name
+from mavlink_contract.param_encoding import int32_to_wire
+from mission.check.link import param_name
 from mission.check.registry import CheckContext, Group, check
 
 HARMLESS_PARAMS = ("MIS_TAKEOFF_ALT",)

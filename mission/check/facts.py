@@ -11,7 +11,8 @@ from dataclasses import dataclass, field
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from mission.check.link import VehicleLink, int32_from_wire, param_name
+from mavlink_contract.param_encoding import int32_from_wire
+from mission.check.link import VehicleLink, param_name
 
 OBSERVE_WALL_S = 3.2
 """How long the passive look at the vehicle's traffic lasts (three or four heartbeats)."""

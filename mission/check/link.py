@@ -17,7 +17,6 @@ import math
 import os
 import re
 import select
-import struct
 import time
 from collections import Counter
 from collections.abc import Callable, Iterator
@@ -413,11 +412,3 @@ def param_name(msg) -> str:
     return pid.rstrip("\0")
 
 
-def int32_from_wire(wire: float) -> int:
-    """An INT32 parameter sent bytewise in the float field (PX4's encoding)."""
-    return struct.unpack("<i", struct.pack("<f", wire))[0]
-
-
-def int32_to_wire(value: int) -> float:
-    """The float field that carries ``value`` bytewise (PX4's encoding)."""
-    return struct.unpack("<f", struct.pack("<i", int(value)))[0]

@@ -7,10 +7,10 @@ reinterpreted as an IEEE float); MAVSDK and QGroundControl expect exactly that.
 from __future__ import annotations
 
 import math
-import struct
 from dataclasses import dataclass
 
 from mavlink_contract.mav_enums import ParamType
+from mavlink_contract.param_encoding import int32_from_wire, int32_to_wire
 from mavlink_contract.params import (KS_CAM_MAX_M, KS_CAM_RATE, KS_COLL_RADIUS, KS_MISSION_MAX,
                                      KS_OBL_LAND_T, KS_STEP_S)
 
@@ -72,14 +72,14 @@ READ_ONLY = frozenset({KS_CAM_MAX_M, "GF_MAX_HOR_DIST", "SYS_HITL"})
 def encode_value(spec: ParamSpec, value: float) -> float:
     """The float that goes in PARAM_VALUE.param_value for ``value`` (bytewise for INT32)."""
     if spec.type is ParamType.INT32:
-        return struct.unpack("<f", struct.pack("<i", int(value)))[0]
+        return int32_to_wire(int(value))
     return float(value)
 
 
 def decode_value(spec: ParamSpec, wire: float) -> float:
     """The value that a PARAM_SET's float field carries for this parameter."""
     if spec.type is ParamType.INT32:
-        return float(struct.unpack("<i", struct.pack("<f", wire))[0])
+        return float(int32_from_wire(wire))
     return float(wire)
 
 

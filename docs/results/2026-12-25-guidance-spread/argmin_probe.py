@@ -1,5 +1,8 @@
-"""Offline: why does guidance's argmin concentrate on one action? (probe, not committed)"""
-import sys, numpy as np, torch, dataclasses, collections
+"""Offline: which action does guidance's argmin take on held-out random-flight states, per reading of D and S_V.
+
+Usage: PYTHONPATH=<checkout> python argmin_probe.py random5k.npz {plain|residual|predsv|mixsv|actual}
+(random5k.npz from collect_random_flight.py; see README.md)."""
+import sys, numpy as np, torch, collections
 from agent.learn.domain import DomainLearner, DomainConfig, state_features
 from agent.learn.familiarity import Familiarity, FamiliarityConfig
 torch.manual_seed(0); torch.set_num_threads(1)

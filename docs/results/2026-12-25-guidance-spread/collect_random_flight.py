@@ -1,4 +1,4 @@
-"""Collect random-action transitions in the simple world (probe, not committed)."""
+"""Random-action flight in the simple world (usage: PYTHONPATH=<checkout> python collect_random_flight.py 5000 random5k.npz 0)."""
 import sys, numpy as np, time
 from pathlib import Path
 from mission.runner import BridgeRunner

@@ -1,4 +1,5 @@
-import sys, pandas as pd, numpy as np
+"""Exploration shares of guidance trials over their first 3,000 steps (usage: python spread_first_3000.py RUN_DIR...)."""
+import sys, pandas as pd
 for path in sys.argv[1:]:
     d = pd.read_csv(f"{path}/choices.csv"); d = d[d.global_step <= 3000]
     e = d[d.explored == 1]; g = d[d.guided == 1]
