@@ -7,12 +7,16 @@ FROM python:3.11-slim
 RUN apt-get update && apt-get install -y --no-install-recommends libgl1 libglib2.0-0 && rm -rf /var/lib/apt/lists/*
 WORKDIR /opt/kestrel
 # PyTorch first, so that the project's `torch` requirement is already met. PyPI's Linux wheel is
-# the CUDA build; for the small CPU build pass your CPU wheel index:
-#   docker build --build-arg TORCH_INDEX_URL=<cpu wheel index> ...
-ARG TORCH_INDEX_URL=""
+# the CUDA build (several GB); the default index here is PyTorch's CPU-only one. For CUDA:
+#   docker build --build-arg TORCH_INDEX_URL=https://download.pytorch.org/whl/cu128 ...
+# (an empty TORCH_INDEX_URL installs from PyPI's default index).
+ARG TORCH_INDEX_URL=https://download.pytorch.org/whl/cpu
 RUN if [ -n "$TORCH_INDEX_URL" ]; then pip install --no-cache-dir torch==2.13.0 --index-url "$TORCH_INDEX_URL"; \
     else pip install --no-cache-dir torch==2.13.0; fi
 COPY pyproject.toml README.md ./
+# Every package pyproject.toml declares ([tool.setuptools.packages.find]; tests/test_docker_files.py
+# checks the list against it): mission.cli imports all four.
+COPY mavlink_contract mavlink_contract
 COPY sim_bridge sim_bridge
 COPY agent agent
 COPY mission mission

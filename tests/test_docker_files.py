@@ -1,6 +1,7 @@
-"""docker/: compose.yaml's services run commands the kestrel CLI accepts, and the bridge and
-agent commands fly end to end here without Docker (there is no Docker engine to run the
-files themselves)."""
+"""docker/: the Dockerfile copies every package pyproject.toml declares; compose.yaml's
+services run commands the kestrel CLI accepts, and the bridge and agent commands fly end to end
+here without Docker (there is no Docker engine to run the files themselves: the image is
+checked statically)."""
 from __future__ import annotations
 
 import argparse
@@ -100,12 +101,48 @@ def test_the_tensorboard_service_reads_the_runs_volume():
         raise AssertionError(f"tensorboard refuses {tb[1:]}") from None
 
 
+def declared_packages() -> list[str]:
+    """The top-level packages pyproject.toml declares ([tool.setuptools.packages.find]
+    ``include`` patterns, matched against the checkout's package directories)."""
+    import fnmatch
+    find = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"][
+        "packages"]["find"]
+    tops = sorted({pat.split(".")[0].rstrip("*") for pat in find["include"]})
+    found = [d.name for d in ROOT.iterdir()
+             if (d / "__init__.py").is_file()
+             and any(fnmatch.fnmatch(d.name, pat) for pat in find["include"])]
+    assert sorted(found) == tops, (found, tops)  # every pattern names a real package
+    return tops
+
+
+def test_the_dockerfile_copies_every_package_pyproject_declares():
+    """``mission.cli`` imports every subcommand, and they import all four packages: one
+    package missing from the image (mavlink_contract was) breaks every command."""
+    text = DOCKERFILE.read_text()
+    packages = declared_packages()
+    assert "mavlink_contract" in packages and len(packages) >= 4
+    for pkg in packages:
+        assert f"COPY {pkg} {pkg}" in text, f"docker/Dockerfile does not copy {pkg}/"
+    copy_lines = [ln.split() for ln in text.splitlines() if ln.startswith("COPY ")]
+    # and the install comes after every package is in place
+    install = text.index('pip install --no-cache-dir -e ".[dev]"')
+    assert all(text.index(f"COPY {pkg} {pkg}") < install for pkg in packages)
+    assert ["COPY", "pyproject.toml", "README.md", "./"] in copy_lines
+
+
 def test_the_dockerfile_installs_what_the_services_run():
     text = DOCKERFILE.read_text()
-    for pkg in ("sim_bridge", "agent", "mission"):
-        assert f"COPY {pkg} {pkg}" in text
     assert "WORKDIR /opt/kestrel" in text and 'pip install --no-cache-dir -e ".[dev]"' in text
     assert "14540/udp" in text and "6006" in text
+
+
+def test_the_dockerfile_installs_the_cpu_torch_by_default():
+    """PyPI's Linux torch wheel is the CUDA build: the image's default index is PyTorch's
+    CPU one, the same pin as the README's, before the project's own install."""
+    text = DOCKERFILE.read_text()
+    assert "ARG TORCH_INDEX_URL=https://download.pytorch.org/whl/cpu" in text
+    assert 'torch==2.13.0 --index-url "$TORCH_INDEX_URL"' in text
+    assert text.index("torch==2.13.0") < text.index('pip install --no-cache-dir -e ".[dev]"')
 
 
 # ---------------------------------------------------------------------- the commands, run
