@@ -1,5 +1,6 @@
 """The agent's gymnasium environment: obstacle avoidance over a MAVLink link (docs/env.md)."""
 from .chain import register as _register_chain
+from .registry import AVOID_ID, register_avoid as _register_avoid
 from .actions import Action, ActionTable, action_index, action_table
 from .config import EnvConfig, GeofenceShape, ShapingRule
 from .detectors import WEIGHTS_PATH, Detector, NoDetector, default_detector, resolve_detector
@@ -12,9 +13,10 @@ from .uav_env import KestrelAvoidEnv, compose_frame
 from .vehicle_check import check_vehicle
 
 _register_chain()  # Kestrel/ImageChain-v0, Kestrel/VectorChain-v0 (an exploration check)
+_register_avoid()  # Kestrel/Avoid-v0: gymnasium.make starts its own bridge (mission.gym_avoid)
 
 __all__ = [
-    "Action", "ActionTable", "BoxFeatures", "Detector", "DetectorUnavailable", "EnvConfig",
+    "AVOID_ID", "Action", "ActionTable", "BoxFeatures", "Detector", "DetectorUnavailable", "EnvConfig",
     "EnvConfigMismatch", "EpisodeStatus", "GeofenceShape", "KestrelAvoidEnv", "NoDetector",
     "RewardTerms", "ShapingRule", "VehicleResetUnsupported", "WEIGHTS_PATH", "action_index",
     "action_table", "box_features", "check_vehicle", "compose_frame", "default_detector",
