@@ -151,12 +151,12 @@ def bench_lockstep_link(steps: int, repeats: int, rgb: str = "160x160") -> dict:
     decoded frames: depth float32 metres, RGB uint8). Median steps/s and the client's CPU
     ms per step."""
     from agent.link import ClockMode, LinkConfig, StartState, VelocitySetpoint
-    from agent.link.pymavlink_link import PymavlinkLink
+    from agent.link.mavlink_link import MavlinkLink
 
     proc = _start_bridge(Endpoint.UDPOUT, rgb)
     rates, cpu = [], []
     try:
-        link = PymavlinkLink(LinkConfig(url=proc.client_url, clock=ClockMode.LOCKSTEP))
+        link = MavlinkLink(LinkConfig(url=proc.client_url, clock=ClockMode.LOCKSTEP))
         try:
             link.connect(60)
             link.sim_reset(1, StartState.HOVER_OFFBOARD)

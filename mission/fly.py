@@ -425,7 +425,7 @@ def check_connect_url(url: str) -> str:
             import serial  # noqa: F401 - what mavutil needs for a serial port
         except ImportError:
             raise FlyError(f"--connect {url!r}: a serial port needs pyserial "
-                           "(pip install pyserial)") from None
+                           "(pip install 'kestrel[serial]')") from None
         return u
     raise FlyError(f"--connect {url!r}: not a connection URL (expected {forms})")
 

@@ -3,7 +3,7 @@
 ``KestrelAvoidEnv`` flies a lockstep link: ``step(setpoint)`` advances the vehicle one
 ``KS_STEP_S`` and returns what that step produced. Against a vehicle in real time (``kestrel
 bridge --clock realtime``, as PX4 SITL runs) the same env flies through this adapter, which
-wraps the agent's own real-time ``PymavlinkLink`` (nothing of the vehicle is reached any other
+wraps the agent's own real-time ``MavlinkLink`` (nothing of the vehicle is reached any other
 way):
 
 - ``step(setpoint)`` makes ``setpoint`` the link's streamed setpoint (sent at once, then
@@ -98,7 +98,7 @@ class FrameClock:
 
 
 class RealtimeStepper:
-    """See the module docstring. ``link``: a connected real-time ``PymavlinkLink``;
+    """See the module docstring. ``link``: a connected real-time ``MavlinkLink``;
     ``step_s``: wall seconds per env step (the env's ``EnvConfig.step_s`` at ×1);
     ``deadline_s``: ``time.monotonic()`` after which ``step`` raises RunDeadline."""
 

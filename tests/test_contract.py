@@ -12,15 +12,15 @@ import time
 import pytest
 
 from agent.link import ClockMode, LinkConfig, StartState, Stream, VelocitySetpoint
-from agent.link.pymavlink_link import PymavlinkLink
+from agent.link.mavlink_link import MavlinkLink
 from agent.link.telemetry import FlightMode
 from tests.gcs import BridgeProcess, Endpoint
 
 
-def _link(bridge: BridgeProcess, **kw) -> PymavlinkLink:
+def _link(bridge: BridgeProcess, **kw) -> MavlinkLink:
     cfg = LinkConfig(url=bridge.client_url, clock=kw.pop("clock", ClockMode.LOCKSTEP),
                      step_timeout_s=5.0, **kw)
-    link = PymavlinkLink(cfg)
+    link = MavlinkLink(cfg)
     try:
         link.connect(timeout_s=60.0)
     except Exception as exc:
@@ -131,7 +131,7 @@ def test_signing_end_to_end(tmp_path):
         bridge.stop()
 
 
-def test_realtime_offboard_with_the_pymavlink_link():
+def test_realtime_offboard_with_the_mavlink_link():
     """Offboard as PX4: stream first, then OFFBOARD; the vehicle follows; stop → Hold."""
     bridge = BridgeProcess("--world", "empty", "--clock", "realtime", "--speed", "2", "--no-camera")
     link = _link(bridge, clock=ClockMode.REALTIME)

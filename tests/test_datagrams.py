@@ -16,7 +16,7 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
 from agent.link import ClockMode, LinkConfig, Stream
-from agent.link.pymavlink_link import PymavlinkLink
+from agent.link.mavlink_link import MavlinkLink
 from mission.runner import free_udp_port
 from sim_bridge import cli
 from sim_bridge.mavlink_io.endpoint import (
@@ -200,7 +200,7 @@ def test_a_realtime_bridge_with_the_camera_on_sends_mtu_datagrams():
                            "--mavlink", f"udpin:127.0.0.1:{big_port}?max_datagram=8192",
                            "--mavlink", f"udpout:127.0.0.1:{link_port}")
     small, big = RawClient(bridge.port), RawClient(big_port)
-    link = PymavlinkLink(LinkConfig(url=f"udpin:127.0.0.1:{link_port}", clock=ClockMode.REALTIME))
+    link = MavlinkLink(LinkConfig(url=f"udpin:127.0.0.1:{link_port}", clock=ClockMode.REALTIME))
     try:
         deadline = time.monotonic() + 60
         while not (small.datagrams and big.datagrams):  # until the bridge has learnt both

@@ -35,7 +35,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from agent.link import ClockMode, FrameDropReason, LinkConfig, LinkLost, StartState, Stream
 from agent.link import VelocitySetpoint
-from agent.link.pymavlink_link import PymavlinkLink
+from agent.link.mavlink_link import MavlinkLink
 from mission import child
 from mission.runner import free_udp_port
 from mission.udp_proxy import Impairment, UdpProxy, _Direction
@@ -228,7 +228,7 @@ def test_realtime_link_uses_only_frames_the_bridge_sent_bit_for_bit():
     truth = _Truth()
     proxy = UdpProxy(("127.0.0.1", 0), ("127.0.0.1", bridge.port), DEGRADED, DEGRADED, seed=11,
                      tap=truth.tap, mangle=_corrupt_a_chunk(random.Random(4), 0.05)).start()
-    link = PymavlinkLink(LinkConfig(url=f"udpout:127.0.0.1:{proxy.listen_port}",
+    link = MavlinkLink(LinkConfig(url=f"udpout:127.0.0.1:{proxy.listen_port}",
                                     clock=ClockMode.REALTIME, step_timeout_s=5.0))
     used = []
     try:
@@ -308,7 +308,7 @@ def lockstep_behind_a_proxy():
 def test_lockstep_lost_reply_is_a_clear_timeout_and_a_late_one_is_not_taken(
         lockstep_behind_a_proxy):
     proxy, dropper = lockstep_behind_a_proxy
-    link = PymavlinkLink(LinkConfig(url=f"udpout:127.0.0.1:{proxy.listen_port}",
+    link = MavlinkLink(LinkConfig(url=f"udpout:127.0.0.1:{proxy.listen_port}",
                                     clock=ClockMode.LOCKSTEP, step_timeout_s=0.6))
     try:
         link.connect(timeout_s=60.0)

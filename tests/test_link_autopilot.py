@@ -12,7 +12,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 from agent.link import (ClockMode, CommandRejected, CommandResult, CommandTimeout, FlightMode,
                         LinkConfig, LinkLost, SimResetUnsupported, StartState, Stream,
                         VelocitySetpoint)
-from agent.link.pymavlink_link import PymavlinkLink
+from agent.link.mavlink_link import MavlinkLink
 from mavlink_contract.sim_reset import SIM_RESET_COMMAND
 from tests.mavlink_sender import Encoder, FakeAutopilot, UdpPeer, px4_int32_as_float
 
@@ -20,7 +20,7 @@ from tests.mavlink_sender import Encoder, FakeAutopilot, UdpPeer, px4_int32_as_f
 def make(**kw):
     cfg = dict(url="udpin:127.0.0.1:0", command_timeout_s=0.3, command_retries=2)
     cfg.update(kw)
-    link = PymavlinkLink(LinkConfig(**cfg))
+    link = MavlinkLink(LinkConfig(**cfg))
     link.open()
     return link
 

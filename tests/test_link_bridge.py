@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from agent.link import ClockMode, LinkConfig, StartState, Stream, VelocitySetpoint
-from agent.link.pymavlink_link import PymavlinkLink
+from agent.link.mavlink_link import MavlinkLink
 from tests.gcs import BridgeProcess, Endpoint
 
 
@@ -28,7 +28,7 @@ def bridge():
 @contextlib.contextmanager
 def _linked(bridge: BridgeProcess, **link_config):
     """A connected link (udpin) to ``bridge``; closed on exit, leaving the port free."""
-    link = PymavlinkLink(LinkConfig(url=bridge.client_url, clock=ClockMode.LOCKSTEP,
+    link = MavlinkLink(LinkConfig(url=bridge.client_url, clock=ClockMode.LOCKSTEP,
                                     step_timeout_s=5.0, **link_config))
     try:
         try:

@@ -1,14 +1,15 @@
 """The link's message decoder builds the same objects as pymavlink's, for every message of
-the common dialect (random payloads, truncated ones, strings, arrays)."""
+the link's dialect — common, ArduPilot's and PX4's — (random payloads, truncated ones, strings,
+arrays)."""
 from __future__ import annotations
 
 import math
 
 import numpy as np
 import pytest
-from pymavlink.dialects.v20 import common as mavlink2
 
 from agent.link.decode import MessageDecoder
+from agent.link.dialect import mavlink as mavlink2  # all: common, ArduPilot, PX4
 
 
 def _same(a, b) -> bool:
@@ -27,7 +28,7 @@ def _packet(mav, cls, payload: bytes) -> bytearray:
 
 
 @pytest.mark.parametrize("trial", range(4))
-def test_every_common_message_decodes_like_pymavlink(trial):
+def test_every_message_of_the_dialect_decodes_like_pymavlink(trial):
     rng = np.random.default_rng(trial)
     dec, ref = MessageDecoder(), mavlink2.MAVLink(None)
     mav = mavlink2.MAVLink(None, 7, 42)
@@ -51,7 +52,7 @@ def test_every_common_message_decodes_like_pymavlink(trial):
             (7, 42, 200 + trial, msgid)
         assert got.get_crc() == want.get_crc() and got.get_msgbuf() == want.get_msgbuf()
         checked += 1
-    assert checked == len(mavlink2.mavlink_map) > 200
+    assert checked == len(mavlink2.mavlink_map) > 300
 
 
 def test_unknown_id_raises():

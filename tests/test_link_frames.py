@@ -10,7 +10,7 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 
 from agent.link import FrameDropReason, LinkConfig, Stream
-from agent.link.pymavlink_link import PymavlinkLink
+from agent.link.mavlink_link import MavlinkLink
 from tests.mavlink_sender import (Encoder, UdpPeer, encode_depth_png, encode_rgb_jpeg,
                                   frame_packets)
 
@@ -19,7 +19,7 @@ W = H = 84
 
 @pytest.fixture
 def link():
-    lk = PymavlinkLink(LinkConfig(url="udpin:127.0.0.1:0"))
+    lk = MavlinkLink(LinkConfig(url="udpin:127.0.0.1:0"))
     lk.open()
     yield lk
     lk.close()

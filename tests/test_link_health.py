@@ -10,13 +10,13 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from agent.link import LinkConfig, LinkLost
 from agent.link.health import SendJitter, SequenceTracker
-from agent.link.pymavlink_link import PymavlinkLink
+from agent.link.mavlink_link import MavlinkLink
 from tests.mavlink_sender import Encoder, FakeAutopilot, UdpPeer
 
 
 @pytest.fixture
 def link():
-    lk = PymavlinkLink(LinkConfig(url="udpin:127.0.0.1:0", heartbeat_timeout_s=0.5))
+    lk = MavlinkLink(LinkConfig(url="udpin:127.0.0.1:0", heartbeat_timeout_s=0.5))
     lk.open()
     yield lk
     lk.close()
@@ -126,7 +126,7 @@ def test_jitter_stats_uneven_intervals_and_small_windows():
 
 
 def test_heartbeat_loss_detected_and_raised():
-    link = PymavlinkLink(LinkConfig(url="udpin:127.0.0.1:0", heartbeat_timeout_s=0.4,
+    link = MavlinkLink(LinkConfig(url="udpin:127.0.0.1:0", heartbeat_timeout_s=0.4,
                                     command_timeout_s=2.0))
     link.open()
     ap = FakeAutopilot(link.local_address, heartbeat_hz=10)
@@ -156,7 +156,7 @@ def test_signing_rejects_unsigned_and_accepts_signed(tmp_path):
     key = bytes(range(32))
     kf = tmp_path / "key.hex"
     kf.write_text(key.hex())
-    link = PymavlinkLink(LinkConfig(url="udpin:127.0.0.1:0", signing_key_path=str(kf)))
+    link = MavlinkLink(LinkConfig(url="udpin:127.0.0.1:0", signing_key_path=str(kf)))
     link.open()
     peer = UdpPeer(link.local_address)
     try:

@@ -21,7 +21,7 @@ import sim_bridge.mavlink_io.codec as bridge_codec
 import sim_bridge.mavlink_io.frames as bridge_frames
 from agent.link import (ClockMode, FlightMode, LandedState, LinkConfig, StartState, Stream,
                         VelocitySetpoint)
-from agent.link.pymavlink_link import PymavlinkLink
+from agent.link.mavlink_link import MavlinkLink
 from mavlink_contract.frames import FrameEncoding, FrameStream, FrameUrl
 from mission.udp_proxy import Impairment, UdpProxy
 from sim_bridge.autopilot.params import PARAM_SPECS, ParamType
@@ -212,7 +212,7 @@ def tapped_link():
     tap = _Tap()
     proxy = UdpProxy(("127.0.0.1", 0), ("127.0.0.1", bridge.port), Impairment(), Impairment(),
                      tap=tap).start()
-    link = PymavlinkLink(LinkConfig(url=f"udpout:127.0.0.1:{proxy.listen_port}",
+    link = MavlinkLink(LinkConfig(url=f"udpout:127.0.0.1:{proxy.listen_port}",
                                     clock=ClockMode.LOCKSTEP, step_timeout_s=5.0))
     try:
         try:

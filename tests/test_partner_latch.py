@@ -257,7 +257,7 @@ def test_silence_closed_ports_the_runners_probe_and_udpout(tmp_path):
     E0: mission.runner's probe (a throwaway socket) and then the agent's link;
     E4 (udpout): the URL names the partner; a stranger talking to its socket is not heard."""
     from agent.link import ClockMode, LinkConfig
-    from agent.link.pymavlink_link import PymavlinkLink
+    from agent.link.mavlink_link import MavlinkLink
 
     p1, p2, p3 = free_udp_port(), free_udp_port(), free_udp_port()
     rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -317,7 +317,7 @@ def test_silence_closed_ports_the_runners_probe_and_udpout(tmp_path):
 
         # E0: the runner's probe, then the agent's link, as BridgeRunner.start + make_avoid_env
         assert wait_for_heartbeat(bridge.port, 10.0)
-        link = PymavlinkLink(LinkConfig(url=f"udpout:127.0.0.1:{bridge.port}",
+        link = MavlinkLink(LinkConfig(url=f"udpout:127.0.0.1:{bridge.port}",
                                         clock=ClockMode.LOCKSTEP))
         t = time.monotonic()
         link.connect(timeout_s=5.0)

@@ -17,7 +17,7 @@ import mavlink_contract as mc
 from agent.env import EnvConfig, KestrelAvoidEnv
 from agent.learn import world_seeds
 from agent.link import ClockMode, LinkConfig, StartState, Stream, VelocitySetpoint
-from agent.link.pymavlink_link import PymavlinkLink
+from agent.link.mavlink_link import MavlinkLink
 from mission.runner import BridgeRunner
 from sim_bridge.mavlink_io.commands import execute
 from sim_bridge.simulation import Simulation, SimulationConfig
@@ -115,7 +115,7 @@ def _same(a, b) -> bool:
 
 @pytest.mark.timeout(120)
 def test_through_the_bridge_layouts_differ_repeat_exactly_and_stay(layout_bridge):
-    link = PymavlinkLink(LinkConfig(url=layout_bridge.url, clock=ClockMode.LOCKSTEP,
+    link = MavlinkLink(LinkConfig(url=layout_bridge.url, clock=ClockMode.LOCKSTEP,
                                     step_timeout_s=10.0))
     try:
         link.connect(timeout_s=60.0)

@@ -16,8 +16,8 @@ def open_link(config: LinkConfig):
     if config.backend is Backend.MAVSDK:
         from .mavsdk_backend import MavsdkLink
         return MavsdkLink(config)
-    from .pymavlink_link import PymavlinkLink
-    return PymavlinkLink(config)
+    from .mavlink_link import MavlinkLink
+    return MavlinkLink(config)
 
 
 __all__ = [

@@ -9,7 +9,7 @@ header — which tests/test_link_decode.py checks for every message of the commo
 """
 from __future__ import annotations
 
-from pymavlink.dialects.v20 import common as mavlink2
+from .dialect import mavlink as mavlink2
 
 
 class _Plan:
@@ -40,7 +40,8 @@ class _Plan:
 
 
 class MessageDecoder:
-    """Decodes checked MAVLink 2 / 1 packets of the common dialect into message objects."""
+    """Decodes checked MAVLink 2 / 1 packets of the link's dialect (:mod:`.dialect`) into
+    message objects."""
 
     def __init__(self) -> None:
         self._plans: dict[int, _Plan] = {}

@@ -55,7 +55,11 @@ class MavsdkLink:
         self._system = None
 
     def connect(self, timeout_s: float | None = None) -> None:
-        from mavsdk import ComponentType, Configuration, ConnectionResult, Mavsdk
+        try:
+            from mavsdk import ComponentType, Configuration, ConnectionResult, Mavsdk
+        except ImportError:
+            raise NotSupportedByBackend("the MAVSDK backend needs MAVSDK-Python, an optional "
+                                        "dependency: pip install 'kestrel[mavsdk]'") from None
         from mavsdk.plugins.action import Action
         from mavsdk.plugins.offboard import Offboard
         from mavsdk.plugins.telemetry import Telemetry

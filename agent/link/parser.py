@@ -1,21 +1,22 @@
 """The link's MAVLink framing: v1 and v2 packets out of datagrams or a byte stream, checked.
 
-Per packet: framing, CRC-16 (fastcrc, with the dialect's CRC_EXTRA), and with a signing key
-the MAVLink 2 signature and its replay protection (a timestamp must grow per
+Per packet: framing, CRC-16 (fastcrc, with the CRC_EXTRA of :mod:`.dialect`: common,
+ArduPilot's and PX4's messages), and with a signing key
+the MAVLink 2 signature (compared in constant time) and its replay protection (a timestamp must grow per
 (link id, sysid, compid)). Each good packet goes to a callback as memoryviews into the
 received data; nothing is decoded here. What is not a good packet is counted.
 """
 from __future__ import annotations
 
 import hashlib
+import hmac
 from collections.abc import Callable
 
 from fastcrc.crc16 import mcrf4xx
-from pymavlink.dialects.v20 import common as mavlink2
+from .dialect import CRC_EXTRA as _CRC_EXTRA
 
 __all__ = ["PacketCallback", "PacketParser", "SignatureVerifier"]
 
-_CRC_EXTRA = {mid: cls.crc_extra for mid, cls in mavlink2.mavlink_map.items()}
 _MAGIC_V2 = 0xFD
 _MAGIC_V1 = 0xFE
 _SIGNATURE_BYTES = 13  # link id, 6-byte timestamp, 6-byte truncated SHA-256
@@ -39,7 +40,7 @@ class SignatureVerifier:
         ``bad_signature`` or ``replayed``."""
         h = hashlib.sha256(self.key)
         h.update(mv[i:end - 6])
-        if h.digest()[:6] != mv[end - 6:end]:
+        if not hmac.compare_digest(h.digest()[:6], bytes(mv[end - 6:end])):
             return "bad_signature"
         k = (mv[end - 13], sysid, compid)
         ts = int.from_bytes(mv[end - 12:end - 6], "little")

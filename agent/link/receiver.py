@@ -9,12 +9,11 @@ the step log. Not thread-safe: the link calls it under its lock.
 """
 from __future__ import annotations
 
-from pymavlink.dialects.v20 import common as mavlink2
-
 from mavlink_contract.clock import STEP_END_MSG_ID
 from mavlink_contract.mav_enums import AutopilotType, CommandResult
 from mavlink_contract.sim_reset import SIM_RESET_COMMAND
 
+from .dialect import mavlink as mavlink2
 from .config import LinkConfig
 from .decode import MessageDecoder
 from .frames import FrameAssembler

@@ -1,4 +1,4 @@
-"""The main MAVLink client of the agent: one ``PymavlinkLink`` talks to one autopilot
+"""The main MAVLink client of the agent: one ``MavlinkLink`` talks to one autopilot
 (Kestrel bridge, PX4 or ArduPilot).
 
 The link is a façade over parts with one job each: :mod:`.transport` (UDP socket, or
@@ -18,11 +18,11 @@ import math
 import threading
 import time
 
-from pymavlink.dialects.v20 import common as mavlink2
 
 from mavlink_contract.signing import sign_outgoing
 from mavlink_contract.sim_reset import SIM_RESET_COMMAND, encode_sim_reset
 
+from .dialect import mavlink as mavlink2
 from .base import (CommandAck, CommandRejected, CommandResult, CommandTimeout, LinkError,
                    LinkLost, SetpointFrame, SimResetUnsupported, StartState,
                    StepResult, VELOCITY_YAWRATE_TYPE_MASK, VelocitySetpoint)
@@ -37,7 +37,7 @@ from .telemetry import (AutopilotType, FlightMode, TelemetrySnapshot,
                         encode_ardupilot_copter_mode, encode_px4_mode)
 from .transport import PacketWriter, open_transport
 
-__all__ = ["NON_VEHICLE_TYPES", "REBOOT_MS", "PymavlinkLink", "is_autopilot_heartbeat",
+__all__ = ["NON_VEHICLE_TYPES", "REBOOT_MS", "MavlinkLink", "is_autopilot_heartbeat",
            "param_from_wire", "param_to_wire"]
 
 NAN = float("nan")
@@ -45,10 +45,10 @@ ARM_FORCE_MAGIC = 21196.0
 """COMPONENT_ARM_DISARM p2 that forces arming or disarming (MAVLink's magic number)."""
 
 
-class PymavlinkLink:
+class MavlinkLink:
     """MAVLink client for one autopilot. See the module docstring; public methods below.
 
-    Usage: ``link = PymavlinkLink(cfg); link.connect(); link.arm(); ...; link.close()``
+    Usage: ``link = MavlinkLink(cfg); link.connect(); link.arm(); ...; link.close()``
     (also a context manager).
     """
 
@@ -151,7 +151,7 @@ class PymavlinkLink:
             self._transport.close()
             self._transport = None
 
-    def __enter__(self) -> "PymavlinkLink":
+    def __enter__(self) -> "MavlinkLink":
         self.connect()
         return self
 
