@@ -29,19 +29,37 @@ COMMANDS = (
 """Subcommands: (name, module with add_arguments(parser) and run(args), help)."""
 
 
+def version() -> str:
+    """The installed distribution's version (pyproject's when run from a checkout)."""
+    from importlib.metadata import PackageNotFoundError
+    from importlib.metadata import version as dist_version
+    try:
+        return dist_version("kestrel")
+    except PackageNotFoundError:
+        import tomllib
+        from pathlib import Path
+        pyproject = Path(__file__).resolve().parents[1] / "pyproject.toml"
+        return tomllib.loads(pyproject.read_text())["project"]["version"]
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="kestrel", description="Kestrel: MAVLink-in-the-loop vision-based obstacle avoidance")
+    parser.add_argument("--version", action="version", version=f"kestrel {version()}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
 
+    parsers = {}
     for name, module, help_text in COMMANDS:
         mod = importlib.import_module(module)
-        p = sub.add_parser(name, help=help_text)
+        p = parsers[name] = sub.add_parser(name, help=help_text)
         mod.add_arguments(p)
         p.set_defaults(func=mod.run)
 
-    args = parser.parse_args(argv)
+    args, extra = parser.parse_known_args(argv)
+    if extra:  # the subcommand's usage and its name in the message, not the top level's
+        (parsers[args.command] if args.command else parser).error(
+            f"unrecognized arguments: {' '.join(extra)}")
     if not getattr(args, "func", None):
-        parser.print_help()
+        parser.print_help(sys.stderr)
         return 2
     return int(args.func(args) or 0)
 

@@ -38,6 +38,7 @@ from pathlib import Path
 
 from rich.console import Console
 
+from mission import cli_output as say
 from mission import child
 from mission.mission_file import Mission, MissionError, load_mission, parse_jobs, resolve_jobs
 
@@ -334,6 +335,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", metavar="DIR", help="output folder (default runs/compare-<mission>)")
     p.add_argument("--report-only", action="store_true", help="re-make plots and tables only")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    say.add_log_level(p, "warning")
 
 
 class _Stop:
@@ -374,15 +376,15 @@ def _mission_for(args) -> Mission:
 def run(args: argparse.Namespace) -> int:
     from agent.learn.run_lock import RunLocked
     console = Console()
+    say.setup_logging(getattr(args, "log_level", "warning"))
     try:
         return _run(args, console)
     except (CompareError, MissionError, RunLocked) as exc:
-        console.print(f"kestrel compare: {exc}", style="red", markup=False, soft_wrap=True)
+        say.error("compare", str(exc))
         return 2
     except OSError as exc:
         from agent.learn.atomic import describe_os_error
-        console.print(f"kestrel compare: {describe_os_error(exc)}", style="red", markup=False,
-                      soft_wrap=True)
+        say.error("compare", describe_os_error(exc))
         return 4
 
 

@@ -46,12 +46,14 @@ from rich.console import Console
 from tqdm import tqdm
 
 from agent.learn import atomic
+from mission import cli_output as say
 from mission.endurance_record import EPISODE_FIELDS, Recorder, judge, plot, print_summary, summarise
 from mission.fly import (
     FlyError,
     Terminated,
     _on_sigterm_raise,
     check_connect_url,
+    check_world,
     claim_out,
     check_policy_fits,
     flight_env_config,
@@ -113,7 +115,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "most 120)")
     p.add_argument("--connect", metavar="URL", default=d["connect"],
                    help="fly (or with --monitor-only watch) a running real-time vehicle at URL "
-                        "instead of starting a bridge (e.g. udpout:127.0.0.1:14540)")
+                        "instead of starting a bridge: udpin:0.0.0.0:14540 for a default "
+                        "`kestrel bridge` or PX4 SITL (they send to 14540), "
+                        "udpout:127.0.0.1:PORT for a bridge started with --mavlink "
+                        "udpin:127.0.0.1:PORT")
     p.add_argument("--connect-timeout-s", type=float, default=60.0,
                    help="seconds to wait for the vehicle's first heartbeat (default 60)")
     p.add_argument("--monitor-only", action="store_true",
@@ -121,6 +126,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "cannot be reset: PX4 SITL, a real one)")
     p.add_argument("--no-detector", action="store_true", help="fly without the person detector")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    say.add_log_level(p, "warning")
 
 
 def apply_mission(args) -> None:
@@ -176,6 +182,12 @@ def _check_args(args) -> None:
         raise FlyError("--connect-timeout-s must be > 0")
     if args.connect is not None:
         args.connect = check_connect_url(args.connect)
+        if args.world != DEFAULTS["world"]:
+            raise FlyError(f"--world {args.world} names the world of the bridge kestrel "
+                           f"endurance starts; the vehicle at --connect {args.connect} flies "
+                           f"its own (start it with --world {args.world}): drop --world")
+    else:
+        args.world = check_world(args.world)
     args.clock = "realtime"  # the env's config (where it has a clock): a real-time vehicle
 
 
@@ -433,7 +445,7 @@ class Endurance:
                     plot(samples, self.out / "endurance.png",
                          f"kestrel endurance — {what}, {duration / 60:.1f} min")
                 except OSError as exc:
-                    self.console.print(f"[red]kestrel endurance: cannot write results: {exc}[/]")
+                    say.error("endurance", f"cannot write results: {exc}")
             self._close()
             if s is not None:
                 print_summary(self.console, s, self.out)
@@ -454,6 +466,7 @@ class Endurance:
 
 def run(args: argparse.Namespace) -> int:
     console = Console(stderr=False)
+    say.setup_logging(getattr(args, "log_level", "warning"))
     previous = _on_sigterm_raise()
     e = Endurance(args, console)
     code, complete, error = EXIT_OK, False, None
@@ -468,13 +481,13 @@ def run(args: argparse.Namespace) -> int:
             code = EXIT_FLAGGED
         except KeyboardInterrupt:
             code = 130
-            console.print("[yellow]kestrel endurance: interrupted[/]")
+            say.error("endurance", "interrupted")
         except Terminated:
             code = 128 + signal.SIGTERM
-            console.print("[yellow]kestrel endurance: terminated (SIGTERM)[/]")
+            say.error("endurance", "terminated (SIGTERM)")
         code = e.wrap_up(code, complete)
         if error is not None:
-            console.print(f"[red]kestrel endurance: {error}[/]", soft_wrap=True)
+            say.error("endurance", str(error))
         return code
     except KeyboardInterrupt:
         return 130

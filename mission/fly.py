@@ -38,6 +38,7 @@ from rich.table import Table
 from tqdm import tqdm
 
 from agent.learn import atomic
+from mission import cli_output as say
 
 FIELDS = ("episode", "steps", "reward", "status", "sim_s", "wall_s", "world_seed", "layout_seed")
 WORLDS = ("sequence", "test", "validation")
@@ -57,8 +58,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--policy", default="reactive",
                    help="random | reactive | a kestrel train RUN_DIR or checkpoint .pt | a "
                         "TorchScript file (default reactive)")
-    p.add_argument("--world", default="simple",
-                   help="empty | simple | complex | world file (own bridge only; default simple)")
+    p.add_argument("--world", default=None,
+                   help="empty | simple | complex | world file: the world of the bridge fly "
+                        "starts (default simple; refused with --connect, whose vehicle flies "
+                        "its own)")
     p.add_argument("--seed", type=int, default=0,
                    help="the bridge's seed (its layout) and the policy's; with --worlds "
                         "sequence also the first episode's world seed: episode i uses seed+i "
@@ -75,19 +78,23 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "env's, 3 m; kestrel compare passes its mission's); the reactive "
                         "policy keeps its climbs 0.4 m under it")
     p.add_argument("--connect", metavar="URL", default=None,
-                   help="fly an already running bridge (or vehicle) at URL (e.g. "
-                        "udpout:127.0.0.1:14540), lockstep unless --clock realtime")
-    p.add_argument("--clock", choices=("lockstep", "realtime"), default="lockstep",
-                   help="the vehicle's clock: lockstep (default; one step per setpoint) or "
-                        "realtime (a bridge with --clock realtime, PX4 SITL: setpoints stream, "
-                        "each step waits 0.2 s of the vehicle's clock); without --connect, the "
-                        "clock of the bridge started")
+                   help="fly an already running bridge (or vehicle) at URL: udpin:0.0.0.0:14540 "
+                        "for a default `kestrel bridge` (it sends to 14540, as PX4 SITL), "
+                        "udpout:127.0.0.1:PORT for one started with --mavlink "
+                        "udpin:127.0.0.1:PORT")
+    p.add_argument("--clock", choices=("lockstep", "realtime"), default=None,
+                   help="the vehicle's clock: lockstep (one step per setpoint) or realtime "
+                        "(setpoints stream, each step waits 0.2 s of the vehicle's clock). "
+                        "Without --connect, the clock of the bridge started (default "
+                        "lockstep); with --connect, the vehicle's own, heard from its "
+                        "telemetry (a flag that disagrees is refused, naming the right one)")
     p.add_argument("--out", metavar="DIR", default=None, help="output folder (default runs/fly-<timestamp>)")
     p.add_argument("--overwrite", action="store_true",
                    help="replace the results of an earlier run in --out (refused without it)")
     p.add_argument("--video", metavar="FILE", default=None, help="record a video (.mp4 or .gif)")
     p.add_argument("--no-detector", action="store_true", help="fly without the person detector")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    say.add_log_level(p, "warning")
 
 
 # ------------------------------------------------------------------ policies
@@ -158,8 +165,8 @@ class VideoWriter:
         import imageio.v2 as imageio
         if path.suffix.lower() in (".mp4", ".m4v", ".mov", ".mkv") and not mp4_available():
             gif = path.with_suffix(".gif")
-            console.print(f"[yellow]MP4 is unavailable (no ffmpeg plugin for imageio: "
-                          f"pip install imageio-ffmpeg); writing a GIF instead: {gif}[/]")
+            say.warning("fly", f"MP4 is unavailable (no ffmpeg plugin for imageio: "
+                               f"pip install imageio-ffmpeg); writing a GIF instead: {gif}")
             path = gif
         path.parent.mkdir(parents=True, exist_ok=True)
         self.path = path
@@ -322,6 +329,7 @@ def summarise(rows: list[dict], args, restarts: int, link: dict | None = None) -
     steps = [r["steps"] for r in rows] or [0]
     wall = sum(r["wall_s"] for r in rows)
     return {"policy": args.policy, "world": args.world, "seed": args.seed,
+            "connect": getattr(args, "connect", None),
             "worlds": getattr(args, "worlds", "sequence"), "episodes": len(rows),
             "mean_reward": statistics.fmean(rewards), "mean_steps": statistics.fmean(steps),
             "max_steps": args.max_steps, "max_altitude_m": args.max_altitude_m,
@@ -332,7 +340,8 @@ def summarise(rows: list[dict], args, restarts: int, link: dict | None = None) -
 
 
 def print_summary(console: Console, s: dict, out: Path) -> None:
-    t = Table(title=f"kestrel fly — {s['policy']} on {s['world']}")
+    where = s["world"] if s.get("world") else f"the vehicle at {s.get('connect')}"
+    t = Table(title=f"kestrel fly — {s['policy']} on {where}")
     t.add_column("metric")
     t.add_column("value", justify="right")
     for k in ("episodes", "mean_reward", "mean_steps", "steps_per_s", "bridge_restarts"):
@@ -345,17 +354,18 @@ def print_summary(console: Console, s: dict, out: Path) -> None:
 
 def run(args: argparse.Namespace) -> int:
     console = Console(stderr=False)
+    say.setup_logging(getattr(args, "log_level", "warning"))
     previous = _on_sigterm_raise()
     try:
         return _run(args, console)
     except FlyError as exc:
-        console.print(f"[red]kestrel fly: {exc}[/]", soft_wrap=True)
+        say.error("fly", str(exc))
         return 2
     except KeyboardInterrupt:
-        console.print("[yellow]kestrel fly: interrupted[/]")
+        say.error("fly", "interrupted")
         return 130
     except Terminated:
-        console.print("[yellow]kestrel fly: terminated (SIGTERM)[/]")
+        say.error("fly", "terminated (SIGTERM)")
         return 128 + signal.SIGTERM
     finally:
         if previous is not None:
@@ -430,6 +440,39 @@ def check_connect_url(url: str) -> str:
     raise FlyError(f"--connect {url!r}: not a connection URL (expected {forms})")
 
 
+BUILTIN_WORLDS = ("empty", "simple", "complex")
+"""The bridge's built-in worlds (``kestrel bridge --world``); anything else is a file."""
+
+
+def check_world(world: str) -> str:
+    """``--world``: a built-in world's name or an existing file (FlyError otherwise), checked
+    before anything is written; whether the file can be flown the bridge says when it starts."""
+    if world in BUILTIN_WORLDS or Path(world).is_file():
+        return world
+    raise FlyError(f"--world {world!r}: no such world file (built-in worlds: "
+                   f"{', '.join(BUILTIN_WORLDS)})")
+
+
+def connected_clock(url: str, asked: str | None) -> str:
+    """The clock to fly the vehicle at ``url`` in: the one it keeps, heard from its
+    telemetry (:mod:`mission.clock_probe`), else ``asked``, else lockstep. A ``--clock``
+    that disagrees with what was heard is a FlyError naming the flag to give."""
+    from mission.clock_probe import probe_vehicle_clock
+    heard = probe_vehicle_clock(url).clock
+    if heard is None:
+        return asked or "lockstep"
+    if asked is not None and asked != heard.value:
+        if heard.value == "realtime":
+            why = ("its clock advanced on its own while nothing stepped it: it runs in real "
+                   "time (kestrel bridge's default): pass --clock realtime, or start the "
+                   "bridge with --clock lockstep")
+        else:
+            why = ("its clock stands still until a setpoint steps it: it is a lockstep bridge: "
+                   "pass --clock lockstep, or start the bridge with --clock realtime")
+        raise FlyError(f"--clock {asked}: the vehicle at {url} disagrees: {why}")
+    return heard.value
+
+
 def claim_out(out: Path, fields: tuple[str, ...], overwrite: bool, what: str,
               stale: tuple[str, ...] = ("summary.json",)):
     """Lock the output folder (``agent.learn.run_lock``), refuse one that holds an earlier
@@ -484,6 +527,14 @@ def _run(args, console: Console) -> int:
         raise FlyError("--max-steps must be >= 1")
     if args.connect is not None:
         args.connect = check_connect_url(args.connect)
+        if args.world is not None:
+            raise FlyError(f"--world {args.world} names the world of the bridge kestrel fly "
+                           f"starts; the vehicle at --connect {args.connect} flies its own "
+                           f"(start it with --world {args.world}): drop --world")
+        args.clock = connected_clock(args.connect, args.clock)
+    else:
+        args.world = check_world(args.world or "simple")
+        args.clock = args.clock or "lockstep"
     policy = make_policy(args.policy, args.seed, 10, args.max_altitude_m)  # checked before --out
     env_config = flight_env_config(args, policy_env_config(policy, args.policy))
     detector = load_detector(args, env_config)  # before the bridge: a missing one fails fast

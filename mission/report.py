@@ -19,6 +19,7 @@ from pathlib import Path
 from rich.console import Console
 
 from agent.learn import atomic
+from mission import cli_output as say
 
 
 class ReportError(RuntimeError):
@@ -167,11 +168,10 @@ def run(args: argparse.Namespace) -> int:
         plot(groups, "reward", args.block, out / "reward.png")
         plot(groups, "steps", args.block, out / "steps.png")
     except ReportError as exc:
-        console.print(f"kestrel report: {exc}", style="red", markup=False, soft_wrap=True)
+        say.error("report", str(exc))
         return 2
     except OSError as exc:
-        console.print(f"kestrel report: {atomic.describe_os_error(exc)}", style="red",
-                      markup=False, soft_wrap=True)
+        say.error("report", atomic.describe_os_error(exc))
         return 4
     console.print(table)
     if explore_md:

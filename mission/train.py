@@ -28,6 +28,8 @@ from pathlib import Path
 from rich.console import Console
 from rich.table import Table
 
+from mission import cli_output as say
+
 log = logging.getLogger("kestrel.train")
 
 DEFAULT_MISSION = "quickstart"
@@ -52,7 +54,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--episodes", type=int, metavar="N", help="training episodes (default 100)")
     g.add_argument("--total-steps", type=int, metavar="N", help="training env steps instead")
     p.add_argument("--seed", type=int, help="seed of everything (default 0)")
-    p.add_argument("--run-dir", metavar="DIR", help="run directory (default runs/train-…)")
+    p.add_argument("--out", "--run-dir", dest="run_dir", metavar="DIR",
+                   help="run directory (default runs/train-…); --run-dir is the same flag")
     p.add_argument("--resume", action="store_true",
                    help="go on from the newest readable checkpoint in --run-dir")
     p.add_argument("--allow-config-change", action="store_true",
@@ -64,6 +67,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override any config field, e.g. --set d3qn.learning_rate=3e-4 (repeatable)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    say.add_log_level(p, "info")
 
 
 def _literal(text: str):
@@ -416,8 +420,9 @@ EXIT_IO = 4
 
 
 def _say(console: Console, line: str) -> None:
-    """One line, never wrapped (the cause and the fix stay on it)."""
-    console.print(line, style="red", markup=False, highlight=False, soft_wrap=True)
+    """One line on stderr, never wrapped nor read as markup (the cause and the fix stay on
+    it; ``console`` is the results' console, unused here)."""
+    print(" ".join(line.splitlines()), file=sys.stderr, flush=True)
 
 
 def check_inputs(cfg) -> None:
@@ -463,7 +468,7 @@ def _finished(run_dir: Path, cfg, found) -> bool:
 def _run(args, console: Console) -> int:
     from agent.learn.run_lock import RunLock
     from agent.learn.trainer import GymEnvSource
-    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    say.setup_logging(getattr(args, "log_level", "info"))
     found, changes = None, []
     if args.resume:
         if not args.run_dir:

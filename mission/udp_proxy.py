@@ -341,8 +341,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     try:
-        listen = parse_address(args.listen, ("udpin", "udp"))
-        to = parse_address(args.to, ("udpout", "udp"))
+        try:
+            listen = parse_address(args.listen, ("udpin", "udp"))
+        except ValueError as exc:
+            raise ValueError(f"--listen {exc}") from None
+        try:
+            to = parse_address(args.to, ("udpout", "udp"))
+        except ValueError as exc:
+            raise ValueError(f"--to {exc}") from None
         if to[1] == 0:
             raise ValueError(f"--to {args.to!r}: needs a port")
         imp = Impairment(args.loss, args.dup, args.reorder, args.delay_ms, args.jitter_ms,

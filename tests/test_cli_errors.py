@@ -1,6 +1,7 @@
-"""Mistakes on the command line give exit 2 and one line saying what is wrong, never a
-traceback: ``kestrel fly`` (--out, --connect, --max-steps, --world) and ``kestrel bridge``
-(--param, --rgb, a world file that cannot be flown)."""
+"""Mistakes on the command line give exit 2 and one line on stderr saying what is wrong,
+never a traceback: ``kestrel fly`` (--out, --connect, --max-steps, --world) and ``kestrel
+bridge`` (--param, --rgb, a world file that cannot be flown). Every subcommand:
+tests/test_cli_conventions.py."""
 
 from __future__ import annotations
 
@@ -78,16 +79,28 @@ def test_fly_step_and_episode_counts(tmp_path, capsys):
 
 
 def test_fly_unknown_world_says_so_at_once(tmp_path):
+    """An unknown world is an argument error: refused before the output folder or a bridge
+    exists (a world file that exists but cannot be flown is the bridge's to refuse, below)."""
     t0 = time.monotonic()
     p = _kestrel("fly", "--quiet", "--no-detector", "--world", "nope", "--out",
                  str(tmp_path / "o"))
+    assert p.returncode == 2, p.stdout + p.stderr
+    assert p.stdout == "" and "Traceback" not in p.stderr
+    assert "no such world file" in p.stderr and "nope" in p.stderr
+    assert len(p.stderr.strip().splitlines()) == 1, p.stderr
+    assert time.monotonic() - t0 < 30
+    assert not (tmp_path / "o").exists()
+
+
+def test_fly_a_world_file_the_bridge_refuses_says_so(tmp_path):
+    w = tmp_path / "bad.toml"
+    w.write_text("bounds_half_extent_m = -1.0\n")
+    p = _kestrel("fly", "--quiet", "--no-detector", "--world", str(w), "--out",
+                 str(tmp_path / "o"))
     text = (p.stdout + p.stderr).strip()
     assert p.returncode == 2, text
-    assert "Traceback" not in text and "did not answer" not in text
-    assert "exited" in text and "no such world file" in text and "nope" in text
-    assert len(text.splitlines()) == 1, text
-    assert time.monotonic() - t0 < 30
-    assert (tmp_path / "o" / "episodes.csv").read_text().startswith("episode,")
+    assert "Traceback" not in text and "did not answer" not in text and "exited" in text
+    assert len(p.stderr.strip().splitlines()) == 1, p.stderr
 
 
 def test_bridge_param_and_rgb_errors_exit_2():

@@ -38,7 +38,7 @@ def kestrel(*argv, capsys) -> tuple[int, str, str]:
         root.handlers[:] = handlers
         root.setLevel(level)
     out = capsys.readouterr()
-    return code, " ".join(out.out.split()), out.err
+    return code, " ".join((out.out + out.err).split()), out.err  # errors: stderr
 
 
 def _one_line_no_traceback(out: str, err: str) -> None:

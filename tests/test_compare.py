@@ -248,6 +248,6 @@ def test_bad_jobs_is_refused_before_anything_runs(tmp_path, capsys, value):
     out = tmp_path / "out"
     code = cli.main(["compare", "--mission", str(_mission(tmp_path)), "--jobs", value,
                      "--out", str(out), "--quiet"])
-    text = " ".join(capsys.readouterr().out.split())
+    text = " ".join(capsys.readouterr().err.split())
     assert code == 2 and f"--jobs {value!r}: must be an integer >= 1 or auto" in text
     assert not out.exists()

@@ -151,14 +151,14 @@ def test_a_signal_stops_the_run_cleanly_with_its_files(tmp_path, signum, code):
 def test_bad_arguments_are_one_line_errors(tmp_path, capsys, argv, words):
     from mission import endurance
     assert endurance.main(["--quiet", "--out", str(tmp_path / "o"), *argv]) == 2
-    text = " ".join(capsys.readouterr().out.split())
+    text = " ".join(capsys.readouterr().err.split())
     assert words in text and "kestrel endurance:" in text and "Traceback" not in text
     assert not (tmp_path / "o" / "bridge.log").exists()  # refused before a bridge started
 
 
 def test_bad_arguments_through_the_cli_exit_2():
     p = _endurance("--minutes", "-1", timeout=60)
-    assert p.returncode == 2 and "--minutes must be a number > 0" in p.stdout
+    assert p.returncode == 2 and "--minutes must be a number > 0" in p.stderr
     p = _endurance("--minutes", "soon", timeout=60)  # argparse's own error
     assert p.returncode == 2 and "invalid float value" in p.stderr
 
@@ -171,7 +171,7 @@ def test_a_lockstep_bridge_is_refused(tmp_path, capsys):
         code = endurance.main(["--quiet", "--no-detector", "--connect", br.url, "--minutes",
                                "0.2", "--out", str(tmp_path / "o")])
     assert code == 2
-    assert "lockstep bridge?" in " ".join(capsys.readouterr().out.split())
+    assert "lockstep bridge?" in " ".join(capsys.readouterr().err.split())
 
 
 # ---------------------------------------------------------------------- flags (unit)
@@ -364,5 +364,5 @@ def test_a_bad_endurance_mission_is_refused_naming_the_key(tmp_path, capsys, tab
     f = tmp_path / "m.toml"
     f.write_text(f'[mission]\nname = "m"\n\n[endurance]\n{table}\n')
     assert endurance.main(["--quiet", "--mission", str(f), "--out", str(tmp_path / "o")]) == 2
-    text = " ".join(capsys.readouterr().out.split())
+    text = " ".join(capsys.readouterr().err.split())
     assert words in text and "Traceback" not in text

@@ -39,7 +39,7 @@ def cli(*argv, capsys) -> tuple[int, str]:
         root.handlers[:] = handlers
         root.setLevel(level)
     out = capsys.readouterr()
-    return code, " ".join(out.out.split())
+    return code, " ".join((out.out + out.err).split())  # errors: stderr
 
 
 @pytest.fixture

@@ -171,7 +171,7 @@ def test_a_second_process_is_refused_naming_the_holder(tmp_path):
         r = _cli("train", "--env-id", "CartPole-v1", "--explore", "epsilon", "--total-steps",
                  "600", "--run-dir", str(run), "--quiet")
         assert r.returncode == 2, r.stdout + r.stderr
-        out = " ".join(r.stdout.split())
+        out = " ".join(r.stderr.split())
         assert f"PID {os.getpid()} kestrel train" in out and "Traceback" not in r.stderr
         assert not (run / "episodes.csv").exists()
         with pytest.raises(RunLocked, match=str(os.getpid())):
@@ -205,17 +205,17 @@ def test_fly_and_endurance_refuse_an_earlier_run_without_overwrite(tmp_path, cap
     out.mkdir()
     (out / "episodes.csv").write_text("episode,steps\n0,12\n")
     assert _fly("--policy", "random", "--no-detector", "--out", str(out)) == 2
-    said = " ".join(capsys.readouterr().out.split())
+    said = " ".join(capsys.readouterr().err.split())
     assert "holds an earlier run (1 episodes)" in said and "--overwrite" in said
     assert endurance.main(["--quiet", "--policy", "random", "--no-detector", "--minutes", "1",
                            "--out", str(out)]) == 2
-    said = " ".join(capsys.readouterr().out.split())
+    said = " ".join(capsys.readouterr().err.split())
     assert "holds an earlier run" in said
     assert (out / "episodes.csv").read_text() == "episode,steps\n0,12\n"
     with RunLock(out, "kestrel fly"):
         assert _fly("--policy", "random", "--no-detector", "--out", str(out),
                     "--overwrite") == 2
-        assert f"PID {os.getpid()}" in " ".join(capsys.readouterr().out.split())
+        assert f"PID {os.getpid()}" in " ".join(capsys.readouterr().err.split())
 
 
 def test_compare_locks_its_output_folder(tmp_path, capsys):
@@ -224,6 +224,6 @@ def test_compare_locks_its_output_folder(tmp_path, capsys):
     with RunLock(out, "kestrel compare"):
         assert compare.main(["--mission", "quickstart", "--out", str(out), "--report-only",
                              "--quiet"]) == 2
-        said = " ".join(capsys.readouterr().out.split())
+        said = " ".join(capsys.readouterr().err.split())
         assert f"PID {os.getpid()} kestrel compare" in said
     assert [p.name for p in out.iterdir()] == [".lock"]

@@ -263,7 +263,7 @@ def test_cli_bad_values_exit_2_naming_the_field(args, needle, tmp_path, capsys):
         root.setLevel(level)
     out = capsys.readouterr()
     assert code == 2, out.out + out.err
-    assert needle in " ".join(out.out.split())
+    assert needle in " ".join(out.err.split()) and out.out == ""  # errors: stderr
     assert "Traceback" not in out.out + out.err
     assert not run.exists()  # nothing written for a refused run
 
@@ -280,7 +280,7 @@ def test_cli_cartpole_smoke_and_refuses_to_overwrite(tmp_path):
     s = json.loads((run / "summary.json").read_text())
     assert s["global_step"] == 600 and s["status"] == "completed"
     again = _cli("train", "--env-id", "CartPole-v1", "--run-dir", str(run), timeout=120)
-    assert again.returncode == 2 and "--resume" in again.stdout
+    assert again.returncode == 2 and "--resume" in again.stderr
 
 
 def test_kestrel_train_and_fly_the_policy(tmp_path, capsys):
