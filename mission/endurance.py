@@ -187,7 +187,7 @@ def _check_args(args) -> None:
                            f"endurance starts; the vehicle at --connect {args.connect} flies "
                            f"its own (start it with --world {args.world}): drop --world")
     else:
-        args.world = check_world(args.world)
+        args._bridge_world = check_world(args.world)
     args.clock = "realtime"  # the env's config (where it has a clock): a real-time vehicle
 
 
@@ -270,7 +270,7 @@ class Endurance:
             self.detector = load_detector(args, cfg)  # before the bridge: fail fast
         self.out = _prepare_out(args)  # everything checked before the output is touched
         if args.connect is None:
-            self.runner = BridgeRunner(args.world, seed=args.seed, clock="realtime",
+            self.runner = BridgeRunner(args._bridge_world, seed=args.seed, clock="realtime",
                                        log_path=self.out / "bridge.log")
             try:
                 self.runner.start()

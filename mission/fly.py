@@ -445,9 +445,16 @@ BUILTIN_WORLDS = ("empty", "simple", "complex")
 
 
 def check_world(world: str) -> str:
-    """``--world``: a built-in world's name or an existing file (FlyError otherwise), checked
-    before anything is written; whether the file can be flown the bridge says when it starts."""
-    if world in BUILTIN_WORLDS or Path(world).is_file():
+    """``--world`` → what the bridge is given: a built-in world's name, or an existing file's
+    absolute path (the bridge runs in the checkout, not in the caller's folder; a path
+    relative to the checkout is passed on as it is). FlyError for anything else, before
+    anything is written; whether the file can be flown the bridge says when it starts."""
+    from mission.launch import ROOT
+    if world in BUILTIN_WORLDS:
+        return world
+    if Path(world).is_file():
+        return str(Path(world).resolve())
+    if (ROOT / world).is_file():
         return world
     raise FlyError(f"--world {world!r}: no such world file (built-in worlds: "
                    f"{', '.join(BUILTIN_WORLDS)})")
@@ -533,7 +540,8 @@ def _run(args, console: Console) -> int:
                            f"(start it with --world {args.world}): drop --world")
         args.clock = connected_clock(args.connect, args.clock)
     else:
-        args.world = check_world(args.world or "simple")
+        args.world = args.world or "simple"
+        args._bridge_world = check_world(args.world)
         args.clock = args.clock or "lockstep"
     policy = make_policy(args.policy, args.seed, 10, args.max_altitude_m)  # checked before --out
     env_config = flight_env_config(args, policy_env_config(policy, args.policy))
@@ -547,8 +555,8 @@ def _run(args, console: Console) -> int:
     link_total: dict = {}  # the link counters of every env of the run
     try:
         if args.connect is None:
-            runner = BridgeRunner(args.world, seed=args.seed, log_path=out / "bridge.log",
-                                  clock=args.clock)
+            runner = BridgeRunner(args._bridge_world, seed=args.seed,
+                                  log_path=out / "bridge.log", clock=args.clock)
             try:
                 runner.start()
             except BridgeStartError as exc:
