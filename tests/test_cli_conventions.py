@@ -118,3 +118,30 @@ def test_the_connect_example_reaches_a_default_bridge(sub):
     assert PX4_SITL_URLS[0].startswith("udpout:")
     assert f"udpin:0.0.0.0:{default_port}" in examples, action.help
     assert f"udpout:127.0.0.1:{default_port}" not in examples
+
+
+def _check_report():
+    from mission.check.registry import CheckResult, Outcome
+    from mission.check.report import RunReport
+    ok = CheckResult("heartbeat_rate", "identity", "d", Outcome.PASSED, "about 1 Hz",
+                     "STATUSTEXT '[bold]armed[/bold] [x]'", 0.1)
+    bad = CheckResult("param_set", "parameters", "d", Outcome.FAILED, "PARAM_VALUE [1]",
+                      "nothing", 0.1)
+    return RunReport("udpin:0.0.0.0:14540", {}, [ok, bad])
+
+
+def test_check_prints_what_the_vehicle_said_as_it_is(capsys):
+    from mission.check.report import print_table
+    print_table(_check_report())
+    out = capsys.readouterr().out
+    assert "[bold]armed[/bold]" in " ".join(out.split()) or "[bold]armed" in out, out
+    assert "[x]" in out and "PARAM_VALUE [1]" in out
+
+
+def test_check_quiet_prints_the_failures_and_the_summary(capsys):
+    from mission.check.report import print_table
+    print_table(_check_report(), quiet=True)
+    lines = capsys.readouterr().out.strip().splitlines()
+    assert lines[0].startswith("FAIL  parameters/param_set") and len(lines) == 2
+    assert "1 passed, 1 failed" in lines[-1]
+    assert _parser("check").parse_args(["--quiet"]).quiet

@@ -40,6 +40,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--wait-s", type=float, default=DEFAULT_WAIT_S, metavar="S",
                    help=f"how long to wait for the vehicle's first HEARTBEAT (default {DEFAULT_WAIT_S:g})")
     p.add_argument("--plain", action="store_true", help="plain-text table (no rich)")
+    p.add_argument("--quiet", action="store_true",
+                   help="print only the failed checks and the summary line")
 
 
 def _error(text: str) -> int:
@@ -91,7 +93,7 @@ def run(args: argparse.Namespace) -> int:
     finally:
         link.close()
     report = RunReport(url, vehicle, results, warnings, time.monotonic() - t0)
-    print_table(report, plain=args.plain)
+    print_table(report, plain=args.plain, quiet=args.quiet)
     if args.json:
         write_json(report, args.json)
     if args.junit:

@@ -97,26 +97,38 @@ def summary_line(report: RunReport) -> str:
             f"in {report.wall_s:.1f} s against {report.url} ({report.vehicle.get('autopilot')})")
 
 
-def print_table(report: RunReport, *, plain: bool = False) -> None:
-    """The results table: rich when installed (and not ``plain``), else fixed-width text."""
+def print_table(report: RunReport, *, plain: bool = False, quiet: bool = False) -> None:
+    """The results table: rich when installed (and not ``plain``), else fixed-width text;
+    ``quiet``: only the failed checks and the summary line. What the vehicle said (a
+    STATUSTEXT in ``seen``, a URL) is printed as it is, never read as rich markup."""
+    if quiet:
+        failed = [r for r in report.results if r.outcome is Outcome.FAILED]
+        for r in failed:
+            print(f"FAIL  {r.group}/{r.name}: expected {r.expected}; seen {r.seen}")
+        for warning in report.warnings:
+            print(warning)
+        print(summary_line(report))
+        return
     try:
         if plain:
             raise ImportError
         from rich.console import Console
         from rich.table import Table
+        from rich.text import Text
     except ImportError:
         print(plain_table(report))
         return
-    table = Table(title=f"kestrel check — {report.url}", show_lines=False)
+    table = Table(title=Text(f"kestrel check — {report.url}"), show_lines=False)
     for col in ("check", "expected", "seen", "result"):
         table.add_column(col, overflow="fold")
     for r in report.results:
-        table.add_row(r.name, r.expected, r.seen, f"[{_STYLE[r.outcome]}]{_MARK[r.outcome]}[/]")
+        table.add_row(Text(r.name), Text(r.expected), Text(r.seen),
+                      Text(_MARK[r.outcome], style=_STYLE[r.outcome]))
     console = Console()
     console.print(table)
     for warning in report.warnings:
-        console.print(f"[bold red]{warning}[/]")
-    console.print(summary_line(report))
+        console.print(Text(warning, style="bold red"))
+    console.print(Text(summary_line(report)))
 
 
 def plain_table(report: RunReport, width: int = 60) -> str:
