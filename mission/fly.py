@@ -3,7 +3,10 @@
 Without ``--connect`` a lockstep bridge is started (``BridgeRunner``; ``--clock realtime``: a
 real-time one) and supervised: if it crashes, the episode is marked ``bridge_restarted`` and the
 run goes on with a new bridge. ``--clock realtime`` flies a vehicle in real time (each step
-0.2 s of its clock while the setpoint streams; ``kestrel proxy`` makes its link lossy).
+0.2 s of its clock while the setpoint streams; ``kestrel proxy`` makes its link lossy). With
+``--connect`` the vehicle's own clock is heard from its telemetry first
+(:mod:`mission.clock_probe`) and flown: a default ``kestrel bridge`` (real time) works as it
+is, and a ``--clock`` that disagrees, or a ``--world`` (the vehicle flies its own), is refused.
 Writes ``OUT/episodes.csv`` (episode, steps, reward, status, sim_s, wall_s, world_seed,
 layout_seed; the header before anything flies, each row as its episode ends) and
 ``OUT/summary.json`` (also after an interruption, with ``complete`` false); prints a summary
