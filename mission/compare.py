@@ -4,8 +4,8 @@ seeds — as one resumable job.
 
 Each trial (exploration × seed) is a ``kestrel train`` process with its own lockstep bridge
 (``OUT/trials/<exploration>-s<seed>/``, a normal run directory); each baseline a ``kestrel fly``
-process (``OUT/baselines/<policy>-s<seed>/``) flying the trial seed's evaluation world seeds
-(the trainer's ``eval_world_seed(seed, 0…)``, which training never uses). Then the paper's
+process (``OUT/baselines/<policy>-s<seed>/``) flying the test worlds every trial's ``best.pt``
+is tested on (``agent.learn.world_seeds.test_world_seed(0…)``, which training never uses). Then the paper's
 Figures 5 and 6 (``OUT/reward.png``, ``OUT/steps.png``: average reward and steps per block for
 each exploration with a min–max band over seeds) and ``OUT/summary.md`` (the table, the
 ratios to ε-greedy, the baselines and the paper's figures beside ours).

@@ -79,9 +79,6 @@ class BridgeRunner:
         self._bridge.start()
         return self
 
-    def _last_words(self) -> str:
-        return self._bridge.last_words()
-
     def alive(self) -> bool:
         """True while the process runs."""
         return self._bridge.alive()

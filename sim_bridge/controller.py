@@ -520,18 +520,6 @@ class Controller:
         return float(st[_LAST_VEL]), float(st[_LAST_VEL + 1]), float(st[_LAST_VEL + 2])
 
     @property
-    def last_accel_sp(self) -> tuple[float, float, float]:
-        """Acceleration setpoint of the last outer-loop update, m/s² NED."""
-        st = self._st
-        return float(st[_LAST_ACC]), float(st[_LAST_ACC + 1]), float(st[_LAST_ACC + 2])
-
-    @property
-    def last_rate_sp(self) -> tuple[float, float, float]:
-        """Body-rate setpoint of the last step, rad/s FRD."""
-        st = self._st
-        return float(st[_LAST_RATE]), float(st[_LAST_RATE + 1]), float(st[_LAST_RATE + 2])
-
-    @property
     def last_collective(self) -> float:
         """Collective throttle of the last step, 0..1."""
         return float(self._st[_LAST_COL])

@@ -21,7 +21,8 @@ import torch
 
 from agent.learn.checkpoint import safe_load
 from agent.learn.config import TrainConfig, apply_overrides
-from agent.learn.trainer import GymEnvSource, RunStatus, Trainer, eval_world_seed, train_world_seed
+from agent.learn.trainer import GymEnvSource, RunStatus, Trainer, train_world_seed
+from agent.learn.world_seeds import validation_world_seed
 
 ROOT = Path(__file__).resolve().parents[1]
 KESTREL = [sys.executable, "-m", "mission.cli"]
@@ -142,7 +143,7 @@ def test_run_directory_contents(tmp_path):
     assert [int(r["world_seed"]) for r in rows] == [train_world_seed(0, i) for i in range(12)]
     ev = _rows(tmp_path, "eval.csv")
     assert {int(r["after_episode"]) for r in ev} == {4, 8, 12}
-    assert {int(r["world_seed"]) for r in ev} == {eval_world_seed(0, 0), eval_world_seed(0, 1)}
+    assert {int(r["world_seed"]) for r in ev} == {validation_world_seed(0), validation_world_seed(1)}
     assert not {int(r["world_seed"]) for r in ev} & {int(r["world_seed"]) for r in rows}
     ck = tmp_path / "checkpoints"
     assert {p.name for p in ck.iterdir()} == {"ckpt-000008.pt", "ckpt-000010.pt",

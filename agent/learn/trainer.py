@@ -54,7 +54,7 @@ from .world_seeds import (SEED_SPACE, WorldSet, test_world_seed, train_world_see
 log = logging.getLogger(__name__)
 
 __all__ = ["SEED_SPACE", "Trainer", "train_world_seed", "validation_world_seed",
-           "test_world_seed", "eval_world_seed"]
+           "test_world_seed"]
 
 EPISODE_FIELDS = ("episode", "global_step", "steps", "reward", "status", "explore_share",
                   "epsilon", "wall_s", "sim_s", "world_seed") + DIAG_FIELDS
@@ -63,12 +63,6 @@ EVAL_FIELDS = ("after_episode", "global_step", "split", "eval_episode", "steps",
 CHOICE_FIELDS = ("global_step", "episode", "action", "explored", "guided", "loglik_range",
                  "pred_spread")
 """choices.csv: one row per training step (global_step counts from 1)."""
-
-
-def eval_world_seed(seed: int, j: int) -> int:
-    """World seed of validation episode ``j`` (the trial seed no longer matters: every trial
-    is evaluated on the same worlds). Kept for callers of the old name."""
-    return validation_world_seed(j)
 
 
 class RunStatus(enum.Enum):

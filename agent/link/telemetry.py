@@ -238,11 +238,6 @@ class TelemetryTracker:
         }
         self._att = Attitude()
 
-    #: message type names this tracker consumes
-    @property
-    def message_types(self) -> frozenset[str]:
-        return frozenset(self._handlers)
-
     def update(self, msg) -> None:
         """Fold one decoded message in (unknown types are ignored)."""
         h = self._handlers.get(msg.get_type())

@@ -10,10 +10,9 @@ import enum
 
 from mavlink_contract.mav_enums import LandedState
 from mavlink_contract.px4_modes import (PX4AutoSubMode, PX4MainMode, PX4PosctlSubMode,
-                                        pack_custom_mode, unpack_custom_mode)
+                                        pack_custom_mode)
 
-__all__ = ["PX4_POSCTL_SUB_ORBIT", "FlightMode", "LandedState", "PX4AutoSubMode", "PX4MainMode",
-           "decode_custom_mode"]
+__all__ = ["PX4_POSCTL_SUB_ORBIT", "FlightMode", "LandedState", "PX4AutoSubMode", "PX4MainMode"]
 
 PX4_POSCTL_SUB_ORBIT = PX4PosctlSubMode.ORBIT
 """PX4's POSCTL sub mode for its orbit (``PX4_CUSTOM_SUB_MODE_POSCTL_ORBIT``)."""
@@ -37,25 +36,8 @@ class FlightMode(enum.Enum):
         return pack_custom_mode(*self.value)
 
     @property
-    def is_auto(self) -> bool:
-        return self.value[0] == PX4MainMode.AUTO
-
-    @property
     def is_guided(self) -> bool:
         """Flown by the autopilot from commands or setpoints (HEARTBEAT's GUIDED and AUTO
         flags): the AUTO modes, OFFBOARD and the orbit."""
         return self.value[0] in (PX4MainMode.AUTO, PX4MainMode.OFFBOARD) or self is FlightMode.ORBIT
 
-    @classmethod
-    def from_px4(cls, main: int, sub: int) -> "FlightMode | None":
-        """The mode for a PX4 (main, sub) pair, or None if the simulator does not fly it."""
-        for mode in cls:
-            m, s = mode.value
-            if int(m) == main and (int(s) == sub or (mode is cls.OFFBOARD)):
-                return mode
-        return None
-
-
-def decode_custom_mode(custom_mode: int) -> tuple[int, int]:
-    """Split a PX4 HEARTBEAT.custom_mode into (main, sub)."""
-    return unpack_custom_mode(custom_mode)

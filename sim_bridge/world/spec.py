@@ -204,13 +204,6 @@ class WorldSpec:
     ground: GroundSpec = field(default_factory=GroundSpec)
     """Ground appearance."""
 
-    def obstacle_by_id(self, obstacle_id: int) -> ObstacleSpec | None:
-        """The obstacle with this id, or None."""
-        for ob in self.obstacles:
-            if ob.id == obstacle_id:
-                return ob
-        return None
-
 
 def fence_walls(
     half_extent_m: float,
