@@ -39,6 +39,18 @@ less the in-line stages: episode bookkeeping, resets; with overlap the update an
 columns run on the learner thread and are not subtracted, so "other" may read slightly
 negative). Peak RSS is the row process's VmHWM.
 
+Thread columns (ms per env step), where the bottleneck is read: learner busy (the thread that
+runs the updates: its update jobs' wall time less its waits for the helper; SB3: ``train()``),
+helper busy (``d3qn.helper_thread``: the idle-priority helper's share, e.g. the target
+network's forward and guidance's domain update, run while a CPU would idle), acting busy (the
+loop's wall time less its waits for the learner: act, env incl. the bridge, detector, replay,
+sync; without overlap, or for SB3, it includes the updates). The row's ms per env step is
+1000 / SPS: the thread whose busy column comes nearest to it sets the pace.
+
+``--variant LABEL:KEY=VALUE[,...]`` adds, beside each exploration's row, the same run with those
+overrides (row ``<explore> [LABEL]``), interleaved with the others in every repeat: how each
+candidate speed-up was measured (BENCHMARKS.md).
+
 What differs in SB3's DQN (its own design, kept): no dueling heads (NatureCNN's 512 features,
 then ``net_arch=[512]``: 1.95 M parameters against our 3.30 M), no double-Q target, a hard
 target copy every ``d3qn.target_period_steps`` (1,000) env steps instead of our soft update,
@@ -55,7 +67,8 @@ The machine is noisy (±20 % between runs is usual, far more while other work ru
 
     python3 bench/train.py [--env kestrel|cartpole|all] [--steps 1500] [--learning-starts 200]
                            [--repeats 1] [--explore epsilon,convergence,guidance] [--no-sb3]
-                           [--skip-rss] [--set KEY=VALUE ...] [--markdown] [--in-process]
+                           [--skip-rss] [--set KEY=VALUE ...] [--variant LABEL:KEY=VALUE,...]
+                           [--markdown] [--in-process]
 """
 from __future__ import annotations
 
@@ -255,6 +268,8 @@ def run_ours(env: str, explore: str, steps: int, learning_starts: int, seed: int
             # acting-thread time, part of the step, not of "other"
             "explorer_on": cfg.d3qn.explorer_learns_on.value,
             "torch_threads": torch.get_num_threads(),
+            "learner_busy_s": tr.learner_busy_s,
+            "helper": bool(cfg.d3qn.helper_thread),
             **extra,
         }
     out["wall_s"], out["sps"], out["sps_learn"] = _rates(clock)
@@ -427,7 +442,9 @@ def child(spec: str, a: argparse.Namespace) -> dict:
         return run_sb3(env, a.steps, a.learning_starts, a.seed, a.set)
     if row == "env":
         return run_env_alone(env, a.steps, a.learning_starts, a.seed, a.set)
-    return run_ours(env, row, a.steps, a.learning_starts, a.seed, a.set)
+    row, _, label = row.partition("@")
+    sets = [*a.set, *(a.variants[label] if label else [])]
+    return run_ours(env, row, a.steps, a.learning_starts, a.seed, sets)
 
 
 # ---------------------------------------------------------------------------- parent
@@ -438,7 +455,8 @@ def run_child(spec: str, a: argparse.Namespace, console: Console) -> dict | None
         return child(spec, a)
     cmd = [sys.executable, str(Path(__file__).resolve()), "--_child", spec,
            "--steps", str(a.steps), "--learning-starts", str(a.learning_starts),
-           "--seed", str(a.seed), *[f"--set={x}" for x in a.set]]
+           "--seed", str(a.seed), *[f"--set={x}" for x in a.set],
+           *[f"--variant={x}" for x in a.variant]]
     p = subprocess.run(cmd, check=False, capture_output=True, text=True)
     for line in reversed(p.stdout.splitlines()):
         if line.startswith(RESULT_TAG):
@@ -494,6 +512,9 @@ def _stage_ms(r: dict) -> dict:
                 "detector": ms(r["detect_s"]), "replay": ms(s["replay_add"] + s["replay_sample"]),
                 "update": ms(update), "domain": None, "bgmm": None, "wait": None}
         cols["other"] = ms(r["wall_s"] - s["act"] - r["env_s"] - s["replay_add"] - s["train"])
+        # one thread does everything: learner busy is its train() (sample + update)
+        cols.update({"learner busy": ms(s["train"]), "helper busy": None,
+                     "acting busy": ms(r["wall_s"])})
         return cols
     if r["row"] == ENV_ALONE:
         cols = dict.fromkeys(STAGE_COLS)
@@ -515,7 +536,19 @@ def _stage_ms(r: dict) -> dict:
     elif r.get("explorer_on") == "acting":
         inline += t.get("domain", 0.0)
     cols["other"] = ms(r["wall_s"] - inline)
+    cols.update(_busy_ms(r, ms))
     return cols
+
+
+def _busy_ms(r: dict, ms) -> dict:
+    """The threads' busy ms per env step (our rows): the learner thread (its update jobs
+    less its waits for the helper; in line, without overlap, the acting thread runs them),
+    the helper thread (its tasks, ``d3qn.helper_thread``) and the acting thread (the loop's
+    wall time less its waits for the learner at the hand-overs)."""
+    t = r["timers_s"]
+    return {"learner busy": ms(r.get("learner_busy_s", 0.0)),
+            "helper busy": ms(t.get("helper_busy", 0.0)) if r.get("helper") else None,
+            "acting busy": ms(r["wall_s"] - t.get("learner_wait", 0.0))}
 
 
 def summarise(results: dict[str, list[dict]]) -> dict[str, dict]:
@@ -547,7 +580,8 @@ def summarise(results: dict[str, list[dict]]) -> dict[str, dict]:
     return out
 
 
-STAGE_COLS = ("act", "env", "detector", "replay", "update", "domain", "bgmm", "wait", "other")
+STAGE_COLS = ("act", "env", "detector", "replay", "update", "domain", "bgmm", "wait", "other",
+              "learner busy", "helper busy", "acting busy")
 
 
 def throughput_rows(summary: dict) -> tuple[list[str], list[list[str]]]:
@@ -565,6 +599,9 @@ def throughput_rows(summary: dict) -> tuple[list[str], list[list[str]]]:
         st = s["stages"]
         fits = (f"{s['n_fits']:.0f} / {_fmt(s['bgmm_last_fit_ms'], 1)}" if "n_fits" in s else "")
         label = {"sb3": SB3, "env": ENV_ALONE}.get(row, row)
+        if "@" in row:  # a --variant: the same exploration with other settings
+            base, _, variant = row.partition("@")
+            label = f"{base} [{variant}]"
         rows.append([f"{env}/{label}", _fmt(s["sps"], 1),
                      _fmt(s["sps_learn"], 1), _fmt(ratio) if ratio is not None else "",
                      _fmt(ceiling) if ceiling is not None else "",
@@ -669,12 +706,24 @@ def parse_args(argv=None) -> argparse.Namespace:
                    help="override a TrainConfig field for every row, as kestrel train --set "
                         "(e.g. d3qn.overlap=false); SB3 reads the shared ones (d3qn.*, "
                         "replay.capacity, explore.epsilon_*)")
+    p.add_argument("--variant", action="append", default=[], metavar="LABEL:KEY=VALUE[,...]",
+                   help="also run each --explore row with these overrides, as a row "
+                        "'<explore> [LABEL]' next to it, interleaved with the others in every "
+                        "repeat (e.g. plain:d3qn.helper_thread=false): candidates compared "
+                        "in one run")
     p.add_argument("--markdown", action="store_true", help="print the tables as Markdown")
     p.add_argument("--_child", help=argparse.SUPPRESS)
     a = p.parse_args(argv)
     a.explores = [x.strip() for x in a.explore.split(",") if x.strip()]
     bad = [x for x in a.explores if x not in EXPLORES]
     bad_set = [x for x in a.set if "=" not in x]
+    a.variants = {}
+    for v in a.variant:
+        label, _, sets = v.partition(":")
+        items = [x.strip() for x in sets.split(",") if x.strip()]
+        if not label or "@" in label or not items or any("=" not in x for x in items):
+            p.error(f"--variant {v!r}: expected LABEL:KEY=VALUE[,KEY=VALUE...]")
+        a.variants[label.strip()] = items
     if bad_set:
         p.error(f"--set {bad_set[0]!r}: expected KEY=VALUE")
     if bad or a.steps < 1 or a.learning_starts < 0 or a.repeats < 1:
@@ -692,10 +741,12 @@ def run_bench(a: argparse.Namespace) -> dict:
                   f"({info['torch_threads']} torch thread(s), ours and SB3), SB3 {info['sb3']}")
     specs = []
     if a.env in ("kestrel", "all"):
-        specs += ([f"kestrel:{x}" for x in a.explores] + ([] if a.no_sb3 else ["kestrel:sb3"])
+        specs += ([f"kestrel:{x}{v}" for x in a.explores for v in ["", *(f"@{k}" for k in a.variants)]]
+                  + ([] if a.no_sb3 else ["kestrel:sb3"])
                   + ([] if a.no_env_alone else ["kestrel:env"]))
     if a.env in ("cartpole", "all"):
-        specs += ["cartpole:epsilon"] + ([] if a.no_sb3 else ["cartpole:sb3"])
+        specs += ([f"cartpole:epsilon{v}" for v in ["", *(f"@{k}" for k in a.variants)]]
+                  + ([] if a.no_sb3 else ["cartpole:sb3"]))
     results: dict[str, list] = {s: [] for s in specs}
     for r in range(a.repeats):
         for spec in (specs if r % 2 == 0 else specs[::-1]):  # alternate the order vs drift

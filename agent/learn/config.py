@@ -132,6 +132,16 @@ class D3QNConfig:
     last CPU alone, the acting thread (and the bridge it starts) on the others, so the update
     is not time-sliced against the detector and the bridge (+6-8 % env steps/s with guidance
     on 2 cores: BENCHMARKS.md, "Learner pinning"). Restored when the run ends."""
+    helper_thread: bool = True
+    """A second learner thread at idle priority (``SCHED_IDLE``: it runs only where a CPU
+    would otherwise idle, e.g. while the acting thread waits for the learner): each update's
+    Q_tar(s', ·) forward and guidance's domain update are queued there, and the learner
+    thread runs any of them itself that the helper has not started when it needs the result.
+    The same operations on the same tensors either way: a seed gives the same run with and
+    without it (tests/test_update_equivalence.py). False: the learner thread does it all."""
+    helper_all_cpus: bool = True
+    """With helper_thread: the helper may run on every CPU of the process (so it moves to the
+    learner's CPU while the learner waits for it); False: only on the acting thread's CPUs."""
     prioritized_replay: bool | None = None
     """Rank-based prioritized replay; None: on for guidance (Algorithm 2), off otherwise."""
     beta_anneal_steps: int = 20000

@@ -22,6 +22,7 @@ import torch
 import torch.nn.functional as F
 
 from .config import D3QNConfig, TargetUpdate
+from .helper import Helper, Task
 from .networks import QNetwork
 from .optim import make_adam
 from .replay import Batch
@@ -122,16 +123,41 @@ class D3QN:
                 "terminated": torch.as_tensor(batch.terminated, dtype=torch.float32, device=dev),
                 "weights": torch.as_tensor(batch.weights, dtype=torch.float32, device=dev)}
 
-    def update(self, batch: Batch, t: dict[str, torch.Tensor] | None = None) -> UpdateStats:
-        """One gradient step on ``batch``; raises Diverged on a non-finite value."""
+    def _target_next(self, next_obs: torch.Tensor) -> torch.Tensor:
+        """Q_tar(s', ·) (B, n) without gradients (a helper-thread piece of the update)."""
+        with torch.no_grad():
+            return self.target(next_obs)
+
+    def _online_next(self, next_obs: torch.Tensor) -> torch.Tensor:
+        """Q(s', ·) (B, n) without gradients, for the double-DQN argmax."""
+        with torch.no_grad():
+            return self.online(next_obs)
+
+    def submit_target_next(self, t: dict[str, torch.Tensor], helper: Helper) -> Task:
+        """Queue Q_tar(s', ·) of the batch ``t`` on ``helper`` (for :meth:`update`'s
+        ``target_job``)."""
+        return helper.submit(self._target_next, t["next_obs"])
+
+    def update(self, batch: Batch, t: dict[str, torch.Tensor] | None = None,
+               helper: Helper | None = None, target_job: Task | None = None) -> UpdateStats:
+        """One gradient step on ``batch``; raises Diverged on a non-finite value.
+
+        ``helper`` (or a ``target_job`` already queued there by :meth:`submit_target_next`):
+        Q_tar(s', ·) is computed on the helper thread (at idle priority, or by this thread if
+        the helper has not started it when y is needed) while this thread computes Q(s', ·)
+        and Q(s, ·): the same operations on the same tensors, all before the optimiser step,
+        so the update is the same (tests/test_update_equivalence.py)."""
         c = self.config
         t = t or self.tensors(batch)
-        with torch.no_grad():
-            q_tar_next = self.target(t["next_obs"])
-            q_on_next = self.online(t["next_obs"]) if c.double_q else q_tar_next
-            y = td_targets(q_on_next, q_tar_next, t["rewards"], t["terminated"], c.gamma,
-                           c.double_q)
+        if target_job is None and helper is not None:
+            target_job = self.submit_target_next(t, helper)
+        q_on_next = self._online_next(t["next_obs"]) if c.double_q else None
         q_all = self.online(t["obs"])
+        q_tar_next = (target_job.result() if target_job is not None
+                      else self._target_next(t["next_obs"]))
+        with torch.no_grad():
+            y = td_targets(q_tar_next if q_on_next is None else q_on_next, q_tar_next,
+                           t["rewards"], t["terminated"], c.gamma, c.double_q)
         q = q_all.gather(1, t["actions"].unsqueeze(1)).squeeze(1)
         td = y - q
         if c.huber_delta > 0:

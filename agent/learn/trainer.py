@@ -46,6 +46,7 @@ from .config import Device, ExploreKind, LearnThread, TargetUpdate, TrainConfig,
 from .d3qn import D3QN, Diverged
 from .diagnostics import DIAG_FIELDS, EpisodeDiagnostics
 from .explore import make_explorer
+from .helper import Helper
 from .memory import keep_freed_memory
 from .replay import FrameReplay, ReplayConfig, StorageDtype
 from .world_seeds import (SEED_SPACE, WorldSet, test_world_seed, train_world_seed,
@@ -252,6 +253,10 @@ class Trainer:
         """The Q updates in flight: (future, their batches, the explorer's results when it
         learnt on the acting thread)."""
         self._learner_cpus: list[int] | None = None  # d3qn.pin_learner: the learner thread's CPU
+        self._helper: Helper | None = None  # d3qn.helper_thread: the learner's second thread
+        self.learner_busy_s = 0.0
+        """Wall seconds the thread running the updates spent on them, less its waits for the
+        helper (bench/train.py's "learner busy" column)."""
         self._main_cpus: set[int] | None = None  # the affinity to restore at the end
 
     # ------------------------------------------------------------------ setup
@@ -259,6 +264,7 @@ class Trainer:
         cfg = self.cfg
         self.run_dir.mkdir(parents=True, exist_ok=True)
         torch.manual_seed(cfg.seed)
+        all_cpus = (set(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else None)
         self._pin_threads()
         self.env = self.envs.make()
         torch.set_num_threads(cfg.torch_threads)  # after the env: the detector sets its own
@@ -281,6 +287,10 @@ class Trainer:
                                       self.obs_shape)
         self.stack = stack
         keep_freed_memory()
+        if cfg.d3qn.helper_thread:
+            acting_cpus = (set(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity")
+                           else None)
+            self._helper = Helper(all_cpus if cfg.d3qn.helper_all_cpus else acting_cpus)
         if cfg.d3qn.overlap:
             self._pool = ThreadPoolExecutor(1, thread_name_prefix="kestrel-learner",
                                             initializer=self._pin_learner)
@@ -577,6 +587,11 @@ class Trainer:
                 pass
             self._pool.shutdown(wait=True)
             self._pool = None
+        if self._helper is not None:
+            self._helper.shutdown()
+            for key, value in self._helper.timers.items():
+                self.timers.add(key.removesuffix("_s"), value)
+            self._helper = None
         self._unpin()
         for f, _ in (getattr(self, "_csv", (None, None)), getattr(self, "_eval_csv", (None, None)),
                      getattr(self, "_choices_csv", (None, None))):
@@ -717,13 +732,30 @@ class Trainer:
         """The D3QN updates and (``explorer_too``) the exploration's own, e.g. guidance's
         domain network (thread-safe: touches only the learning networks and their optimisers).
         Returns (UpdateStats, explorer stats, update s, explorer s) per batch."""
+        t0 = time.perf_counter()
+        wait0 = self._helper.timers["helper_wait_s"] if self._helper else 0.0
         out = []
+        helper = self._helper
         for t, batch in zip(tensors, batches):
             t1 = time.perf_counter()
-            stats = self.agent.update(batch, t)
+            # with the helper: Q_tar(s', ·), then the exploration's update, queued there first
+            # (the learner needs the former soonest); see agent.learn.helper
+            target = self.agent.submit_target_next(t, helper) if helper else None
+            explore = helper.submit(self._explorer_learn, t) if helper and explorer_too else None
+            try:
+                stats = self.agent.update(batch, t, target_job=target)
+            except BaseException:
+                if explore is not None:  # let it finish (or never start) before the run stops
+                    explore.discard()
+                raise
             t_update = time.perf_counter() - t1
-            extra, t_explore = self._explorer_learn(t) if explorer_too else ({}, 0.0)
+            if explore is not None:
+                extra, t_explore = explore.result()
+            else:
+                extra, t_explore = self._explorer_learn(t) if explorer_too else ({}, 0.0)
             out.append((stats, extra, t_update, t_explore))
+        waited = (self._helper.timers["helper_wait_s"] - wait0) if self._helper else 0.0
+        self.learner_busy_s += time.perf_counter() - t0 - waited  # one writer: this thread
         return out
 
     def _explorer_job(self, tensors: list[dict]) -> list[tuple[dict, float]]:
