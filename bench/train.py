@@ -734,7 +734,7 @@ def parse_args(argv=None) -> argparse.Namespace:
 
 def run_bench(a: argparse.Namespace) -> dict:
     """Every row (and the RSS row), printed; returns the summary, raw results and tables."""
-    console = Console(width=max(Console().width, 200))
+    console = Console(width=max(Console().width, 250))
     info = machine_info()
     console.print(f"bench/train.py — {info['date']}; {info['nproc']} CPUs ({info['cpu']}), "
                   f"load {info['load']}; Python {info['python']}, torch {info['torch']} "

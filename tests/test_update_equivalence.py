@@ -71,8 +71,10 @@ def _max_weight_diff(a: D3QN, b: D3QN) -> float:
     diffs = [(p - q).abs().max().item() for net in ("online", "target")
              for p, q in zip(getattr(a, net).parameters(), getattr(b, net).parameters())]
     for p, q in zip(a.online.parameters(), b.online.parameters()):
-        sa, sb = a.optimizer.state[p], b.optimizer.state[q]
-        diffs += [(sa[k] - sb[k]).abs().max().item() for k in ("exp_avg", "exp_avg_sq")]
+        sa, sb = a.optimizer.state.get(p, {}), b.optimizer.state.get(q, {})
+        assert sa.keys() == sb.keys()  # both stepped, or neither
+        diffs += [(sa[k] - sb[k]).abs().max().item() for k in ("exp_avg", "exp_avg_sq")
+                  if k in sa]
     return max(diffs)
 
 
@@ -185,3 +187,36 @@ def test_a_short_run_flies_the_same_episodes_with_and_without_the_helper(tmp_pat
     if explore == "guidance":
         _assert_states_close(a["explore"]["domain"]["net"], b["explore"]["domain"]["net"])
         assert a["explore"]["domain_updates"] == b["explore"]["domain_updates"] > 0
+
+
+def test_compiled_update_equals_the_eager_one():
+    """d3qn.compile_update: the same loss and weights as eager to float32 rounding (the
+    compile falls back to eager with a warning where it cannot run: then this compares eager
+    with eager and says so)."""
+    from agent.learn.compiled import compile_learners, is_compiled
+    eager, compiled = _twins()
+    ok, seconds = compile_learners([compiled.online, compiled.target],
+                                   [lambda: compiled.warm_compiled(32)])
+    if not ok:
+        pytest.skip("torch.compile is not available here (fell back to eager)")
+    assert is_compiled(compiled.online) and not is_compiled(eager.online)
+    assert _max_weight_diff(eager, compiled) == 0.0  # the warm-up changed nothing
+    for batch in _batches(3):
+        _assert_same_stats(eager.update(batch), compiled.update(batch))
+    assert _max_weight_diff(eager, compiled) <= ATOL
+    assert set(eager.online.state_dict()) == set(compiled.online.state_dict())
+    compiled.update(_batches(1, seed=1)[0])
+    assert _max_weight_diff(eager, compiled) > 100 * ATOL
+
+
+def test_a_failing_compile_falls_back_to_eager_with_a_warning(monkeypatch, caplog):
+    from agent.learn.compiled import compile_learners, is_compiled
+    agent, twin = _twins()
+
+    def broken():
+        raise RuntimeError("no C++ compiler")
+    ok, _ = compile_learners([agent.online], [broken])
+    assert not ok and not is_compiled(agent.online)
+    assert "run eager" in caplog.text
+    batch = _batches(1)[0]
+    _assert_same_stats(agent.update(batch), twin.update(batch))

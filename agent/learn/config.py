@@ -139,9 +139,21 @@ class D3QNConfig:
     thread runs any of them itself that the helper has not started when it needs the result.
     The same operations on the same tensors either way: a seed gives the same run with and
     without it (tests/test_update_equivalence.py). False: the learner thread does it all."""
+    helper_idle_priority: bool = False
+    """With helper_thread: run it at ``SCHED_IDLE`` (Linux; only on CPU time nobody else
+    wants). False (default): normal priority, sharing the CPUs fairly with the other threads.
+    On the shared 2-core VM under load, SCHED_IDLE starved the helper while the learner waited
+    for a piece it had started (ε-greedy 19.9 env steps/s against 27.9 without the helper and
+    32.9 at normal priority, one interleaved run; BENCHMARKS.md)."""
     helper_all_cpus: bool = True
     """With helper_thread: the helper may run on every CPU of the process (so it moves to the
     learner's CPU while the learner waits for it); False: only on the acting thread's CPUs."""
+    compile_update: bool = False
+    """``torch.compile`` the learning networks (Q, its target and guidance's domain network)
+    when the run starts: compiled once there, on a zero batch (the seconds are the trainer's
+    ``compile`` timer), so no update waits for it; if the compile fails the run goes on eager
+    with a warning. Same operations, fused: results equal the eager ones to float32 rounding
+    (tests/test_update_equivalence.py); the measured speed is in BENCHMARKS.md."""
     prioritized_replay: bool | None = None
     """Rank-based prioritized replay; None: on for guidance (Algorithm 2), off otherwise."""
     beta_anneal_steps: int = 20000

@@ -133,6 +133,18 @@ class D3QN:
         with torch.no_grad():
             return self.online(next_obs)
 
+    def warm_compiled(self, batch_size: int) -> None:
+        """Run the learning networks as :meth:`update` does (Q_tar and Q without gradients,
+        Q with gradients and a backward) on a zero batch of ``batch_size``: compiles them
+        (agent.learn.compiled). Leaves gradients behind (the caller clears them), no weight
+        or optimiser state changes."""
+        x = torch.zeros(batch_size, *self.online.obs_shape, device=self.device)
+        if x.ndim == 4:
+            x = x.contiguous(memory_format=torch.channels_last)
+        self._target_next(x)
+        self._online_next(x)
+        self.online(x).sum().backward()
+
     def submit_target_next(self, t: dict[str, torch.Tensor], helper: Helper) -> Task:
         """Queue Q_tar(s', ·) of the batch ``t`` on ``helper`` (for :meth:`update`'s
         ``target_job``)."""

@@ -212,6 +212,17 @@ class DomainLearner:
         self.optimizer.step()
         return float(loss.item())
 
+    def warm_compiled(self, batch_size: int) -> None:
+        """Run the learning network as :meth:`update` does (forward and backward of the MSE)
+        on a zero batch of ``batch_size``: compiles it (agent.learn.compiled). Leaves gradients
+        behind (the caller clears them); no weight or optimiser state changes."""
+        x = torch.zeros(batch_size, *self.net.obs_shape, device=self.device)
+        if x.ndim == 4:
+            x = x.contiguous(memory_format=torch.channels_last)
+        a = torch.zeros(batch_size, dtype=torch.int64, device=self.device)
+        self.net.train()
+        F.mse_loss(self.net(x, a), state_features(x, self.config.feature_hw)).backward()
+
     @torch.no_grad()
     def predict_all_actions(self, obs: torch.Tensor | np.ndarray) -> np.ndarray:
         """One obs (*obs_shape) or (1, *obs_shape) -> float64 numpy (n_actions, feature_dim)."""

@@ -3,9 +3,10 @@
 The learner thread is the bottleneck of a training step on a 2-core machine, while the acting
 thread's CPU idles whenever the acting thread waits for it. Parts of an update that do not
 depend on each other (the target and online networks' forwards on the next states, guidance's
-domain-network update) can be handed to this thread: it runs them when a CPU would otherwise
-be idle (``SCHED_IDLE`` on Linux: it never takes a CPU from the acting thread, the bridge or
-the learner). The learner asks for a piece's result when it needs it
+domain-network update) can be handed to this thread, which the OS runs on whichever CPU is
+free (at normal priority by default; ``idle_priority``: ``SCHED_IDLE``, only on CPU time no
+other thread wants — which starved it on a loaded machine). The learner asks for a piece's
+result when it needs it
 (:meth:`Task.result`): a piece the helper has not started is run by the learner itself, on the
 spot, so nothing waits on a starved helper for long, and a piece is run exactly once.
 
@@ -67,7 +68,7 @@ class Helper:
     ``cpus``: the CPUs it may run on (None: the process's affinity when it starts);
     ``idle_priority``: ``SCHED_IDLE`` where the OS has it (Linux), else normal priority."""
 
-    def __init__(self, cpus: set[int] | None = None, idle_priority: bool = True) -> None:
+    def __init__(self, cpus: set[int] | None = None, idle_priority: bool = False) -> None:
         self._cpus = set(cpus) if cpus else None
         self._idle = idle_priority
         self._lock = threading.Lock()

@@ -45,6 +45,7 @@ from .checkpoint import CheckpointManager
 from .config import Device, ExploreKind, LearnThread, TargetUpdate, TrainConfig, to_toml
 from .d3qn import D3QN, Diverged
 from .diagnostics import DIAG_FIELDS, EpisodeDiagnostics
+from .compiled import compile_learners
 from .explore import make_explorer
 from .helper import Helper
 from .memory import keep_freed_memory
@@ -254,6 +255,8 @@ class Trainer:
         learnt on the acting thread)."""
         self._learner_cpus: list[int] | None = None  # d3qn.pin_learner: the learner thread's CPU
         self._helper: Helper | None = None  # d3qn.helper_thread: the learner's second thread
+        self.compiled = False
+        """Whether the learning networks run compiled (``d3qn.compile_update`` and it worked)."""
         self.learner_busy_s = 0.0
         """Wall seconds the thread running the updates spent on them, less its waits for the
         helper (bench/train.py's "learner busy" column)."""
@@ -290,7 +293,8 @@ class Trainer:
         if cfg.d3qn.helper_thread:
             acting_cpus = (set(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity")
                            else None)
-            self._helper = Helper(all_cpus if cfg.d3qn.helper_all_cpus else acting_cpus)
+            self._helper = Helper(all_cpus if cfg.d3qn.helper_all_cpus else acting_cpus,
+                                  idle_priority=cfg.d3qn.helper_idle_priority)
         if cfg.d3qn.overlap:
             self._pool = ThreadPoolExecutor(1, thread_name_prefix="kestrel-learner",
                                             initializer=self._pin_learner)
@@ -298,6 +302,20 @@ class Trainer:
             domain = getattr(self.explorer, "domain", None)
             if domain is not None:
                 domain.enable_acting_copy()
+        if cfg.d3qn.compile_update:  # after the acting copies: they stay eager
+            self._compile()
+
+    def _compile(self) -> None:
+        """``d3qn.compile_update``: compile the learning networks now (timer ``compile``)."""
+        b = self.cfg.d3qn.batch_size
+        modules, warmups = [self.agent.online, self.agent.target], [
+            lambda: self.agent.warm_compiled(b)]
+        domain = getattr(self.explorer, "domain", None)
+        if domain is not None:
+            modules.append(domain.net)
+            warmups.append(lambda: domain.warm_compiled(b))
+        self.compiled, seconds = compile_learners(modules, warmups)
+        self.timers.add("compile", seconds)
 
     def _pin_threads(self) -> None:
         """``d3qn.pin_learner``: this (the acting) thread onto all CPUs but the last — the
