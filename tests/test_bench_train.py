@@ -90,3 +90,39 @@ def test_other_column_leaves_out_a_domain_update_that_ran_on_the_acting_thread()
     assert learner["other"] == pytest.approx(5.0 - inline)
     assert acting["other"] == pytest.approx(5.0 - inline - 0.8)
     assert learner["domain"] == acting["domain"] == pytest.approx(0.8)
+
+
+@pytest.mark.timeout(180)
+def test_variant_rows_and_thread_busy_columns(capsys):
+    """--variant adds the same exploration with other settings as its own row of the same
+    run; every row of ours and SB3's has the threads' busy ms per env step."""
+    bench = _load_bench()
+    rc = bench.main(["--env", "cartpole", "--steps", "120", "--learning-starts", "40",
+                     "--in-process", "--skip-rss", "--markdown",
+                     "--variant", "plain:d3qn.helper_thread=false"])
+    out = capsys.readouterr().out
+    assert rc == 0
+    head = next(line for line in out.splitlines() if line.startswith("| row |"))
+    cols = [c.strip() for c in head.strip("|").split("|")]
+    rows = {}
+    for line in out.splitlines():
+        if line.startswith("| cartpole/"):
+            cells = [c.strip() for c in line.strip("|").split("|")]
+            rows[cells[0]] = dict(zip(cols, cells))
+    assert set(rows) == {"cartpole/epsilon", "cartpole/epsilon [plain]", "cartpole/SB3 DQN"}
+    for name, r in rows.items():
+        assert float(r["learner busy"]) > 0 and float(r["acting busy"]) > 0, (name, r)
+    assert float(rows["cartpole/epsilon"]["helper busy"]) >= 0  # the helper ran
+    assert rows["cartpole/epsilon [plain]"]["helper busy"] == ""  # no helper there
+
+
+def test_busy_columns_come_from_the_threads_timers():
+    bench = _load_bench()
+    timers = {"act": 1.0, "env": 2.0, "learner_wait": 0.5, "update": 3.0, "helper_busy": 0.4}
+    r = {"row": "epsilon", "steps": 1000, "timers_s": timers, "detect_s": 0.0, "bgmm_fit_s": 0.0,
+         "overlap": True, "wall_s": 4.0, "learner_busy_s": 2.8, "helper": True}
+    cols = bench._stage_ms(r)
+    assert cols["learner busy"] == pytest.approx(2.8)
+    assert cols["helper busy"] == pytest.approx(0.4)
+    assert cols["acting busy"] == pytest.approx(3.5)  # wall less the waits for the learner
+    assert bench._stage_ms(dict(r, helper=False))["helper busy"] is None

@@ -291,10 +291,10 @@ class Trainer:
         self.stack = stack
         keep_freed_memory()
         if cfg.d3qn.helper_thread:
-            acting_cpus = (set(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity")
-                           else None)
-            self._helper = Helper(all_cpus if cfg.d3qn.helper_all_cpus else acting_cpus,
-                                  idle_priority=cfg.d3qn.helper_idle_priority)
+            cpus = None  # not pinned: it keeps the affinity of the thread that starts it
+            if self._main_cpus:  # pin_learner moved the threads: all CPUs, or the acting ones
+                cpus = all_cpus if cfg.d3qn.helper_all_cpus else set(os.sched_getaffinity(0))
+            self._helper = Helper(cpus, idle_priority=cfg.d3qn.helper_idle_priority)
         if cfg.d3qn.overlap:
             self._pool = ThreadPoolExecutor(1, thread_name_prefix="kestrel-learner",
                                             initializer=self._pin_learner)
