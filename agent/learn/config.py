@@ -133,12 +133,14 @@ class D3QNConfig:
     is not time-sliced against the detector and the bridge (+6-8 % env steps/s with guidance
     on 2 cores: BENCHMARKS.md, "Learner pinning"). Restored when the run ends."""
     helper_thread: bool = True
-    """A second learner thread at idle priority (``SCHED_IDLE``: it runs only where a CPU
-    would otherwise idle, e.g. while the acting thread waits for the learner): each update's
-    Q_tar(s', ·) forward and guidance's domain update are queued there, and the learner
-    thread runs any of them itself that the helper has not started when it needs the result.
-    The same operations on the same tensors either way: a seed gives the same run with and
-    without it (tests/test_update_equivalence.py). False: the learner thread does it all."""
+    """A second learner thread (agent/learn/helper.py) that the OS runs on whichever CPU is
+    free, e.g. the acting thread's while it waits for the learner: each update's Q_tar(s', ·)
+    forward and guidance's domain update are queued there, and the learner thread runs any of
+    them itself that the helper has not started when it needs the result. The same operations
+    on the same tensors either way: a seed gives the same run with and without it, bit for bit
+    (tests/test_update_equivalence.py). False: the learner thread does it all. Measured on the
+    loaded 2-core VM, 3 interleaved repeats of 1,500 steps: ε-greedy 29.2 against 26.7 env
+    steps/s, guidance 16.7 against 16.2 (BENCHMARKS.md, issue 23)."""
     helper_idle_priority: bool = False
     """With helper_thread: run it at ``SCHED_IDLE`` (Linux; only on CPU time nobody else
     wants). False (default): normal priority, sharing the CPUs fairly with the other threads.
@@ -146,8 +148,9 @@ class D3QNConfig:
     for a piece it had started (ε-greedy 19.9 env steps/s against 27.9 without the helper and
     32.9 at normal priority, one interleaved run; BENCHMARKS.md)."""
     helper_all_cpus: bool = True
-    """With helper_thread: the helper may run on every CPU of the process (so it moves to the
-    learner's CPU while the learner waits for it); False: only on the acting thread's CPUs."""
+    """With helper_thread and pin_learner: the helper may run on every CPU of the process (so
+    it can move to the learner's CPU while the learner waits for it); False: only on the
+    acting thread's CPUs (one run at SCHED_IDLE: ε-greedy faster, guidance 2.5x slower)."""
     compile_update: bool = False
     """``torch.compile`` the learning networks (Q, its target and guidance's domain network)
     when the run starts: compiled once there, on a zero batch (the seconds are the trainer's

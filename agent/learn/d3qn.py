@@ -155,8 +155,8 @@ class D3QN:
         """One gradient step on ``batch``; raises Diverged on a non-finite value.
 
         ``helper`` (or a ``target_job`` already queued there by :meth:`submit_target_next`):
-        Q_tar(s', ·) is computed on the helper thread (at idle priority, or by this thread if
-        the helper has not started it when y is needed) while this thread computes Q(s', ·)
+        Q_tar(s', ·) is computed on the helper thread (or by this thread if the helper has
+        not started it when y is needed) while this thread computes Q(s', ·)
         and Q(s, ·): the same operations on the same tensors, all before the optimiser step,
         so the update is the same (tests/test_update_equivalence.py)."""
         c = self.config
