@@ -576,6 +576,8 @@ def summarise(results: dict[str, list[dict]]) -> dict[str, dict]:
         if "trainer_sps" in rs[-1]:
             s["trainer_sps"] = _med([r["trainer_sps"] for r in rs])
             s["checkpoint_s"] = _med([r["timers_s"].get("checkpoint", 0.0) for r in rs])
+            if "compile" in rs[-1]["timers_s"]:  # d3qn.compile_update: paid once, before the loop
+                s["compile_s"] = _med([r["timers_s"].get("compile", 0.0) for r in rs])
         out[key] = s
     return out
 
@@ -648,7 +650,9 @@ def notes(summary: dict) -> list[str]:
             out.append(f"{key}: {last['q_params']:,} Q-net parameters, {last['updates']} "
                        f"updates, {last['episodes']} episodes, overlap={last['overlap']}, "
                        f"trainer's own SPS {_fmt(s['trainer_sps'], 1)} (incl. final checkpoint "
-                       f"{_fmt(s['checkpoint_s'], 2)} s and teardown){extra}")
+                       f"{_fmt(s['checkpoint_s'], 2)} s and teardown){extra}"
+                       + (f"; torch.compile {_fmt(s['compile_s'], 1)} s once at start (outside "
+                          "SPS)" if "compile_s" in s else ""))
         if s["n"] > 1:
             out.append(f"    SPS of each repeat: {', '.join(f'{x:.1f}' for x in s['sps_all'])}")
     g = summary.get("kestrel:guidance")
