@@ -261,3 +261,58 @@ def test_near_constant_pixels_no_longer_decide_familiarity():
         fam.step()
         picks[scaling] = fam.least_familiar(candidates)
     assert picks == {"none": 0, "pca": 1}
+
+
+def _svd_transform(window: np.ndarray, config: FamiliarityConfig):
+    """The PCA transform as it was computed before 2026-12-25 (z's SVD): the reference."""
+    mean = window.mean(axis=0)
+    scale = np.maximum(window.std(axis=0), config.std_floor)
+    z = (window - mean) / scale
+    n = len(window) - 1
+    _, sv, vt = np.linalg.svd(z, full_matrices=False)
+    var = sv ** 2 / n
+    k, f = config.pca_components, window.shape[1]
+    residual_var = max(float(var[k:].sum()) / (f - k), 1.0)
+    comps = vt[:k].T
+    signs = np.sign(comps[np.abs(comps).argmax(axis=0), np.arange(k)])
+    return comps * signs, np.sqrt(np.maximum(var[:k], residual_var)), residual_var
+
+
+@pytest.mark.parametrize("rows,noise", [(64, 0.02), (512, 0.02), (512, 0.0)])
+def test_pca_from_the_leading_eigenpairs_equals_the_svd(rows, noise):
+    """Full-rank windows take the k leading eigenpairs, rank-deficient ones (noise 0: rank 6 <
+    16) the SVD as before; both give the SVD's transform up to rounding."""
+    from agent.learn.familiarity import FeatureTransform
+    rng = np.random.default_rng(5)
+    # low-rank structure plus noise, as pooled depth frames have; 256 features
+    window = rng.random((rows, 6)) @ rng.random((6, 256)) + noise * rng.random((rows, 256))
+    cfg = FamiliarityConfig()
+    got = FeatureTransform.fit(window, cfg)
+    basis, sd, residual_var = _svd_transform(window, cfg)
+    np.testing.assert_allclose(got.sd, sd, rtol=1e-9)
+    assert got.residual_var == pytest.approx(residual_var, rel=1e-9)
+    # the directions the data vary in agree up to rounding (the trailing ones of a rank-6
+    # window are an arbitrary basis of the noise, so compare the projections they give)
+    np.testing.assert_allclose(np.abs((got.basis[:, :6] * basis[:, :6]).sum(axis=0)), 1.0,
+                               atol=1e-9)
+    np.testing.assert_allclose(got.basis[:, :6], basis[:, :6], atol=1e-7)  # signs too
+
+
+def test_guidance_scores_are_the_same_with_the_eigenpair_pca():
+    """The log-likelihoods a fitted mixture gives candidates are the SVD reading's, to rounding."""
+    from agent.learn.familiarity import FeatureTransform
+    rng = np.random.default_rng(6)
+    window = rng.random((512, 4)) @ rng.random((4, 256)) + 0.05 * rng.random((512, 256))
+    cfg = FamiliarityConfig(pca_components=4)
+    fam = Familiarity(cfg, 256)
+    fam.add(window)
+    fam.step()
+    candidates = window[:10] + 0.1 * rng.random((10, 256))
+    got, _ = fam.score(candidates)
+    basis, sd, residual_var = _svd_transform(window, cfg)
+    ref = FeatureTransform(fam.transform.mean, fam.transform.scale, basis, sd, residual_var,
+                           cfg.pca_residual)
+    fam.transform = ref  # the same mixture scored through the reference transform
+    want, _ = fam.score(candidates)
+    np.testing.assert_allclose(got, want, rtol=1e-7, atol=1e-7)
+    assert np.argmin(got) == np.argmin(want)

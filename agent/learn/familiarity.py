@@ -43,6 +43,7 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
+import scipy.linalg
 from threadpoolctl import ThreadpoolController
 
 if TYPE_CHECKING:  # scikit-learn is imported where a mixture is built: 1.5-5 s of import that
@@ -265,16 +266,30 @@ class FeatureTransform:
             return cls(mean, scale)
         z = (window - mean) / scale
         n = max(len(window) - 1, 1)
-        try:
-            _, sv, vt = np.linalg.svd(z, full_matrices=False)
-            var = sv ** 2 / n  # eigenvalues of z's covariance, largest first
-        except np.linalg.LinAlgError:  # LAPACK's gesdd does not always converge (seen on a
-            # Kestrel window, 2026-12-22): the covariance's eigendecomposition instead
-            w, v = np.linalg.eigh(z.T @ z / n)
-            order = np.argsort(w)[::-1]
-            var, vt = np.maximum(w[order], 0.0), v[:, order].T
         k = config.pca_components
-        residual_var = max(float(var[k:].sum()) / (f - k), 1.0)
+        cov = z.T @ z / n  # (F, F): z's covariance
+        top = vt = None
+        try:  # only the k leading eigenpairs (LAPACK's syevr): 5.3 ms against 28.2 ms for
+            # z's SVD on a 512 x 256 window, one thread, 2026-12-25 (bench/familiarity_fit.py);
+            # the same directions and variances up to rounding (tests/test_familiarity.py)
+            w, v = scipy.linalg.eigh(cov, subset_by_index=(f - k, f - 1), driver="evr")
+            if w[0] > 1e-9 * max(float(w[-1]), 1e-300):
+                top, vt = np.maximum(w[::-1], 0.0), v[:, ::-1].T  # largest first; (k, F)
+        except (np.linalg.LinAlgError, ValueError):
+            pass
+        if top is None:
+            # the window spans fewer than k directions: the rest are an arbitrary basis of
+            # its null space, which the SVD's picks (as before 2026-12-25) and which the
+            # image chain's test was measured with; or syevr did not converge
+            try:
+                _, sv, svt = np.linalg.svd(z, full_matrices=False)
+                top, vt = (sv ** 2 / n)[:k], svt[:k]
+            except np.linalg.LinAlgError:  # gesdd does not always converge (seen on a
+                # Kestrel window, 2026-12-22): the full eigendecomposition instead
+                w, v = np.linalg.eigh(cov)
+                top, vt = np.maximum(w[::-1][:k], 0.0), v[:, ::-1][:, :k].T
+        residual_var = max((float(np.trace(cov)) - float(top.sum())) / (f - k), 1.0)
+        var = top
         comps = vt[:k].T  # (F, k)
         signs = np.sign(comps[np.abs(comps).argmax(axis=0), np.arange(k)])
         signs[signs == 0] = 1.0

@@ -1,0 +1,85 @@
+"""Guidance's mixture refit, by part: the PCA of the S_V window and the whole fit.
+
+A refit happens every ``familiarity.refit_every`` exploration steps on the acting thread, so
+its cost is paid inside ``act``. This bench times, on a synthetic window shaped like pooled
+depth features (a few smooth image modes plus pixel noise: full rank, as real windows are),
+the PCA by z's SVD (the reading before 2026-12-25) against the k leading eigenpairs of z's
+covariance (LAPACK syevr, the current code), and the whole ``Familiarity`` fit. Medians over repeats, one BLAS thread (as
+``fit_threads`` = 1 runs it). Prints a table with the ratio.
+
+    python bench/familiarity_fit.py [--rows 512] [--repeats 15]
+"""
+from __future__ import annotations
+
+import argparse
+import platform
+import time
+
+import numpy as np
+import scipy.linalg
+from threadpoolctl import threadpool_limits
+
+from agent.learn.familiarity import Familiarity, FamiliarityConfig
+
+
+def _window(rows: int, seed: int) -> np.ndarray:
+    """(rows, 256) features with the structure of pooled depth frames: a few smooth modes
+    (ground, obstacles at varying range) plus pixel noise, in [0, 1]."""
+    rng = np.random.default_rng(seed)
+    yy, xx = np.mgrid[0:16, 0:16] / 15.0
+    modes = np.stack([yy, xx, yy * xx, np.sin(3 * xx), np.cos(4 * yy), (xx - 0.5) ** 2,
+                      np.exp(-((xx - 0.5) ** 2 + (yy - 0.6) ** 2) / 0.05), yy ** 3])
+    coef = rng.random((rows, len(modes)))
+    x = coef @ modes.reshape(len(modes), -1) / len(modes) + 0.03 * rng.random((rows, 256))
+    return np.clip(x, 0, 1)
+
+
+def _median_ms(fn, repeats: int) -> float:
+    ts = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        ts.append(time.perf_counter() - t0)
+    return float(np.median(ts)) * 1e3
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--rows", type=int, default=512)
+    ap.add_argument("--repeats", type=int, default=15)
+    args = ap.parse_args()
+    cfg = FamiliarityConfig()
+    w = _window(args.rows, 0)
+    z = (w - w.mean(0)) / np.maximum(w.std(0), cfg.std_floor)
+    cov = z.T @ z / (len(z) - 1)
+    f, k = z.shape[1], cfg.pca_components
+    with threadpool_limits(1):
+        svd = _median_ms(lambda: np.linalg.svd(z, full_matrices=False), args.repeats)
+        eig = _median_ms(lambda: scipy.linalg.eigh(z.T @ z / (len(z) - 1),
+                                                   subset_by_index=(f - k, f - 1),
+                                                   driver="evr"), args.repeats)
+
+        def fit():
+            fam = Familiarity(cfg, f)
+            fam.add(w)
+            fam.step()
+        whole = _median_ms(fit, args.repeats)
+    del cov
+    cpu = platform.processor() or platform.machine()
+    try:
+        for line in open("/proc/cpuinfo"):
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    print(f"window {args.rows} x {f}, k = {k}, one thread, {cpu}, medians of {args.repeats}")
+    print("| part | ms | x SVD |")
+    print("|---|---:|---:|")
+    print(f"| PCA by z's SVD (before) | {svd:.2f} | 1.00 |")
+    print(f"| PCA by the {k} leading eigenpairs (now) | {eig:.2f} | {svd / eig:.2f} |")
+    print(f"| whole Familiarity fit (now: PCA + BGMM) | {whole:.2f} | |")
+
+
+if __name__ == "__main__":
+    main()
