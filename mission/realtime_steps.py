@@ -37,6 +37,7 @@ import dataclasses
 import threading
 import time
 from collections import deque
+from collections.abc import Callable
 
 from agent.link import (
     LinkConfig,
@@ -100,10 +101,15 @@ class FrameClock:
 class RealtimeStepper:
     """See the module docstring. ``link``: a connected real-time ``MavlinkLink``;
     ``step_s``: wall seconds per env step (the env's ``EnvConfig.step_s`` at ×1);
-    ``deadline_s``: ``time.monotonic()`` after which ``step`` raises RunDeadline."""
+    ``deadline_s``: ``time.monotonic()`` after which ``step`` raises RunDeadline.
+    ``now`` and ``sleep``: the agent's wall clock (s) and how to wait on it — injectable, so
+    that a test paces on a clock it controls (time.monotonic and time.sleep by default)."""
 
     def __init__(self, link, step_s: float, deadline_s: float | None = None,
-                 native: bool | None = None) -> None:
+                 native: bool | None = None, *, now: Callable[[], float] = time.monotonic,
+                 sleep: Callable[[float], None] = time.sleep) -> None:
+        self._now = now
+        self._sleep = sleep
         self.link = link
         self.step_s = float(step_s)
         self.deadline_s = deadline_s
@@ -113,7 +119,7 @@ class RealtimeStepper:
         self._lock = threading.Lock()
         self._tick: float | None = None
         self._last_send: float | None = None
-        self._since = time.monotonic()
+        self._since = self._now()
         self._last_idx: dict[Stream, int] = {}
         self._new_period()
         self.steps = 0
@@ -136,17 +142,17 @@ class RealtimeStepper:
             raise
         self._tick = None
         self._last_send = None
-        self._since = time.monotonic()
+        self._since = self._now()
         for f in r.frames:
             self._last_idx[f.stream] = max(self._last_idx.get(f.stream, -1), f.index)
         return r
 
     def step(self, setpoint: VelocitySetpoint | None = None,
              timeout_s: float | None = None) -> StepResult:
-        if self.deadline_s is not None and time.monotonic() >= self.deadline_s:
+        if self.deadline_s is not None and self._now() >= self.deadline_s:
             raise RunDeadline()
         link = self.link
-        t_send = time.monotonic()
+        t_send = self._now()
         if self.native:
             with self._lock:
                 if self._last_send is not None:
@@ -170,8 +176,8 @@ class RealtimeStepper:
             self.steps += 1
             self.late_steps += late
         self._last_send = t_send
-        while (left := target - time.monotonic()) > 0:
-            time.sleep(min(left, 0.05))
+        while (left := target - self._now()) > 0:
+            self._sleep(min(left, 0.05))
         self._tick = target
         if link.health().link_lost:
             raise LinkLost("autopilot heartbeat lost")
@@ -181,7 +187,7 @@ class RealtimeStepper:
         """Frame latency of ``frames`` (given to the agent now), the age of the newest of each
         stream (the one the env uses), a stale step when there is no depth frame among them."""
         self.clock.observe(snap)
-        now = time.monotonic()
+        now = self._now()
         off = self.clock.offset_s
         newest = {}
         for f in frames:
@@ -205,7 +211,7 @@ class RealtimeStepper:
                 self._last_idx[stream] = f.index
                 frames.append(f)
         self._measure(snap, frames)
-        now = time.monotonic()
+        now = self._now()
         since = self._since
         self._since = now
         c = snap.last_collision

@@ -247,11 +247,25 @@ def test_frame_clock_takes_the_fastest_telemetry_as_reference():
     assert c.vehicle_time_s(11.0) == pytest.approx(5.999)
 
 
+class _FakeClock:
+    """A wall clock the test owns: ``sleep`` advances it by exactly what was asked."""
+
+    def __init__(self, t0: float = 1000.0) -> None:
+        self.t = t0
+
+    def __call__(self) -> float:
+        return self.t
+
+    def sleep(self, dt: float) -> None:
+        self.t += max(0.0, dt)
+
+
 class _FakeLink:
     """Just enough of a real-time link for the stepper: frames every other call."""
 
-    def __init__(self, refuse_reset: bool = False) -> None:
+    def __init__(self, refuse_reset: bool = False, clock=time.monotonic) -> None:
         from types import SimpleNamespace as NS
+        self.clock = clock
         self.NS = NS
         self.refuse_reset = refuse_reset
         self.sent = []
@@ -271,7 +285,7 @@ class _FakeLink:
         return self.NS(link_lost=False)
 
     def telemetry(self):
-        now = time.monotonic()
+        now = self.clock()
         return self.NS(local=self.NS(time_boot_ms=int(now * 1000) - 1000),
                        attitude=self.NS(time_boot_ms=0), received_wall_s=now,
                        last_collision=self.collision, statustexts=())
@@ -280,7 +294,7 @@ class _FakeLink:
         from agent.link import Stream
         self.calls += 1
         k = self.calls // 4  # a new pair of frames every other step
-        now = time.monotonic()
+        now = self.clock()
         return self.NS(stream=stream, index=k, capture_time_s=now - 1.0 - 0.01,
                        received_wall_s=now - 0.005) if stream is Stream.DEPTH else None
 
@@ -291,27 +305,34 @@ class _FakeLink:
 def test_the_stepper_paces_steps_and_counts_what_it_sees():
     from agent.link import SimResetUnsupported, VelocitySetpoint
     from mission.realtime_steps import RealtimeStepper, RunDeadline
-    link = _FakeLink()
-    st = RealtimeStepper(link, step_s=0.05, native=False)  # paced here
+    clock = _FakeClock()
+    link = _FakeLink(clock=clock)
+    st = RealtimeStepper(link, step_s=0.05, native=False, now=clock, sleep=clock.sleep)
     st.sim_reset(seed=1)
     assert link.sent[-1] == VelocitySetpoint()  # zero streamed across the reset
-    sends = []
     for i in range(6):
-        sends.append(time.monotonic())
         r = st.step(VelocitySetpoint.body(1.0, 0.0, 0.0))
         assert r.collisions == () and r.sim_time_s > 0
     assert link.sent[-1].vx_m_s == 1.0
     assert st.get_param("KS_STEP_S") == 0.2  # the link's
     p = st.take_period()
     assert p["steps"] == 6 and len(p["intervals_s"]) == 5
-    # paced: never sooner than step_s; the upper bounds only catch a broken clock (a loaded
-    # machine's scheduling is not the stepper's to test)
-    assert all(0.04 <= iv <= 0.5 for iv in p["intervals_s"])
+    # paced on the clock: one step every step_s exactly, none late
+    assert p["intervals_s"] == pytest.approx([0.05] * 5, abs=1e-9)
+    assert st.late_steps == 0
     assert p["stale_steps"] == 3  # every other step had no new depth frame
-    assert all(0.0 <= x < 0.2 for x in p["latency_s"])  # 5 ms after capture, ± the clock
-    link.collision = type("C", (), {"received_wall_s": time.monotonic()})()
+    assert p["latency_s"] == pytest.approx([0.005] * len(p["latency_s"]), abs=1e-6)
+    # a step that starts after its slot is late, and the next slot is counted from it
+    clock.sleep(0.2)
+    st.step()
+    assert st.late_steps == 1
+    t = clock()
+    st.step()
+    assert clock() == pytest.approx(t + 0.05, abs=1e-9)
+    clock.sleep(0.001)  # a collision heard after the last step
+    link.collision = type("C", (), {"received_wall_s": clock()})()
     assert len(st.step().collisions) == 1 and st.step().collisions == ()  # once
-    st.deadline_s = time.monotonic()
+    st.deadline_s = clock()
     with pytest.raises(RunDeadline):
         st.step()
     refusing = RealtimeStepper(_FakeLink(refuse_reset=True), step_s=0.05, native=False)
