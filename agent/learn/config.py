@@ -146,15 +146,18 @@ class D3QNConfig:
     last CPU alone, the acting thread (and the bridge it starts) on the others, so the update
     is not time-sliced against the detector and the bridge (+6-8 % env steps/s with guidance
     on 2 cores: BENCHMARKS.md, "Learner pinning"). Restored when the run ends."""
-    helper_thread: bool = True
+    helper_thread: bool = False
     """A second learner thread (agent/learn/helper.py) that the OS runs on whichever CPU is
     free, e.g. the acting thread's while it waits for the learner: each update's Q_tar(s', ·)
     forward and guidance's domain update are queued there, and the learner thread runs any of
     them itself that the helper has not started when it needs the result. The same operations
     on the same tensors either way: a seed gives the same run with and without it, bit for bit
-    (tests/test_update_equivalence.py). False: the learner thread does it all. Measured on the
-    loaded 2-core VM, 3 interleaved repeats of 1,500 steps: ε-greedy 29.2 against 26.7 env
-    steps/s, guidance 16.7 against 16.2 (BENCHMARKS.md, issue 23)."""
+    (tests/test_update_equivalence.py). False (default): the learner thread does it all.
+    Measured, 3 interleaved repeats of 1,500 steps, 2-core AMD EPYC VM: under load (others'
+    jobs, load 6-10) ε-greedy 29.2 against 26.7 env steps/s, guidance 16.7 against 16.2; on
+    the quiet machine (2026-12-25 02:04, 38be4ab) ε-greedy 52.1 against 52.5 and guidance 35.1
+    against 37.8 — the helper's domain update fights the acting thread for the second core —
+    so it is off unless the machine has a spare core (BENCHMARKS.md, issue 23)."""
     helper_idle_priority: bool = False
     """With helper_thread: run it at ``SCHED_IDLE`` (Linux; only on CPU time nobody else
     wants). False (default): normal priority, sharing the CPUs fairly with the other threads.
