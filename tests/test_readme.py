@@ -48,8 +48,13 @@ def test_every_relative_link_leads_to_a_file():
             assert path.exists(), f"{md.relative_to(ROOT)}: {target} does not exist"
 
 
-def test_the_evidence_moved_whole():
+def test_the_evidence_names_its_runs_and_says_what_it_shows():
+    import re
     text = (ROOT / "docs" / "results.md").read_text()
-    assert "**What the evidence says (2026-12-22, AMD EPYC, 2 cores).**" in text
-    assert "guidance earned **0.61×** ε-greedy" in text
+    assert re.search(r"\*\*What the evidence says \(\d{4}-\d{2}-\d{2}, [^)]+\)\.\*\*", text)
+    links = re.findall(r"\]\((results/[^)]+)\)", text)
+    assert len(links) >= 4
+    for link in links:  # every claim's run directory is in the repository
+        assert (ROOT / "docs" / link).exists(), link
+    assert "guidance does **not** reliably beat ε-greedy" in text  # what it shows, said plainly
     assert "docs/results.md" in README.read_text()
