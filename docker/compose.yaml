@@ -4,7 +4,7 @@
 #   docker compose -f docker/compose.yaml --profile px4 up px4 agent-px4   # PX4 SITL instead
 #
 # NOT run here (no Docker engine where this was written). What was checked, by
-# tests/test_docker_files.py: every command below parses with the kestrel CLI, and the bridge
+# tests/e2e/test_docker_files.py: every command below parses with the kestrel CLI, and the bridge
 # and agent commands (ports and durations aside) fly end to end without Docker; the agent-px4
 # command was run against Kestrel's bridge standing in for PX4 SITL (sending to the agent's
 # 14540 as PX4 does). The PX4 image itself, its arguments and host networking are unverified.

@@ -3,7 +3,7 @@
 The XML (``pymavlink/dialects/v20/common.xml`` and what it includes) is the source pymavlink's
 generated ``common`` module is built from; reading it here gives the same numbers without
 importing pymavlink, so that a MAVLink-free part (the bridge's simulation) may use the
-contract. ``tests/test_mavlink_contract.py`` checks that both agree.
+contract. ``tests/e2e/test_mavlink_contract.py`` checks that both agree.
 """
 from __future__ import annotations
 

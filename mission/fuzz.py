@@ -1,4 +1,4 @@
-"""Hostile input for a running bridge, through real UDP (``bench/fuzz.py``, ``tests/test_fuzz.py``).
+"""Hostile input for a running bridge, through real UDP (``bench/fuzz.py``, ``tests/e2e/test_fuzz.py``).
 
 Two sockets speak to one ``udpin`` endpoint of a bridge process:
 
@@ -53,7 +53,7 @@ HANDLED_MESSAGES = (
     "MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK", "MISSION_CLEAR_ALL",
     "MISSION_SET_CURRENT",
 )
-"""The messages the bridge dispatches to a handler (its dispatch table; tests/test_fuzz.py
+"""The messages the bridge dispatches to a handler (its dispatch table; tests/e2e/test_fuzz.py
 checks that this list covers it)."""
 
 EXECUTED_COMMANDS = (400, 22, 21, 20, 176, 512, 520, 511, SIM_RESET_COMMAND, 300, 224, 178, 192,

@@ -26,7 +26,7 @@ Units SI; positions and velocities NED (m, m/s; ground z = 0, up negative), body
 The MAVLink adapter (:mod:`sim_bridge.bridge`) drives it — :meth:`Simulation.advance` /
 :meth:`Simulation.control_update`, :meth:`Simulation.reset`, the commander's commands — and
 reads what it sends from it. Datasets, benches and tests build one directly. Nothing here
-imports pymavlink or :mod:`sim_bridge.mavlink_io` (tests/test_simulation.py checks).
+imports pymavlink or :mod:`sim_bridge.mavlink_io` (tests/e2e/test_simulation.py checks).
 """
 
 from __future__ import annotations

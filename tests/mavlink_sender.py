@@ -187,7 +187,7 @@ class FakeAutopilot:
     def step_reply(self) -> None:
         """Telemetry, a depth and an RGB frame (one datagram each), then SYSTEM_TIME: the
         layout of a step reply too large for one datagram (the real bridge sends the default
-        reply as one; tests/test_link_bridge.py covers that one against it)."""
+        reply as one; tests/e2e/test_link_bridge.py covers that one against it)."""
         e = self.enc
         tb = self.sim_time_ms
         tele = b"".join(e.pack(x) for x in (

@@ -152,7 +152,7 @@ class D3QNConfig:
     forward and guidance's domain update are queued there, and the learner thread runs any of
     them itself that the helper has not started when it needs the result. The same operations
     on the same tensors either way: a seed gives the same run with and without it, bit for bit
-    (tests/test_update_equivalence.py). False (default): the learner thread does it all.
+    (tests/unit/test_update_equivalence.py). False (default): the learner thread does it all.
     Measured, 3 interleaved repeats of 1,500 steps, 2-core AMD EPYC VM: under load (others'
     jobs, load 6-10) ε-greedy 29.2 against 26.7 env steps/s, guidance 16.7 against 16.2; on
     the quiet machine (2026-12-25 02:04, 38be4ab) ε-greedy 52.1 against 52.5 and guidance 35.1
@@ -173,7 +173,7 @@ class D3QNConfig:
     when the run starts: compiled once there, on a zero batch (the seconds are the trainer's
     ``compile`` timer), so no update waits for it; if the compile fails the run goes on eager
     with a warning. Same operations, fused: results equal the eager ones to float32 rounding
-    (tests/test_update_equivalence.py); the measured speed is in BENCHMARKS.md."""
+    (tests/unit/test_update_equivalence.py); the measured speed is in BENCHMARKS.md."""
     prioritized_replay: bool | None = None
     """Rank-based prioritized replay; None: on for guidance (Algorithm 2), off otherwise."""
     beta_anneal_steps: int = 20000

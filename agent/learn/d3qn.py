@@ -158,7 +158,7 @@ class D3QN:
         Q_tar(s', ·) is computed on the helper thread (or by this thread if the helper has
         not started it when y is needed) while this thread computes Q(s', ·)
         and Q(s, ·): the same operations on the same tensors, all before the optimiser step,
-        so the update is the same (tests/test_update_equivalence.py)."""
+        so the update is the same (tests/unit/test_update_equivalence.py)."""
         c = self.config
         t = t or self.tensors(batch)
         if target_job is None and helper is not None:

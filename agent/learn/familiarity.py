@@ -27,7 +27,7 @@ Scoring with diagonal covariances (the default) does not go through sklearn's
 ``score_samples`` (input validation and general code paths: ~1.6 ms for 10 points on the
 2-core VM) but through :class:`DiagScorer`, the same variational log density precomputed once
 per fit (per component a constant and a precision vector; ~0.05 ms). It equals
-``score_samples`` to ~1e-12 relative (tests/test_familiarity.py); other covariance types use
+``score_samples`` to ~1e-12 relative (tests/unit/test_familiarity.py); other covariance types use
 ``score_samples``.
 """
 from __future__ import annotations
@@ -271,7 +271,7 @@ class FeatureTransform:
         top = vt = None
         try:  # only the k leading eigenpairs (LAPACK's syevr): 5.3 ms against 28.2 ms for
             # z's SVD on a 512 x 256 window, one thread, 2026-12-25 (bench/familiarity_fit.py);
-            # the same directions and variances up to rounding (tests/test_familiarity.py)
+            # the same directions and variances up to rounding (tests/unit/test_familiarity.py)
             w, v = scipy.linalg.eigh(cov, subset_by_index=(f - k, f - 1), driver="evr")
             if w[0] > 1e-9 * max(float(w[-1]), 1e-300):
                 top, vt = np.maximum(w[::-1], 0.0), v[:, ::-1].T  # largest first; (k, F)

@@ -11,7 +11,7 @@ result when it needs it
 spot, so nothing waits on a starved helper for long, and a piece is run exactly once.
 
 The pieces are the same operations on the same tensors whichever thread runs them (one torch
-thread each), so results do not depend on who ran what (tests/test_update_equivalence.py).
+thread each), so results do not depend on who ran what (tests/unit/test_update_equivalence.py).
 """
 from __future__ import annotations
 

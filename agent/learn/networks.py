@@ -6,7 +6,7 @@
 
 Heads: value V(s) and advantage A(s, a), each one hidden layer of ``hidden`` units;
 Q(s, a) = V(s) + A(s, a) − mean_a' A(s, a') — the mean over the *actions* of each sample
-(a public D3QN port subtracts the batch mean; ``tests/test_d3qn.py`` checks ours).
+(a public D3QN port subtracts the batch mean; ``tests/unit/test_d3qn.py`` checks ours).
 """
 from __future__ import annotations
 

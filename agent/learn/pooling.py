@@ -8,7 +8,7 @@ the pooling is ``P_h @ x @ P_w^T`` with P_h (h, H) and P_w (w, W) holding 1/wind
 each window. Measured on the 2-core VM (one thread, BENCHMARKS.md "Domain pooling"): a
 (32, 4, 84, 84) batch to 42 x 42 took 20 ms with adaptive_avg_pool2d and 4 ms this way; one
 frame plane to 16 x 16, 1.9 against 0.4 ms. Results agree with adaptive_avg_pool2d within
-float32 rounding (summation order differs: ~1e-7 on values in [0, 1]; tests/test_pooling.py).
+float32 rounding (summation order differs: ~1e-7 on values in [0, 1]; tests/unit/test_pooling.py).
 
 Both memory layouts are pooled without a layout copy: NCHW tensors as ``P_h @ x @ P_w^T`` over
 the last two dims; channels-last ones with few channels (NHWC in memory, as the Q network's

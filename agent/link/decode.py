@@ -5,7 +5,7 @@ field layout for every packet. The link's own parser (:mod:`agent.link.parser`) 
 framed the packet and checked its CRC (and signature), so :class:`MessageDecoder` only
 unpacks the payload, using a layout planned once per message id. The result is the same
 object pymavlink's decoder builds — same class, fields, string termination, arrays and
-header — which tests/test_link_decode.py checks for every message of the common dialect.
+header — which tests/unit/test_link_decode.py checks for every message of the common dialect.
 """
 from __future__ import annotations
 

@@ -6,7 +6,7 @@ own messages — AHRS, MEMINFO, … — and what it includes: uAvionix, icarous,
 check (its CRC_EXTRA is known) and so counts in the link's sequence accounting: on
 ArduPilot a dialect of ``common`` alone dropped a third of the stream as garbage and
 reported its sequence numbers as lost. The messages of ``common`` have the same fields and
-CRC_EXTRA in ``all`` (tests/test_link_dialect.py).
+CRC_EXTRA in ``all`` (tests/e2e/test_link_dialect.py).
 """
 from __future__ import annotations
 

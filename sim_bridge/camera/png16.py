@@ -6,7 +6,7 @@ interlace) with the "Sub" row filter — and compresses it with ISA-L's deflate 
 level 1): several times faster than OpenCV's PNG, files somewhat larger (bench/encode.py;
 BENCHMARKS.md, "Frame codecs"). Without ``isal`` it falls back to the
 standard library's zlib (level 1). Any PNG decoder reads the result; the bytes differ from
-OpenCV's, the pixels do not (tests/test_png16.py).
+OpenCV's, the pixels do not (tests/unit/test_png16.py).
 """
 
 from __future__ import annotations

@@ -158,7 +158,7 @@ class Codec:
 
         Without signing, the message's own generated ``pack`` builds the payload and the
         framing (zero truncation, header, CRC) is done here: byte-identical to pymavlink
-        (tests/test_codec.py) at about half the cost; with signing it is pymavlink's."""
+        (tests/unit/test_codec.py) at about half the cost; with signing it is pymavlink's."""
         enc = encoder or self.autopilot
         if self.signing_key is not None:
             # the outgoing timestamp follows the clock (pymavlink only adds 1 per packet): a

@@ -1,7 +1,7 @@
 """Mistakes on the command line give exit 2 and one line on stderr saying what is wrong,
 never a traceback: ``kestrel fly`` (--out, --connect, --max-steps, --world) and ``kestrel
 bridge`` (--param, --rgb, a world file that cannot be flown). Every subcommand:
-tests/test_cli_conventions.py."""
+tests/e2e/test_cli_conventions.py."""
 
 from __future__ import annotations
 
@@ -16,7 +16,7 @@ import pytest
 
 from mission import fly
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def _kestrel(*args: str, timeout: float = 60.0):

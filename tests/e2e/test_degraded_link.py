@@ -41,7 +41,7 @@ from mission.runner import free_udp_port
 from mission.udp_proxy import Impairment, UdpProxy, _Direction
 from tests.gcs import BridgeProcess
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 DEGRADED = Impairment(loss=0.2, dup=0.05, reorder=0.05, jitter_ms=50.0)
 FLIGHT_REASONS = {"collision", "time_limit", "out_of_bounds"}
 ENCAP = mavlink.MAVLINK_MSG_ID_ENCAPSULATED_DATA

@@ -121,7 +121,7 @@ def test_the_signing_stream_table_is_bounded():
     packets do — grew the replay table without end (5,945 streams, 0.86 MB per 60k fuzz
     datagrams); past MAX_SIGNING_STREAMS a new stream is refused, the known ones go on."""
     from sim_bridge.mavlink_io.codec import MAX_SIGNING_STREAMS, Codec
-    from tests.test_signing_replay import KEY, _accepted, _packet
+    from tests.e2e.test_signing_replay import KEY, _accepted, _packet
 
     codec = Codec(1, KEY)
     parser = codec.parser()

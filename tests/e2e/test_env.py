@@ -1,7 +1,7 @@
 """KestrelAvoidEnv (one state per step) and make_avoid_env (the frame-stacked env) through
 the real bridge (``python -m sim_bridge`` via BridgeRunner) and the real link, plus unit
 tests of the shaping / reward / action functions. The stack wrapper, the config checks
-against the vehicle and the detector errors: tests/test_env_stack.py."""
+against the vehicle and the detector errors: tests/e2e/test_env_stack.py."""
 from __future__ import annotations
 
 import math

@@ -26,7 +26,7 @@ from agent.learn.config import TrainConfig, apply_overrides
 from agent.learn.run_lock import RunLock, RunLocked
 from agent.learn.trainer import GymEnvSource, RunStatus, Trainer
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def cartpole_cfg(**over) -> TrainConfig:

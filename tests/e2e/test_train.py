@@ -24,7 +24,7 @@ from agent.learn.config import TrainConfig, apply_overrides
 from agent.learn.trainer import GymEnvSource, RunStatus, Trainer, train_world_seed
 from agent.learn.world_seeds import validation_world_seed
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 KESTREL = [sys.executable, "-m", "mission.cli"]
 
 

@@ -21,7 +21,7 @@ from mission.check.registry import all_checks
 from mission.launch import BridgeProcess, Endpoint, LaunchConfig, free_udp_port
 from mission.runner import BridgeRunner
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 SIGNING_CHECKS = {"signing_signed_accepted", "signing_unsigned_refused",
                   "signing_bad_signature_refused"}
 

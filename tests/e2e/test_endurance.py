@@ -27,7 +27,7 @@ from mission.endurance_record import (
 from mission.proc_stats import CpuMeter, read_proc
 from mission.realtime_steps import FrameClock
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 STATUSES = {"collision", "time_limit", "link_lost", "out_of_bounds", "mode_lost",
             "bridge_restarted", "running"}
 

@@ -52,7 +52,7 @@ def test_garbage_is_counted_and_ignored(lockstep_bridge):
     _, reply = gcs.reset(seed=1, start=2)
     assert "SYSTEM_TIME" in reply
     stats = _stats(bridge.stop())
-    # another socket than the partner's: dropped unread and counted (tests/test_partner_latch.py)
+    # another socket than the partner's: dropped unread and counted (tests/e2e/test_partner_latch.py)
     assert stats["stranger_datagrams"] == 300 and stats["bad_data"] == 0
 
 

@@ -17,7 +17,7 @@ import pytest
 from mission import child
 from mission.fly import FIELDS
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 pytestmark = pytest.mark.skipif(not child.supported(), reason="PR_SET_PDEATHSIG is Linux only")
 

@@ -18,7 +18,7 @@ from pathlib import Path
 import pytest
 
 from agent.learn.trainer import GymEnvSource, ResumeError, RunStatus, Trainer
-from tests.test_run_dir_safety import cartpole_cfg, rows, train
+from tests.e2e.test_run_dir_safety import cartpole_cfg, rows, train
 
 FLAGS = ["--env-id", "CartPole-v1", "--explore", "epsilon", "--episodes", "8", "--quiet",
          "--set", "d3qn.learning_starts_steps=50", "--set", "d3qn.hidden=32",

@@ -15,7 +15,7 @@ import pytest
 from mission.runner import free_udp_port, wait_for_heartbeat
 from tests.gcs import BridgeProcess, Gcs
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def _kestrel_bridge(*args: str, timeout: float = 60.0) -> subprocess.CompletedProcess:

@@ -18,7 +18,7 @@ import agent.env  # noqa: F401 - registers Kestrel/Avoid-v0
 from agent.env import AVOID_ID, EpisodeStatus
 from mission.runner import BridgeRunner
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def _bridge_of(env: gym.Env):

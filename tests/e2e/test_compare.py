@@ -16,7 +16,7 @@ import pytest
 
 from mission.compare import core_slots, trial_state
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 KESTREL = [sys.executable, "-m", "mission.cli"]
 
 CARTPOLE = """

@@ -17,7 +17,7 @@ import torch
 
 from agent.learn.config import ConfigError
 from agent.learn.trainer import RunStatus
-from tests.test_run_dir_safety import cartpole_cfg, rows, train
+from tests.e2e.test_run_dir_safety import cartpole_cfg, rows, train
 
 SMALL = ["--env-id", "CartPole-v1", "--explore", "epsilon", "--quiet",
          "--set", "d3qn.learning_starts_steps=50", "--set", "d3qn.hidden=32",

@@ -10,7 +10,7 @@ import pytest
 
 pytest.importorskip("stable_baselines3")
 
-BENCH = Path(__file__).resolve().parents[1] / "bench" / "train.py"
+BENCH = Path(__file__).resolve().parents[2] / "bench" / "train.py"
 
 
 def _load_bench():

@@ -1,0 +1,1 @@
+"""End-to-end tier: real bridges, MAVLink clients and processes."""

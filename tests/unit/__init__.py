@@ -1,0 +1,1 @@
+"""Unit tier: in-process, no bridge, no subprocess."""
