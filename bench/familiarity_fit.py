@@ -20,6 +20,7 @@ import scipy.linalg
 from threadpoolctl import threadpool_limits
 
 from agent.learn.familiarity import Familiarity, FamiliarityConfig
+from mission.provenance import cpu_model
 
 
 def _window(rows: int, seed: int) -> np.ndarray:
@@ -65,14 +66,7 @@ def main() -> None:
             fam.step()
         whole = _median_ms(fit, args.repeats)
     del cov
-    cpu = platform.processor() or platform.machine()
-    try:
-        for line in open("/proc/cpuinfo"):
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
+    cpu = cpu_model() or platform.machine()
     print(f"window {args.rows} x {f}, k = {k}, one thread, {cpu}, medians of {args.repeats}")
     print("| part | ms | x SVD |")
     print("|---|---:|---:|")
