@@ -136,13 +136,14 @@ _TOP_KEYS = {"mission", "paper", "train", "endurance"}
 def find_mission(name_or_path: str | Path) -> Path:
     """A shipped mission's name (``paper-simple``) or a file path → the file's path."""
     p = Path(name_or_path)
-    if p.suffix == ".toml" or p.exists():
-        if not p.is_file():
-            raise MissionError(f"mission file {p} does not exist")
+    if p.is_file():
         return p
     shipped = MISSIONS_DIR / f"{name_or_path}.toml"
-    if shipped.is_file():
-        return shipped
+    if p.suffix != ".toml" and len(p.parts) == 1 and shipped.is_file():
+        return shipped  # a shipped name, even where a folder of that name is in the way
+    if p.suffix == ".toml" or p.exists():
+        what = "is a folder, not a mission file" if p.is_dir() else "does not exist"
+        raise MissionError(f"mission file {p} {what}")
     names = ", ".join(sorted(q.stem for q in MISSIONS_DIR.glob("*.toml")))
     raise MissionError(f"no mission {str(name_or_path)!r}: shipped missions are {names}, "
                        "or give a .toml file")

@@ -115,3 +115,16 @@ def test_jobs_auto_is_one_trial_per_cpu_of_this_process(monkeypatch):
         assert load_mission(name).jobs is None  # "auto"
     monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0, 3, 5})
     assert resolve_jobs(None) == 3 and resolve_jobs(2) == 2
+
+
+def test_a_folder_named_like_a_shipped_mission_does_not_shadow_it(tmp_path, monkeypatch):
+    from mission.mission_file import find_mission
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "image-chain").mkdir()  # e.g. a compare --out folder of that name
+    assert find_mission("image-chain") == MISSIONS_DIR / "image-chain.toml"
+    (tmp_path / "mine.toml").write_text("[mission]\n")
+    assert find_mission("mine.toml") == tmp_path / "mine.toml"  # a file still wins
+    with pytest.raises(MissionError, match="is a folder, not a mission file"):
+        find_mission(str(tmp_path / "image-chain"))
+    with pytest.raises(MissionError, match="does not exist"):
+        find_mission("nowhere/x.toml")
