@@ -123,7 +123,7 @@ def test_a_folder_named_like_a_shipped_mission_does_not_shadow_it(tmp_path, monk
     (tmp_path / "image-chain").mkdir()  # e.g. a compare --out folder of that name
     assert find_mission("image-chain") == MISSIONS_DIR / "image-chain.toml"
     (tmp_path / "mine.toml").write_text("[mission]\n")
-    assert find_mission("mine.toml") == tmp_path / "mine.toml"  # a file still wins
+    assert find_mission("mine.toml").resolve() == tmp_path / "mine.toml"  # a file still wins
     with pytest.raises(MissionError, match="is a folder, not a mission file"):
         find_mission(str(tmp_path / "image-chain"))
     with pytest.raises(MissionError, match="does not exist"):
