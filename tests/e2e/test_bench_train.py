@@ -99,7 +99,7 @@ def test_variant_rows_and_thread_busy_columns(capsys):
     bench = _load_bench()
     rc = bench.main(["--env", "cartpole", "--steps", "120", "--learning-starts", "40",
                      "--in-process", "--skip-rss", "--markdown",
-                     "--variant", "plain:d3qn.helper_thread=false"])
+                     "--variant", "helper:d3qn.helper_thread=true"])
     out = capsys.readouterr().out
     assert rc == 0
     head = next(line for line in out.splitlines() if line.startswith("| row |"))
@@ -109,11 +109,11 @@ def test_variant_rows_and_thread_busy_columns(capsys):
         if line.startswith("| cartpole/"):
             cells = [c.strip() for c in line.strip("|").split("|")]
             rows[cells[0]] = dict(zip(cols, cells))
-    assert set(rows) == {"cartpole/epsilon", "cartpole/epsilon [plain]", "cartpole/SB3 DQN"}
+    assert set(rows) == {"cartpole/epsilon", "cartpole/epsilon [helper]", "cartpole/SB3 DQN"}
     for name, r in rows.items():
         assert float(r["learner busy"]) > 0 and float(r["acting busy"]) > 0, (name, r)
-    assert float(rows["cartpole/epsilon"]["helper busy"]) >= 0  # the helper ran
-    assert rows["cartpole/epsilon [plain]"]["helper busy"] == ""  # no helper there
+    assert float(rows["cartpole/epsilon [helper]"]["helper busy"]) >= 0  # the helper ran
+    assert rows["cartpole/epsilon"]["helper busy"] == ""  # the default has no helper
 
 
 def test_busy_columns_come_from_the_threads_timers():
