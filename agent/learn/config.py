@@ -425,8 +425,23 @@ def _from_dict(cls, data: dict, where: str = ""):
 
 
 def config_from_dict(data: dict) -> TrainConfig:
-    """A nested dict (parsed TOML) → TrainConfig; ConfigError names a bad key or value."""
-    return _from_dict(TrainConfig, data)
+    """A nested dict (parsed TOML) → TrainConfig; ConfigError names a bad key or value.
+
+    ``replay.prioritized`` is not a knob of its own: it is resolved from
+    ``d3qn.prioritized_replay`` and the strategy, and written to config.toml as resolved. A
+    file that gives it is accepted when it agrees with that resolution (a run's own
+    config.toml) and refused when it does not (it used to be overwritten silently)."""
+    replay = data.get("replay")
+    given = replay.get("prioritized") if isinstance(replay, dict) else None
+    cfg = _from_dict(TrainConfig, data)
+    if given is not None and isinstance(given, bool) and given != cfg.replay.prioritized:
+        knob = cfg.d3qn.prioritized_replay
+        raise ConfigError(
+            f"replay.prioritized = {str(given).lower()} disagrees with the replay this run "
+            f"resolves to ({str(cfg.replay.prioritized).lower()}: d3qn.prioritized_replay = "
+            f"{'unset' if knob is None else str(knob).lower()}, explore.kind = "
+            f"{cfg.explore.kind.value}); set d3qn.prioritized_replay, the one knob")
+    return cfg
 
 
 def load_config(path: str | Path) -> TrainConfig:
@@ -459,6 +474,8 @@ def apply_overrides(cfg: TrainConfig, overrides: dict[str, Any]) -> TrainConfig:
                 raise ConfigError(f"{dotted!r}: {'.'.join(parents[:i + 1])} is a value, not a "
                                   "table (no field below it)")
         node[leaf] = value.value if isinstance(value, enum.Enum) else value
+    if "replay.prioritized" not in overrides:  # derived: resolved again from the overrides
+        data.get("replay", {}).pop("prioritized", None)
     return config_from_dict(data)
 
 

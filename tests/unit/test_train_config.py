@@ -57,3 +57,24 @@ def test_bad_toml_file(tmp_path):
         load_config(p)
     with pytest.raises(ConfigError, match="cannot read"):
         load_config(tmp_path / "missing.toml")
+
+
+def test_replay_prioritized_is_resolved_from_the_one_knob_and_a_disagreeing_file_is_refused():
+    from agent.learn.config import (ConfigError, ExploreKind, apply_overrides, config_from_dict,
+                                    config_to_dict)
+    guidance = config_from_dict({"explore": {"kind": "guidance"}})
+    assert guidance.replay.prioritized  # guidance's default: rank-based
+    # a run's own config.toml round-trips (replay.prioritized as resolved)
+    again = config_from_dict(config_to_dict(guidance))
+    assert again.replay.prioritized and again.explore.kind is ExploreKind.GUIDANCE
+    # switching the strategy re-resolves the replay, as the arms of a comparison need
+    eps = apply_overrides(guidance, {"explore.kind": "epsilon"})
+    assert not eps.replay.prioritized
+    eps_per = apply_overrides(guidance, {"explore.kind": "epsilon",
+                                         "d3qn.prioritized_replay": True})
+    assert eps_per.replay.prioritized
+    # a file that sets the derived field against the knob is refused, not overwritten
+    with pytest.raises(ConfigError, match="set d3qn.prioritized_replay, the one knob"):
+        config_from_dict({"explore": {"kind": "epsilon"}, "replay": {"prioritized": True}})
+    with pytest.raises(ConfigError, match="disagrees"):
+        apply_overrides(guidance, {"replay.prioritized": False})
