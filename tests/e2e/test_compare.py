@@ -178,7 +178,10 @@ def test_sigint_stops_cleanly_and_the_rerun_resumes(tmp_path):
     assert eps == list(range(len(eps))) and len(eps) >= stopped_at + 3
 
 
+@pytest.mark.timeout(600)
 def test_kestrel_env_trials_and_baselines(tmp_path):
+    """Four processes with a bridge each (2 trials, 2 baselines): ~1-2 min on an idle 2-core
+    machine, over 240 s under load 8 (2026-12-25), so its wall limit is a hang guard only."""
     f = tmp_path / "k.toml"
     f.write_text("""
 [mission]
@@ -201,7 +204,7 @@ world = "simple"
 detector = false
 """)
     out = tmp_path / "out"
-    p = _compare("--mission", str(f), "--out", str(out))
+    p = _compare("--mission", str(f), "--out", str(out), timeout=540)
     assert p.returncode == 0, p.stdout + p.stderr + "".join(
         x.read_text() for x in out.rglob("*.log"))
     from agent.learn.world_seeds import test_world_seed, train_world_seed
