@@ -59,8 +59,10 @@ def test_refit_schedule():
         fam.add(cluster_points(rng, 32))
         elapsed = fam.step()
         assert fam.ready == (step >= 2)
-        if elapsed is not None:
-            assert elapsed >= 0.0
+        fitted_now = fam.n_fits > len(fit_steps)
+        assert (elapsed is not None) == fitted_now  # a time is returned exactly when it fitted
+        if fitted_now:
+            assert fam.steps_since_fit == 0 and np.isfinite(elapsed)
             fit_steps.append(step)
     # first fit as soon as the window holds 64 rows (step 2), then every 3 exploration steps
     assert fit_steps == [2, 5, 8, 11]
