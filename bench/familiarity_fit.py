@@ -3,11 +3,12 @@
 A refit happens every ``familiarity.refit_every`` exploration steps on the acting thread, so
 its cost is paid inside ``act``. This bench times, on a synthetic window shaped like pooled
 depth features (a few smooth image modes plus pixel noise: full rank, as real windows are),
-the PCA by z's SVD (the reading before 2026-12-25) against the k leading eigenpairs of z's
-covariance (LAPACK syevr, the current code), and the whole ``Familiarity`` fit. Medians over repeats, one BLAS thread (as
+z's SVD (the PCA before 2026-12-25) against ``FeatureTransform.fit`` as it is now (the k
+leading eigenpairs of z's covariance, LAPACK syevr, after standardising), and the whole
+``Familiarity`` fit. Medians over repeats, one BLAS thread (as
 ``fit_threads`` = 1 runs it). Prints a table with the ratio.
 
-    python bench/familiarity_fit.py [--rows 512] [--repeats 15]
+    python bench/familiarity_fit.py [--rows 512] [--repeats 15] [--markdown]
 """
 from __future__ import annotations
 
@@ -15,12 +16,19 @@ import argparse
 import platform
 import time
 
+import sys
+from pathlib import Path
+
 import numpy as np
-import scipy.linalg
 from threadpoolctl import threadpool_limits
 
-from agent.learn.familiarity import Familiarity, FamiliarityConfig
-from mission.provenance import cpu_model
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from rich.console import Console  # noqa: E402
+
+from agent.learn.familiarity import Familiarity, FamiliarityConfig, FeatureTransform  # noqa: E402
+from bench.tables import emit  # noqa: E402
+from mission.provenance import cpu_model  # noqa: E402
 
 
 def _window(rows: int, seed: int) -> np.ndarray:
@@ -48,31 +56,28 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--rows", type=int, default=512)
     ap.add_argument("--repeats", type=int, default=15)
+    ap.add_argument("--markdown", action="store_true", help="print the table as Markdown")
     args = ap.parse_args()
     cfg = FamiliarityConfig()
     w = _window(args.rows, 0)
     z = (w - w.mean(0)) / np.maximum(w.std(0), cfg.std_floor)
-    cov = z.T @ z / (len(z) - 1)
     f, k = z.shape[1], cfg.pca_components
     with threadpool_limits(1):
         svd = _median_ms(lambda: np.linalg.svd(z, full_matrices=False), args.repeats)
-        eig = _median_ms(lambda: scipy.linalg.eigh(z.T @ z / (len(z) - 1),
-                                                   subset_by_index=(f - k, f - 1),
-                                                   driver="evr"), args.repeats)
+        now = _median_ms(lambda: FeatureTransform.fit(w, cfg), args.repeats)
 
         def fit():
             fam = Familiarity(cfg, f)
             fam.add(w)
             fam.step()
         whole = _median_ms(fit, args.repeats)
-    del cov
     cpu = cpu_model() or platform.machine()
-    print(f"window {args.rows} x {f}, k = {k}, one thread, {cpu}, medians of {args.repeats}")
-    print("| part | ms | x SVD |")
-    print("|---|---:|---:|")
-    print(f"| PCA by z's SVD (before) | {svd:.2f} | 1.00 |")
-    print(f"| PCA by the {k} leading eigenpairs (now) | {eig:.2f} | {svd / eig:.2f} |")
-    print(f"| whole Familiarity fit (now: PCA + BGMM) | {whole:.2f} | |")
+    emit(Console(), f"window {args.rows} x {f}, k = {k}, one thread, {cpu}, medians of "
+         f"{args.repeats}", ["part", "ms", "x SVD"],
+         [["z's SVD (the PCA before 2026-12-25)", f"{svd:.2f}", "1.00"],
+          ["FeatureTransform.fit (now: standardise + k leading eigenpairs)", f"{now:.2f}",
+           f"{svd / now:.2f}"],
+          ["whole Familiarity fit (transform + BGMM)", f"{whole:.2f}", ""]], args.markdown)
 
 
 if __name__ == "__main__":

@@ -269,8 +269,8 @@ class FeatureTransform:
         k = config.pca_components
         cov = z.T @ z / n  # (F, F): z's covariance
         top = vt = None
-        try:  # only the k leading eigenpairs (LAPACK's syevr): 5.3 ms against 28.2 ms for
-            # z's SVD on a 512 x 256 window, one thread, 2026-12-25 (bench/familiarity_fit.py);
+        try:  # only the k leading eigenpairs (LAPACK's syevr): this whole fit 7.5 ms against
+            # 39 ms for z's SVD on a 512 x 256 window, one thread (bench/familiarity_fit.py);
             # the same directions and variances up to rounding (tests/unit/test_familiarity.py)
             w, v = scipy.linalg.eigh(cov, subset_by_index=(f - k, f - 1), driver="evr")
             if w[0] > 1e-9 * max(float(w[-1]), 1e-300):
