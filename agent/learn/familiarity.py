@@ -218,6 +218,32 @@ class DiagScorer:
         return (top + np.log(np.exp(log_rho - top).sum(axis=1, keepdims=True)))[:, 0]
 
 
+def _leading_eigenpairs(z: np.ndarray, cov: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """The k largest eigenvalues (k,) of ``cov`` = z's covariance, largest first, and their
+    unit eigenvectors as rows (k, F).
+
+    Only the k leading pairs (LAPACK's syevr): the whole FeatureTransform.fit 7.5 ms against
+    39 ms for z's SVD on a 512 x 256 window, one thread (bench/familiarity_fit.py); the same
+    directions and variances up to rounding (tests/unit/test_familiarity.py). Where the window
+    spans fewer than k directions the rest are an arbitrary basis of its null space: the SVD's
+    (as before 2026-12-25, what the image chain's test was measured with); also the SVD if
+    syevr fails, and the full eigendecomposition if gesdd does not converge (seen on a Kestrel
+    window, 2026-12-22)."""
+    f = cov.shape[0]
+    try:
+        w, v = scipy.linalg.eigh(cov, subset_by_index=(f - k, f - 1), driver="evr")
+        if w[0] > 1e-9 * max(float(w[-1]), 1e-300):
+            return np.maximum(w[::-1], 0.0), v[:, ::-1].T
+    except (np.linalg.LinAlgError, ValueError):
+        pass
+    try:
+        _, sv, svt = np.linalg.svd(z, full_matrices=False)
+        return (sv ** 2 / max(len(z) - 1, 1))[:k], svt[:k]
+    except np.linalg.LinAlgError:
+        w, v = np.linalg.eigh(cov)
+        return np.maximum(w[::-1][:k], 0.0), v[:, ::-1][:, :k].T
+
+
 class FeatureTransform:
     """The map from raw features (n, F) to the mixture's space (n, D), fitted on a window,
     and the part of the density the mixture does not model.
@@ -268,29 +294,9 @@ class FeatureTransform:
         n = max(len(window) - 1, 1)
         k = config.pca_components
         cov = z.T @ z / n  # (F, F): z's covariance
-        top = vt = None
-        try:  # only the k leading eigenpairs (LAPACK's syevr): this whole fit 7.5 ms against
-            # 39 ms for z's SVD on a 512 x 256 window, one thread (bench/familiarity_fit.py);
-            # the same directions and variances up to rounding (tests/unit/test_familiarity.py)
-            w, v = scipy.linalg.eigh(cov, subset_by_index=(f - k, f - 1), driver="evr")
-            if w[0] > 1e-9 * max(float(w[-1]), 1e-300):
-                top, vt = np.maximum(w[::-1], 0.0), v[:, ::-1].T  # largest first; (k, F)
-        except (np.linalg.LinAlgError, ValueError):
-            pass
-        if top is None:
-            # the window spans fewer than k directions: the rest are an arbitrary basis of
-            # its null space, which the SVD's picks (as before 2026-12-25) and which the
-            # image chain's test was measured with; or syevr did not converge
-            try:
-                _, sv, svt = np.linalg.svd(z, full_matrices=False)
-                top, vt = (sv ** 2 / n)[:k], svt[:k]
-            except np.linalg.LinAlgError:  # gesdd does not always converge (seen on a
-                # Kestrel window, 2026-12-22): the full eigendecomposition instead
-                w, v = np.linalg.eigh(cov)
-                top, vt = np.maximum(w[::-1][:k], 0.0), v[:, ::-1][:, :k].T
-        residual_var = max((float(np.trace(cov)) - float(top.sum())) / (f - k), 1.0)
-        var = top
-        comps = vt[:k].T  # (F, k)
+        var, vt = _leading_eigenpairs(z, cov, k)
+        residual_var = max((float(np.trace(cov)) - float(var.sum())) / (f - k), 1.0)
+        comps = vt.T  # (F, k)
         signs = np.sign(comps[np.abs(comps).argmax(axis=0), np.arange(k)])
         signs[signs == 0] = 1.0
         sd = np.sqrt(np.maximum(var[:k], residual_var))
