@@ -151,18 +151,16 @@ class D3QN:
         return helper.submit(self._target_next, t["next_obs"])
 
     def update(self, batch: Batch, t: dict[str, torch.Tensor] | None = None,
-               helper: Helper | None = None, target_job: Task | None = None) -> UpdateStats:
+               target_job: Task | None = None) -> UpdateStats:
         """One gradient step on ``batch``; raises Diverged on a non-finite value.
 
-        ``helper`` (or a ``target_job`` already queued there by :meth:`submit_target_next`):
-        Q_tar(s', ·) is computed on the helper thread (or by this thread if the helper has
-        not started it when y is needed) while this thread computes Q(s', ·)
-        and Q(s, ·): the same operations on the same tensors, all before the optimiser step,
-        so the update is the same (tests/unit/test_update_equivalence.py)."""
+        ``target_job`` (queued on a helper thread by :meth:`submit_target_next`): Q_tar(s', ·)
+        is computed there (or by this thread if the helper has not started it when y is
+        needed) while this thread computes Q(s', ·) and Q(s, ·): the same operations on the
+        same tensors, all before the optimiser step, so the update is the same
+        (tests/unit/test_update_equivalence.py)."""
         c = self.config
         t = t or self.tensors(batch)
-        if target_job is None and helper is not None:
-            target_job = self.submit_target_next(t, helper)
         q_on_next = self._online_next(t["next_obs"]) if c.double_q else None
         q_all = self.online(t["obs"])
         q_tar_next = (target_job.result() if target_job is not None

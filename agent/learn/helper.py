@@ -1,7 +1,8 @@
-"""A helper thread for the learner's independent pieces of work, at idle priority.
+"""A helper thread for the learner's independent pieces of work (``d3qn.helper_thread``, off by
+default: on a quiet 2-core machine it did not pay, BENCHMARKS.md).
 
-The learner thread is the bottleneck of a training step on a 2-core machine, while the acting
-thread's CPU idles whenever the acting thread waits for it. Parts of an update that do not
+Meant for when the learner thread is the bottleneck of a training step and the acting
+thread's CPU idles while the acting thread waits for it. Parts of an update that do not
 depend on each other (the target and online networks' forwards on the next states, guidance's
 domain-network update) can be handed to this thread, which the OS runs on whichever CPU is
 free (at normal priority by default; ``idle_priority``: ``SCHED_IDLE``, only on CPU time no
@@ -63,7 +64,7 @@ class Task:
 
 
 class Helper:
-    """One worker thread that runs :class:`Task`s at idle priority (see module docstring).
+    """One worker thread that runs :class:`Task`s (see the module docstring).
 
     ``cpus``: the CPUs it may run on (None: the process's affinity when it starts);
     ``idle_priority``: ``SCHED_IDLE`` where the OS has it (Linux), else normal priority."""

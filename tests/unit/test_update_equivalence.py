@@ -83,7 +83,9 @@ def test_update_with_the_helper_thread_equals_the_update_without():
     helper = Helper()
     try:
         for batch in _batches(3):
-            _assert_same_stats(plain.update(batch), helped.update(batch, helper=helper))
+            t = helped.tensors(batch)
+            job = helped.submit_target_next(t, helper)  # as the trainer queues it
+            _assert_same_stats(plain.update(batch), helped.update(batch, t, target_job=job))
     finally:
         helper.shutdown()
     assert _max_weight_diff(plain, helped) <= ATOL
