@@ -20,6 +20,7 @@ from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import all as mavlink
 
+from agent.link.transport import udp_endpoint
 from mavlink_contract.clock import ClockMode
 
 __all__ = ["ClockProbe", "probe_vehicle_clock"]
@@ -43,11 +44,11 @@ class ClockProbe:
 
 
 def _address(url: str) -> tuple[str, str, int] | None:
-    scheme, _, rest = url.strip().partition(":")
-    host, _, port = rest.lstrip("/").rpartition(":")
-    if scheme not in ("udpin", "udp", "udpout") or not port.isdigit():
+    """(mode, host, port) of a UDP URL as the agent's link reads it; None otherwise."""
+    try:
+        return udp_endpoint(url)
+    except ValueError:  # not a port number: nothing to probe
         return None
-    return ("out" if scheme == "udpout" else "in"), host or "0.0.0.0", int(port)
 
 
 def probe_vehicle_clock(url: str, listen_s: float = 1.2, timeout_s: float = 10.0) -> ClockProbe:

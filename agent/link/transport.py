@@ -10,7 +10,7 @@ import socket
 import time
 
 __all__ = ["PacketWriter", "StreamTransport", "UdpTransport", "open_transport",
-           "split_hostport"]
+           "split_hostport", "udp_endpoint"]
 
 MAX_DATAGRAM_BYTES = 65535
 """Receive buffer per datagram: a lockstep step reply is one datagram of up to 64 KiB."""
@@ -121,15 +121,24 @@ class StreamTransport:
         self.conn.close()
 
 
-def open_transport(url: str, udp_recv_buffer_bytes: int):
-    """A transport for a link URL (see ``LinkConfig.url``): ``udpin:``/``udp:`` bind,
-    ``udpout:`` send to; anything else goes through ``mavutil.mavlink_connection``."""
+def udp_endpoint(url: str) -> tuple[str, str, int] | None:
+    """A UDP link URL → (mode, host, port): ``udpin:``/``udp:`` → ``"in"`` (bind),
+    ``udpout:`` → ``"out"`` (send to); None for any other URL (tcp, serial). Raises ValueError
+    for a port that is not a number."""
     url = url.strip()
     for prefix, mode in (("udpin:", "in"), ("udp:", "in"), ("udpout:", "out")):
         if url.startswith(prefix):
-            host, port = split_hostport(url[len(prefix):])
-            return UdpTransport(mode, host, port, udp_recv_buffer_bytes)
-    return StreamTransport(url)
+            return (mode, *split_hostport(url[len(prefix):]))
+    return None
+
+
+def open_transport(url: str, udp_recv_buffer_bytes: int):
+    """A transport for a link URL (see ``LinkConfig.url``): ``udpin:``/``udp:`` bind,
+    ``udpout:`` send to; anything else goes through ``mavutil.mavlink_connection``."""
+    udp = udp_endpoint(url)
+    if udp is not None:
+        return UdpTransport(*udp, udp_recv_buffer_bytes)
+    return StreamTransport(url.strip())
 
 
 class PacketWriter:
