@@ -25,9 +25,6 @@ import gymnasium as gym
 from agent.env import EnvConfig, make_avoid_env
 from mission.runner import BridgeRunner
 
-ENV_ID = "Kestrel/Avoid-v0"
-
-
 class OwnedBridge(gym.Wrapper):
     """An env together with the bridge it flies: ``close()`` closes the env (its link), then
     stops the bridge. ``bridge`` is the :class:`BridgeRunner` (its ``url``, ``port``,
