@@ -434,7 +434,7 @@ def config_from_dict(data: dict) -> TrainConfig:
     replay = data.get("replay")
     given = replay.get("prioritized") if isinstance(replay, dict) else None
     cfg = _from_dict(TrainConfig, data)
-    if given is not None and isinstance(given, bool) and given != cfg.replay.prioritized:
+    if isinstance(given, bool) and given != cfg.replay.prioritized:
         knob = cfg.d3qn.prioritized_replay
         raise ConfigError(
             f"replay.prioritized = {str(given).lower()} disagrees with the replay this run "
