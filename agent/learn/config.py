@@ -132,6 +132,11 @@ class D3QNConfig:
     step t runs during steps t+1 … t+train_every_steps, and acting uses the weights of the
     previous finished update (one update behind; still deterministic for a seed). False:
     update in line, as CleanRL does."""
+    learner_thread: bool = True
+    """With overlap: run the handed-over updates on the learner thread (True) or on the acting
+    thread at the moment they are handed over (False): the updates, the hand-overs and so the
+    whole run are the same bit for bit either way (tests/unit/test_updater.py); False is for
+    reading and debugging the algorithm without threads, True is the fast one."""
     explorer_learns_on: LearnThread = LearnThread.LEARNER
     """With overlap: the thread that runs the exploration's own updates on each batch
     (guidance's domain network; the other explorations have none). LEARNER: after the Q

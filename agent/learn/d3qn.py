@@ -195,14 +195,6 @@ class D3QN:
         return UpdateStats(float(loss.item()), float(q.mean().item()), float(grad_norm.item()),
                            td.detach().double().cpu().numpy())
 
-    def learning_rate_at(self, step: int) -> float:
-        """The Adam step size at env step ``step`` (constant, or the linear schedule)."""
-        c = self.config
-        if c.learning_rate_end is None:
-            return c.learning_rate
-        frac = min(max(step, 0) / c.learning_rate_decay_steps, 1.0)
-        return c.learning_rate + frac * (c.learning_rate_end - c.learning_rate)
-
     def set_learning_rate(self, lr: float) -> None:
         for group in self.optimizer.param_groups:
             group["lr"] = lr

@@ -102,7 +102,7 @@ def test_prioritized_batches_are_drawn_after_the_update_in_flight(tmp_path, monk
     trainers: list[Trainer] = []
 
     def sample(self, *a, **kw):
-        in_flight.append(trainers[0]._pending is not None)
+        in_flight.append(trainers[0].updater._pending is not None)
         return real(self, *a, **kw)
 
     monkeypatch.setattr(FrameReplay, "sample", sample)

@@ -130,18 +130,13 @@ def test_state_dict_round_trip():
         D3QN((5,), 2, D3QNConfig()).load_state_dict(a.state_dict())
 
 
-def test_linear_learning_rate_schedule():
+def test_set_learning_rate_sets_every_group():
     from agent.learn.config import D3QNConfig
-    q = D3QN((4,), 2, D3QNConfig(learning_rate=1e-3, learning_rate_end=1e-4,
-                                 learning_rate_decay_steps=1000))
-    assert q.learning_rate_at(0) == pytest.approx(1e-3)
-    assert q.learning_rate_at(500) == pytest.approx(5.5e-4)
-    assert q.learning_rate_at(1000) == pytest.approx(1e-4)
-    assert q.learning_rate_at(10**6) == pytest.approx(1e-4)
-    q.set_learning_rate(q.learning_rate_at(500))
+    from agent.learn.schedules import learning_rate_at
+    cfg = D3QNConfig(learning_rate=1e-3, learning_rate_end=1e-4, learning_rate_decay_steps=1000)
+    q = D3QN((4,), 2, cfg)
+    q.set_learning_rate(learning_rate_at(cfg, 500))
     assert q.optimizer.param_groups[0]["lr"] == pytest.approx(5.5e-4)
-    const = D3QN((4,), 2, D3QNConfig(learning_rate=3e-4))
-    assert const.learning_rate_at(10**6) == pytest.approx(3e-4)
 
 
 def _grads_at_step(max_grad_norm: float, b: Batch) -> tuple[list[torch.Tensor], float]:

@@ -1,28 +1,17 @@
-"""Exploration strategies: ε schedules, convergence re-picks, guidance's least familiar action."""
+"""Exploration strategies: convergence re-picks, guidance's least familiar action."""
 from __future__ import annotations
 
 import numpy as np
 import pytest
 import torch
 
-from agent.learn.config import (D3QNConfig, EpsilonSchedule, ExploreConfig, ExploreKind,
+from agent.learn.config import (D3QNConfig, ExploreConfig, ExploreKind,
                                 FamiliarStates)
 from agent.learn.d3qn import D3QN
 from agent.learn.explore import (ConvergenceExploration, EpsilonGreedy, GuidanceExploration,
-                                 epsilon_at, make_explorer)
+                                 make_explorer)
 from agent.learn.familiarity import FamiliarityConfig
 from agent.learn.replay import FrameReplay, ReplayConfig
-
-
-def test_linear_and_inverse_episode_schedules():
-    lin = ExploreConfig(epsilon_start=1.0, epsilon_end=0.1, epsilon_decay_steps=100)
-    assert epsilon_at(lin, 0, 1) == 1.0
-    assert epsilon_at(lin, 50, 3) == pytest.approx(0.55)
-    assert epsilon_at(lin, 1000, 9) == pytest.approx(0.1)
-    inv = ExploreConfig(epsilon_start=1.0, epsilon_end=0.1,
-                        epsilon_schedule=EpsilonSchedule.INVERSE_EPISODE)
-    assert epsilon_at(inv, 12345, 1) == pytest.approx(1.0)
-    assert epsilon_at(inv, 0, 4) == pytest.approx(0.1 + 0.9 / 4)
 
 
 def test_epsilon_greedy_explores_at_rate_and_exploits_otherwise():
