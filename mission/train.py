@@ -428,9 +428,9 @@ def _say(console: Console, line: str) -> None:
 def check_inputs(cfg) -> None:
     """Everything that can be checked before the run directory is touched: the device, the
     env id (its extras: Box2D, MuJoCo…), the ``--connect`` URL."""
-    from agent.learn.trainer import _resolve_device
+    from agent.learn.trainer import resolve_device
     try:
-        _resolve_device(cfg.device)
+        resolve_device(cfg.device)
     except ValueError as exc:
         raise TrainCliError(f"--device: {exc}") from None
     if cfg.env_id:
