@@ -20,8 +20,8 @@ from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import all as mavlink
 
-from agent.link.transport import udp_endpoint
 from mavlink_contract.clock import ClockMode
+from mavlink_contract.urls import LinkUrl, LinkUrlError, parse_link_url
 
 __all__ = ["ClockProbe", "probe_vehicle_clock"]
 
@@ -43,22 +43,22 @@ class ClockProbe:
     """How long the probe listened after the first autopilot HEARTBEAT (wall s)."""
 
 
-def _address(url: str) -> tuple[str, str, int] | None:
-    """(mode, host, port) of a UDP URL as the agent's link reads it; None otherwise."""
+def _udp(url: str) -> LinkUrl | None:
+    """``url`` parsed, if it is a UDP link; None otherwise (tcp, serial, unreadable)."""
     try:
-        return udp_endpoint(url)
-    except ValueError:  # not a port number: nothing to probe
+        link = parse_link_url(url)
+    except LinkUrlError:  # nothing to probe; the link itself will say what is wrong
         return None
+    return link if link.scheme.is_udp else None
 
 
 def probe_vehicle_clock(url: str, listen_s: float = 1.2, timeout_s: float = 10.0) -> ClockProbe:
     """Listen to the vehicle at the agent-side link ``url`` (``udpout:HOST:PORT``: send to
     it; ``udpin:HOST:PORT``: bind and wait for it) for ``listen_s`` wall seconds after its
     first HEARTBEAT (given up after ``timeout_s``), and tell its clock from the stamps."""
-    where = _address(url)
-    if where is None:
+    link = _udp(url)
+    if link is None:
         return ClockProbe(None, 0.0, 0.0)
-    mode, host, port = where
     mav = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)
     hb = mav.heartbeat_encode(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
     hb_bytes = bytes(hb.pack(mav))
@@ -68,12 +68,12 @@ def probe_vehicle_clock(url: str, listen_s: float = 1.2, timeout_s: float = 10.0
     heard_at = None
     deadline = time.monotonic() + timeout_s
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        if mode == "in":
+        if link.scheme.binds:  # as the agent's link binds it (agent.link.transport)
             s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-            s.bind((host, port))
+            s.bind((link.host or "0.0.0.0", link.port))
             peer = None
         else:
-            peer = (host, port)
+            peer = (link.host or "127.0.0.1", link.port)
         s.settimeout(0.1)
         next_hb = 0.0
         while True:

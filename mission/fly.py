@@ -41,6 +41,7 @@ from rich.table import Table
 from tqdm import tqdm
 
 from agent.learn import atomic
+from mavlink_contract.urls import LinkUrlError, Scheme, parse_link_url
 from mission import cli_output as say
 
 FIELDS = ("episode", "steps", "reward", "status", "sim_s", "wall_s", "world_seed", "layout_seed")
@@ -394,53 +395,41 @@ def _on_sigterm_raise():
         return None
 
 
-_UDP_SCHEMES = ("udpin", "udp", "udpout")
-_TCP_SCHEMES = ("tcp", "tcpin")
-
-
 def check_connect_url(url: str) -> str:
-    """``--connect`` URL → itself (stripped), or FlyError saying what is wrong with it:
-    ``udpin:``/``udp:``/``udpout:HOST:PORT`` (``//`` after the colon allowed),
-    ``tcp:``/``tcpin:HOST:PORT``, or a serial device path ``/dev/ttyX[,BAUD]`` (pyserial)."""
+    """``--connect`` URL → itself (stripped), or FlyError saying what is wrong with it: any
+    form :func:`mavlink_contract.urls.parse_link_url` reads, on a port 1..65535; udpout and
+    tcp need a HOST that resolves (and a tcp server that answers); a serial device must exist
+    and needs pyserial."""
     u = url.strip()
-    forms = "udpin:HOST:PORT, udpout:HOST:PORT, tcp:HOST:PORT or a serial device /dev/ttyX[,BAUD]"
-    scheme, sep, rest = u.partition(":")
-    scheme = scheme.lower()
-    if sep and scheme in _UDP_SCHEMES + _TCP_SCHEMES:
-        host, sep2, port_s = rest.lstrip("/").rpartition(":")
-        try:
-            port = int(port_s)
-        except ValueError:
-            port = None
-        if not sep2 or port is None:
-            raise FlyError(f"--connect {url!r}: expected {scheme}:HOST:PORT")
-        if not 1 <= port <= 65535:
-            raise FlyError(f"--connect {url!r}: port {port} is not in 1..65535")
-        if scheme in ("udpout", "tcp"):
-            if not host:
-                raise FlyError(f"--connect {url!r}: {scheme} needs a HOST")
-            try:
-                socket.getaddrinfo(host, port)
-            except (socket.gaierror, UnicodeError) as exc:
-                raise FlyError(f"--connect {url!r}: unknown host {host!r} "
-                               f"({getattr(exc, 'strerror', None) or exc})") from None
-        if scheme == "tcp":  # pymavlink would retry and print; say it once
-            try:
-                socket.create_connection((host, port), timeout=5.0).close()
-            except OSError as exc:
-                raise FlyError(f"cannot connect to {u}: {exc.strerror or exc}") from None
-        return u
-    device = u.partition(",")[0]
-    if u and (device.startswith("/dev/") or os.path.exists(device)):
-        if not os.path.exists(device):
-            raise FlyError(f"--connect {url!r}: no such serial device {device}")
+    try:
+        link = parse_link_url(u)
+    except LinkUrlError as exc:
+        raise FlyError(f"--connect {exc}") from None
+    if link.scheme is Scheme.SERIAL:
+        if not os.path.exists(link.device):
+            raise FlyError(f"--connect {url!r}: no such serial device {link.device}")
         try:
             import serial  # noqa: F401 - what mavutil needs for a serial port
         except ImportError:
             raise FlyError(f"--connect {url!r}: a serial port needs pyserial "
                            "(pip install 'kestrel[serial]')") from None
         return u
-    raise FlyError(f"--connect {url!r}: not a connection URL (expected {forms})")
+    if link.port == 0:  # a bound port nobody knows: no vehicle could find us
+        raise FlyError(f"--connect {url!r}: port 0 is not in 1..65535")
+    if not link.scheme.binds:
+        if not link.host:
+            raise FlyError(f"--connect {url!r}: {link.scheme.value} needs a HOST")
+        try:
+            socket.getaddrinfo(link.host, link.port)
+        except (socket.gaierror, UnicodeError) as exc:
+            raise FlyError(f"--connect {url!r}: unknown host {link.host!r} "
+                           f"({getattr(exc, 'strerror', None) or exc})") from None
+    if link.scheme is Scheme.TCP:  # pymavlink would retry and print; say it once
+        try:
+            socket.create_connection((link.host, link.port), timeout=5.0).close()
+        except OSError as exc:
+            raise FlyError(f"cannot connect to {u}: {exc.strerror or exc}") from None
+    return u
 
 
 BUILTIN_WORLDS = ("empty", "simple", "complex")

@@ -24,6 +24,7 @@ from pathlib import Path
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from mavlink_contract.urls import LinkUrl, Scheme
 from mission import child
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -167,13 +168,13 @@ class BridgeProcess:
     @property
     def mavlink_url(self) -> str:
         """The bridge's own ``--mavlink`` URL."""
-        return f"{self.config.endpoint.value}:{self.config.host}:{self.port}"
+        return str(LinkUrl(Scheme(self.config.endpoint.value), self.config.host, self.port))
 
     @property
     def client_url(self) -> str:
         """The URL a pymavlink client (e.g. the agent's link) connects with."""
         other = Endpoint.UDPOUT if self.config.endpoint is Endpoint.UDPIN else Endpoint.UDPIN
-        return f"{other.value}:{self.config.host}:{self.port}"
+        return str(LinkUrl(Scheme(other.value), self.config.host, self.port))
 
     @property
     def bridge_args(self) -> list[str]:

@@ -41,6 +41,8 @@ import threading
 import time
 from dataclasses import asdict, dataclass, field
 
+from mavlink_contract.urls import Scheme, parse_link_url
+
 
 @dataclass(frozen=True)
 class Impairment:
@@ -133,21 +135,11 @@ class _Direction:
         return out
 
 
-def parse_address(text: str, kinds: tuple[str, ...]) -> tuple[str, int]:
-    """``[udpin:|udpout:|udp:][//]HOST:PORT`` → (HOST, PORT); ValueError saying why."""
-    t = text.strip()
-    scheme, sep, rest = t.partition(":")
-    if sep and scheme.lower() in ("udpin", "udpout", "udp"):
-        if scheme.lower() not in kinds:
-            raise ValueError(f"{text!r}: expected {' or '.join(k + ':HOST:PORT' for k in kinds)}")
-        t = rest.lstrip("/")
-    host, sep, port_s = t.rpartition(":")
-    if not sep or not port_s.isdigit():
-        raise ValueError(f"{text!r}: expected HOST:PORT")
-    port = int(port_s)
-    if not 0 <= port <= 65535:
-        raise ValueError(f"{text!r}: port {port} out of range 0-65535")
-    return host or "127.0.0.1", port
+def parse_address(text: str, scheme: Scheme) -> tuple[str, int]:
+    """``[SCHEME:][//]HOST:PORT`` (SCHEME ``udpin`` or ``udpout``, ``udp`` = udpin; an empty
+    HOST is 127.0.0.1) → (HOST, PORT); ValueError saying why."""
+    link = parse_link_url(text, default_scheme=scheme, schemes=(scheme,))
+    return link.host or "127.0.0.1", link.port
 
 
 @dataclass
@@ -342,15 +334,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     try:
         try:
-            listen = parse_address(args.listen, ("udpin", "udp"))
+            listen = parse_address(args.listen, Scheme.UDPIN)
         except ValueError as exc:
             raise ValueError(f"--listen {exc}") from None
         try:
-            to = parse_address(args.to, ("udpout", "udp"))
+            to = parse_address(args.to, Scheme.UDPOUT)
         except ValueError as exc:
             raise ValueError(f"--to {exc}") from None
-        if to[1] == 0:
-            raise ValueError(f"--to {args.to!r}: needs a port")
         imp = Impairment(args.loss, args.dup, args.reorder, args.delay_ms, args.jitter_ms,
                          args.reorder_ms)
         proxy = UdpProxy(listen, to, imp if not args.down else Impairment(),

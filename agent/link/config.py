@@ -22,10 +22,11 @@ class LinkConfig:
     """Everything the link needs to reach an autopilot (Kestrel bridge, PX4 or ArduPilot)."""
 
     url: str = "udpin:0.0.0.0:14540"
-    """pymavlink-style URL: ``udpin:HOST:PORT`` (bind, reply to the last sender),
-    ``udpout:HOST:PORT`` (send to HOST:PORT), ``udp:`` (= udpin), MAVSDK-style
-    ``udpin://HOST:PORT`` is accepted too; ``tcp:HOST:PORT``, ``tcpin:HOST:PORT`` or a serial
-    device ``/dev/ttyX[,BAUD]`` go through ``mavutil.mavlink_connection``."""
+    """Link URL, read by :func:`mavlink_contract.urls.parse_link_url`: ``udpin:HOST:PORT``
+    (bind, an empty HOST all interfaces; reply to the last sender), ``udpout:HOST:PORT`` (send
+    to HOST:PORT), ``udp:`` (= udpin), MAVSDK's ``udpin://HOST:PORT`` spellings too;
+    ``tcp:HOST:PORT``, ``tcpin:HOST:PORT`` or a serial device ``/dev/ttyX[,BAUD]`` /
+    ``serial:///dev/ttyX:BAUD`` go through ``mavutil.mavlink_connection``."""
 
     source_system_id: int = 1
     """MAVLink system id of this companion (1 = same vehicle as the autopilot, as PX4 expects

@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import math
 
+from mavlink_contract.urls import parse_link_url
+
 from .base import (CommandRejected, CommandResult, CommandTimeout, LinkError, LinkLost,
                    NotSupportedByBackend, VelocitySetpoint)
 from .config import ClockMode, LinkConfig
@@ -26,18 +28,6 @@ _RESULTS = {"COMMAND_DENIED": CommandResult.DENIED, "UNSUPPORTED": CommandResult
             "FAILED": CommandResult.FAILED, "BUSY": CommandResult.TEMPORARILY_REJECTED,
             "COMMAND_DENIED_NOT_LANDED": CommandResult.DENIED,
             "COMMAND_DENIED_LANDED_STATE_UNKNOWN": CommandResult.DENIED}
-
-
-def mavsdk_url(url: str) -> str:
-    """pymavlink-style URL → MAVSDK's (``udpin:0.0.0.0:14540`` → ``udpin://0.0.0.0:14540``)."""
-    for prefix in ("udpin", "udpout", "tcpin", "tcpout", "serial"):
-        if url.startswith(prefix + ":") and not url.startswith(prefix + "://"):
-            return f"{prefix}://{url[len(prefix) + 1:]}"
-    if url.startswith("udp:") and not url.startswith("udp://"):
-        return "udpin://" + url[4:]
-    if url.startswith("tcp:") and not url.startswith("tcp://"):
-        return "tcpout://" + url[4:]
-    return url
 
 
 class MavsdkLink:
@@ -64,9 +54,10 @@ class MavsdkLink:
         from mavsdk.plugins.offboard import Offboard
         from mavsdk.plugins.telemetry import Telemetry
         timeout = self.config.connect_timeout_s if timeout_s is None else timeout_s
+        url = parse_link_url(self.config.url).mavsdk()  # ValueError before MAVSDK starts
         self._mavsdk = Mavsdk(Configuration.create_with_component_type(
             ComponentType.GROUND_STATION))
-        res = self._mavsdk.add_any_connection(mavsdk_url(self.config.url))
+        res = self._mavsdk.add_any_connection(url)
         if res != ConnectionResult.SUCCESS:
             raise LinkError(f"MAVSDK could not open {self.config.url}: {res.name}")
         self._system = self._mavsdk.first_autopilot(timeout)

@@ -9,41 +9,34 @@ import select
 import socket
 import time
 
-__all__ = ["PacketWriter", "StreamTransport", "UdpTransport", "open_transport",
-           "split_hostport", "udp_endpoint"]
+from mavlink_contract.urls import LinkUrl, Scheme, parse_link_url
+
+__all__ = ["PacketWriter", "StreamTransport", "UdpTransport", "open_transport"]
 
 MAX_DATAGRAM_BYTES = 65535
 """Receive buffer per datagram: a lockstep step reply is one datagram of up to 64 KiB."""
 
 
-def split_hostport(rest: str) -> tuple[str, int]:
-    """``HOST:PORT`` (leading slashes allowed, as in ``udpin://HOST:PORT``) → (host, port);
-    an empty host is 0.0.0.0. Raises ValueError for a port that is not a number."""
-    rest = rest.lstrip("/")
-    host, _, port = rest.rpartition(":")
-    return host or "0.0.0.0", int(port)
-
-
 class UdpTransport:
-    """Raw UDP socket. ``udpin``: bind and reply to the last sender; ``udpout``: send to
-    a fixed address from an ephemeral port."""
+    """Raw UDP socket. ``udpin``: bind (an empty host: all interfaces) and reply to the last
+    sender; ``udpout``: send to a fixed address from an ephemeral port."""
 
     datagram = True
 
-    def __init__(self, mode: str, host: str, port: int, rcvbuf: int) -> None:
+    def __init__(self, url: LinkUrl, rcvbuf: int) -> None:
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
             self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, rcvbuf)
         except OSError:
             pass
-        self.follow_sender = mode == "in"
+        self.follow_sender = url.scheme is Scheme.UDPIN
         if self.follow_sender:
             self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-            self.sock.bind((host, port))
+            self.sock.bind((url.host or "0.0.0.0", url.port))
             self.remote = None
         else:
             self.sock.bind(("0.0.0.0", 0))
-            self.remote = (socket.gethostbyname(host), port)
+            self.remote = (socket.gethostbyname(url.host or "127.0.0.1"), url.port)
         self.sock.settimeout(0.1)
 
     @property
@@ -85,7 +78,7 @@ class UdpTransport:
 
 
 class StreamTransport:
-    """Any other pymavlink URL (tcp, tcpin, serial) as a byte stream."""
+    """A pymavlink URL of a byte stream (tcp, tcpin, serial)."""
 
     datagram = False
     follow_sender = False
@@ -121,24 +114,14 @@ class StreamTransport:
         self.conn.close()
 
 
-def udp_endpoint(url: str) -> tuple[str, str, int] | None:
-    """A UDP link URL → (mode, host, port): ``udpin:``/``udp:`` → ``"in"`` (bind),
-    ``udpout:`` → ``"out"`` (send to); None for any other URL (tcp, serial). Raises ValueError
-    for a port that is not a number."""
-    url = url.strip()
-    for prefix, mode in (("udpin:", "in"), ("udp:", "in"), ("udpout:", "out")):
-        if url.startswith(prefix):
-            return (mode, *split_hostport(url[len(prefix):]))
-    return None
-
-
 def open_transport(url: str, udp_recv_buffer_bytes: int):
-    """A transport for a link URL (see ``LinkConfig.url``): ``udpin:``/``udp:`` bind,
-    ``udpout:`` send to; anything else goes through ``mavutil.mavlink_connection``."""
-    udp = udp_endpoint(url)
-    if udp is not None:
-        return UdpTransport(*udp, udp_recv_buffer_bytes)
-    return StreamTransport(url.strip())
+    """A transport for a link URL (see ``LinkConfig.url``; ValueError for one that cannot be
+    read): ``udpin:``/``udp:`` bind, ``udpout:`` send to; tcp and serial go through
+    ``mavutil.mavlink_connection``."""
+    link = parse_link_url(url)
+    if link.scheme.is_udp:
+        return UdpTransport(link, udp_recv_buffer_bytes)
+    return StreamTransport(link.pymavlink())
 
 
 class PacketWriter:

@@ -15,7 +15,6 @@ from __future__ import annotations
 import contextlib
 import math
 import os
-import re
 import select
 import time
 from collections import Counter
@@ -23,6 +22,8 @@ from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 
 from pymavlink.dialects.v20 import common as mavlink
+
+from mavlink_contract.urls import LinkUrlError, Scheme, parse_link_url
 
 DEFAULT_URL = "udpin:0.0.0.0:14540"
 """Where PX4 SITL's offboard link (and ``kestrel bridge`` by default) sends to."""
@@ -37,9 +38,6 @@ SETPOINT_PERIOD_S = 0.05
 STATUSTEXT_KEPT = 20
 """How many recent STATUSTEXTs the link keeps for reports."""
 
-_URL = re.compile(r"^(?P<scheme>udpin|udpout|udp|tcp|tcpin)(?::(?://)?)(?P<host>[^:/]*):(?P<port>\d+)$")
-
-
 class UrlError(ValueError):
     """A ``--connect`` URL this tool cannot use (the message says which forms it takes)."""
 
@@ -52,24 +50,30 @@ class CheckTimeout(RuntimeError):
     """The running check's time limit passed while it waited."""
 
 
+def _scheme(url: str) -> Scheme | None:
+    try:
+        return parse_link_url(url).scheme
+    except LinkUrlError:
+        return None
+
+
 def normalize_url(url: str) -> str:
     """A pymavlink connection string for ``url``: pymavlink's own forms (``udpin:HOST:PORT``,
     ``udpout:HOST:PORT``, ``tcp:HOST:PORT``) or MAVSDK's (``udpin://HOST:PORT``,
-    ``udp://:PORT`` = listen, ``udpout://HOST:PORT``, ``tcp://HOST:PORT``). UrlError if neither."""
-    m = _URL.match(url.strip())
-    if not m:
-        raise UrlError(f"--connect {url!r}: expected udpin:HOST:PORT, udpout:HOST:PORT, "
-                       "tcp:HOST:PORT or MAVSDK's udpin://HOST:PORT / udp://:PORT")
-    scheme, host, port = m["scheme"], m["host"], int(m["port"])
-    if not 0 < port < 65536:
-        raise UrlError(f"--connect {url!r}: port {port} is not 1..65535")
-    if scheme == "udp":  # MAVSDK: udp://[HOST]:PORT listens
-        scheme = "udpin"
-    if scheme == "tcpin":
-        raise UrlError(f"--connect {url!r}: tcpin is not supported; the vehicle must be the server (tcp:HOST:PORT)")
-    if not host:
-        host = "0.0.0.0" if scheme == "udpin" else "127.0.0.1"
-    return f"{scheme}:{host}:{port}"
+    ``udp://:PORT`` = listen, ``udpout://HOST:PORT``, ``tcp://HOST:PORT``), read by
+    :func:`mavlink_contract.urls.parse_link_url`; an empty HOST is 0.0.0.0 to listen on,
+    127.0.0.1 to send to. UrlError for any other (tcpin and serial included)."""
+    try:
+        link = parse_link_url(url, schemes=(Scheme.UDPIN, Scheme.UDPOUT, Scheme.TCP))
+    except LinkUrlError as exc:
+        if _scheme(url) is Scheme.TCPIN:
+            raise UrlError(f"--connect {url!r}: tcpin is not supported; the vehicle must be "
+                           "the server (tcp:HOST:PORT)") from None
+        raise UrlError(f"--connect {exc}") from None
+    if link.port == 0:
+        raise UrlError(f"--connect {url!r}: port 0 is not in 1..65535")
+    host = link.host or ("0.0.0.0" if link.scheme.binds else "127.0.0.1")
+    return f"{link.scheme.value}:{host}:{link.port}"
 
 
 @dataclass

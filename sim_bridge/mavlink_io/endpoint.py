@@ -17,7 +17,9 @@ unread (a flood costs a ``recvfrom`` per datagram, no parsing); a candidate's ar
 only valid MAVLink makes it the partner (:meth:`UdpEndpoint.latch`) — not garbage, not unknown
 message ids (whose CRC cannot be checked), and with signing on nothing not correctly signed.
 
-``//`` after the scheme is accepted (``udpin://0.0.0.0:14540``). A query sets per-endpoint
+The URL itself is read by :func:`mavlink_contract.urls.parse_link_url` (``//`` after the
+scheme is accepted, ``udpin://0.0.0.0:14540``; ``udp:`` is udpin; an empty host is
+127.0.0.1). A query sets per-endpoint
 options, ``&``-separated: ``?max_datagram=N`` — the largest UDP datagram this endpoint sends,
 in bytes (280…65,507; default :data:`DEFAULT_MAX_DATAGRAM`, ``kestrel bridge
 --max-datagram``); ``?partner_timeout_s=X`` — how long a ``udpin`` partner must be silent
@@ -39,6 +41,8 @@ import socket
 import struct
 import sys
 from dataclasses import dataclass
+
+from mavlink_contract.urls import LinkUrlError, Scheme, parse_link_url
 
 
 MAX_UDP_DATAGRAM = 65507
@@ -111,13 +115,6 @@ def packet_datagrams(data: bytes, max_bytes: int) -> list[bytes]:
     return out
 
 
-class EndpointKind(enum.Enum):
-    """How an endpoint finds its peer."""
-
-    UDP_OUT = "udpout"
-    UDP_IN = "udpin"
-
-
 class EndpointUrlError(ValueError):
     """A malformed ``--mavlink`` URL; the message says what is wrong."""
 
@@ -149,7 +146,8 @@ class EndpointBindError(OSError):
 class EndpointUrl:
     """A parsed endpoint URL."""
 
-    kind: EndpointKind
+    kind: Scheme
+    """UDPIN or UDPOUT."""
     host: str
     port: int
     max_datagram_bytes: int | None = None
@@ -192,25 +190,11 @@ class EndpointUrl:
 
     @classmethod
     def _parse_base(cls, url: str) -> "EndpointUrl":
-        scheme, sep, rest = url.partition(":")
-        if not sep:
-            raise EndpointUrlError(f"{url!r}: expected udpin:HOST:PORT or udpout:HOST:PORT")
         try:
-            kind = EndpointKind(scheme.lower())
-        except ValueError:
-            raise EndpointUrlError(
-                f"{url!r}: unknown scheme {scheme!r} (use udpin or udpout)"
-            ) from None
-        rest = rest[2:] if rest.startswith("//") else rest
-        host, sep, port_s = rest.rpartition(":")
-        if not sep or not port_s.isdigit():
-            raise EndpointUrlError(f"{url!r}: expected a port number after HOST:")
-        port = int(port_s)
-        if port == 0 and kind is EndpointKind.UDP_IN:
-            return cls(kind, host or "127.0.0.1", 0)  # udpin on an ephemeral port
-        if not 0 < port < 65536:
-            raise EndpointUrlError(f"{url!r}: port {port} out of range 1-65535")
-        return cls(kind, host or "127.0.0.1", port)
+            link = parse_link_url(url, schemes=(Scheme.UDPIN, Scheme.UDPOUT))
+        except LinkUrlError as exc:
+            raise EndpointUrlError(str(exc)) from None
+        return cls(link.scheme, link.host or "127.0.0.1", link.port)
 
     def __str__(self) -> str:
         opts = []
@@ -253,7 +237,7 @@ class UdpEndpoint:
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4 << 20)
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, 4 << 20)
         self._recverr = False
-        if url.kind is EndpointKind.UDP_IN:
+        if url.kind is Scheme.UDPIN:
             # No SO_REUSEADDR: with it a second bridge (or any program) binding the same port
             # starts without complaint and the kernel hands it the traffic. UDP has no
             # TIME_WAIT, so a bridge restarted on its port needs no reuse either.
@@ -307,7 +291,7 @@ class UdpEndpoint:
         ``now_s``: time.monotonic()."""
         if addr == self.partner:
             return Admission.PARTNER
-        if (self.url.kind is EndpointKind.UDP_IN
+        if (self.url.kind is Scheme.UDPIN
                 and (self.partner is None or now_s - self._heard_s >= self.partner_timeout_s
                      or self._partner_gone(now_s))):
             return Admission.CANDIDATE

@@ -98,7 +98,7 @@ def test_bad_world_file_and_flags_give_clear_errors(tmp_path):
     for args, needle in (
         (["--world", str(bad)], "bad.toml"),
         (["--world", "nowhere.toml"], "nowhere.toml"),
-        (["--mavlink", "tcp:1.2.3.4:5"], "unknown scheme"),
+        (["--mavlink", "tcp:1.2.3.4:5"], "scheme 'tcp' is not accepted"),
         (["--camera", "abc"], "WxH"),
     ):
         p = BridgeProcess(*args)

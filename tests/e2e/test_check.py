@@ -209,8 +209,9 @@ def test_nothing_answering_is_exit_2_with_a_clear_message(tmp_path):
 
 @pytest.mark.parametrize("args, message", [
     (["--only", "no_such_check"], "--only 'no_such_check': no such check or group"),
-    (["--connect", "serial:/dev/ttyUSB0"], "--connect 'serial:/dev/ttyUSB0': expected udpin:HOST:PORT"),
-    (["--connect", "udpin:0.0.0.0:99999"], "port 99999 is not 1..65535"),
+    (["--connect", "serial:/dev/ttyUSB0"],
+     "--connect 'serial:/dev/ttyUSB0': scheme 'serial' is not accepted here (expected udpin:"),
+    (["--connect", "udpin:0.0.0.0:99999"], "port 99999 is not in 1..65535"),
     (["--timeout-s", "0"], "--timeout-s 0: must be > 0"),
 ])
 def test_bad_arguments_are_exit_2(args, message, capsys):
