@@ -2,7 +2,7 @@
 
 A ground station latches the bridge's ``udpin`` endpoint, keeps its heartbeat and has a probe
 command answered every 0.25 s, while it and a stranger socket send N datagrams of a seeded
-hostile mix (mission/fuzz.py: random bytes; valid MAVLink 2 packets of every message the bridge
+hostile mix (tests/fuzz.py: random bytes; valid MAVLink 2 packets of every message the bridge
 handles with random and extreme values; random payloads with good CRCs; unknown ids;
 truncated, bit-flipped, wrong-CRC, MAVLink 1; with ``--signing``: wrongly signed, unsigned,
 replayed, stale, forged). Half come from the partner's own socket — only those are parsed and
@@ -29,7 +29,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from mission.fuzz import fuzz_bridge  # noqa: E402
+from tests.fuzz import fuzz_bridge  # noqa: E402 - the fuzzer is the e2e test's helper too
 
 RSS_TOLERANCE_KIB = 8 * 1024
 

@@ -1,4 +1,4 @@
-"""Hostile input at scale, through real UDP (mission/fuzz.py; the full 10⁶ run is
+"""Hostile input at scale, through real UDP (tests/fuzz.py; the full 10⁶ run is
 ``bench/fuzz.py --datagrams 1000000`` and the ``slow`` test below).
 
 A ground station latches the bridge's endpoint, keeps its heartbeat and has a probe command
@@ -18,7 +18,7 @@ import time
 import pytest
 
 from mavlink_contract.sim_reset import SIM_RESET_COMMAND
-from mission.fuzz import HANDLED_MESSAGES, KINDS, FuzzReport, HostileDatagrams, fuzz_bridge
+from tests.fuzz import HANDLED_MESSAGES, KINDS, FuzzReport, HostileDatagrams, fuzz_bridge
 
 RSS_TOLERANCE_KIB = 8 * 1024
 """RSS after the run may exceed RSS after the warm-up by at most this (measured: +1.1 MiB

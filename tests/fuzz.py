@@ -1,4 +1,5 @@
-"""Hostile input for a running bridge, through real UDP (``bench/fuzz.py``, ``tests/e2e/test_fuzz.py``).
+"""Hostile input for a running bridge, through real UDP (``bench/fuzz.py``,
+``tests/e2e/test_fuzz.py``; a test helper, not part of the installed packages).
 
 Two sockets speak to one ``udpin`` endpoint of a bridge process:
 
@@ -43,8 +44,6 @@ from pymavlink.dialects.v20 import common as mavlink
 from mavlink_contract.signing import sign_outgoing, signing_timestamp_now
 from mavlink_contract.sim_reset import SIM_RESET_COMMAND, StartState, encode_sim_reset
 
-
-ROOT = Path(__file__).resolve().parents[1]
 
 HANDLED_MESSAGES = (
     "COMMAND_LONG", "COMMAND_INT", "SET_POSITION_TARGET_LOCAL_NED", "PARAM_REQUEST_LIST",
