@@ -22,6 +22,7 @@ COPY agent agent
 COPY mission mission
 COPY tests tests
 COPY bench bench
+COPY tools tools
 COPY docs docs
 RUN pip install --no-cache-dir -e ".[dev]"
 # Warm numba's on-disk cache so the first render does not pay the JIT.

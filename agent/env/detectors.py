@@ -39,7 +39,7 @@ class NoDetector:
 def _unavailable(path: Path, cause: str) -> DetectorUnavailable:
     return DetectorUnavailable(
         f"person detector unavailable: {cause} (weights: {path}). Train or restore the "
-        "weights (python -m agent.perception.train_detector), or fly without detection "
+        "weights (python -m tools.detector.train, from a checkout), or fly without detection "
         "explicitly: detector=False (kestrel fly --no-detector).")
 
 

@@ -2,7 +2,8 @@
 
 Public API: :class:`PersonDetector`, :class:`DetectorConfig`, :class:`Detection`,
 :class:`DetectorWeightsError` (see :mod:`agent.perception.detector`). Training and evaluation
-CLIs: ``python -m agent.perception.train_detector`` / ``python -m agent.perception.eval_detector``.
+are developer tools outside the package: ``python -m tools.detector.train`` /
+``python -m tools.detector.evaluate`` from a checkout.
 """
 
 from .detector import Detection, DetectorConfig, DetectorWeightsError, PersonDetector

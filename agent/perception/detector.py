@@ -168,7 +168,7 @@ def load_weights(path: str | os.PathLike) -> tuple[PersonNet, dict]:
     path = Path(path)
     if not path.is_file():
         raise DetectorWeightsError(f"person-detector weights not found: {path} (train them "
-                                   "with python -m agent.perception.train_detector)")
+                                   "with python -m tools.detector.train in a checkout)")
     try:
         blob = torch.load(path, map_location="cpu", weights_only=True)
         meta = dict(blob["meta"])

@@ -10,10 +10,10 @@ import numpy as np
 import pytest
 
 from agent.perception import DetectorConfig, DetectorWeightsError, PersonDetector
-from agent.perception.eval_detector import iou
 from sim_bridge.camera import euler_to_quaternion
 from sim_bridge.dataset import LabelRule, jpeg_round_trip, place_person
 from sim_bridge.simulation import Simulation, SimulationConfig
+from tools.detector.evaluate import iou
 
 DISTANCES_M = (3.0, 6.0, 9.0, 12.0, 14.0)
 

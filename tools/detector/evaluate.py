@@ -1,6 +1,6 @@
 """Evaluate the person detector on an exported dataset (``python -m sim_bridge.dataset``).
 
-``python -m agent.perception.eval_detector --data DIR [--weights PT] [--threshold T]`` prints
+``python -m tools.detector.evaluate --data DIR [--weights PT] [--threshold T]`` prints
 precision and recall at IoU 0.5, overall, per world and per distance band (2–5, 5–10,
 10–15 m), and the median ms/frame of ``PersonDetector.detect`` on ONE core
 (``torch.set_num_threads(1)``), resize included.
@@ -165,7 +165,7 @@ def main(argv=None) -> None:
     import torch
     from tqdm import tqdm
 
-    from .detector import DetectorConfig, PersonDetector
+    from agent.perception.detector import DetectorConfig, PersonDetector
     torch.set_num_threads(1)
     det = PersonDetector(DetectorConfig(weights_path=args.weights,
                                         score_threshold=args.threshold))

@@ -1,6 +1,6 @@
 """Train the person detector on an exported dataset (``python -m sim_bridge.dataset``).
 
-``python -m agent.perception.train_detector --data DIR --out agent/perception/weights/person_detector.pt
+``python -m tools.detector.train --data DIR --out agent/perception/weights/person_detector.pt
 --epochs E`` trains :class:`~agent.perception.detector.PersonNet` (CenterNet losses: penalty-
 reduced focal loss on a Gaussian centre heatmap, L1 on the sub-cell offset and the log box
 size at the centre cell; cells inside 'ignore' boxes carry no heatmap loss), with horizontal
@@ -24,8 +24,9 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from .detector import STRIDE, PersonNet, decode
-from .eval_detector import evaluate, load_images, read_labels
+from agent.perception.detector import STRIDE, PersonNet, decode
+
+from .evaluate import evaluate, load_images, read_labels
 
 
 def prepare(data_dirs, input_size: int):
