@@ -99,8 +99,6 @@ class Mission:
     jobs: int | None = 1
     """Trials run at once on this machine (each a bridge + agent pair on its own cores); None
     (``jobs = "auto"`` in the file): one per CPU this process may use (:func:`resolve_jobs`)."""
-    block_episodes: int = 100
-    """Episodes per block of the paper's curves (Figures 5 and 6 use 100)."""
     baselines: tuple[str, ...] = ()
     """Hand-written policies flown on the test worlds the trials' ``best.pt`` is tested on
     (reactive | random)."""
@@ -110,7 +108,8 @@ class Mission:
     paper: PaperFigures = field(default_factory=PaperFigures)
     """The paper's figures for this setup."""
     train: dict[str, Any] = field(default_factory=dict)
-    """The ``[train]`` table: TrainConfig fields over the defaults (validated)."""
+    """The ``[train]`` table: TrainConfig fields over the defaults (validated; a
+    ``mission.block_episodes`` in the file is written here as ``block_episodes``)."""
     endurance: dict[str, Any] = field(default_factory=dict)
     """The ``[endurance]`` table (keys of ``kestrel endurance``'s flags)."""
 
@@ -123,9 +122,13 @@ class Mission:
             over.update(ARMS[explore] if explore in ARMS else {"explore.kind": explore})
         if seed is not None:
             over["seed"] = seed
-        if "block_episodes" not in self.train:
-            over["block_episodes"] = self.block_episodes
         return apply_overrides(cfg, over) if over else cfg
+
+    @property
+    def block_episodes(self) -> int:
+        """Episodes per block of the curves (Figures 5 and 6 use 100): the trials'
+        ``TrainConfig.block_episodes``, which ``mission.block_episodes`` sets."""
+        return self.train_config().block_episodes
 
 
 _MISSION_KEYS = {"name", "description", "explorations", "seeds", "jobs", "block_episodes",
@@ -242,6 +245,12 @@ def parse_mission(data: dict, path: Path) -> Mission:
     train = data.get("train", {})
     if not isinstance(train, dict):
         raise MissionError("[train] must be a table")
+    if "block_episodes" in m:  # what mission files say; the trials' config holds it
+        block = _int("mission.block_episodes", m["block_episodes"], 1)
+        if train.get("block_episodes", block) != block:
+            raise MissionError(f"mission.block_episodes = {block} and train.block_episodes = "
+                               f"{train['block_episodes']!r} disagree: give one")
+        train = {**train, "block_episodes": block}
     try:
         config_from_dict(train)
     except ConfigError as exc:
@@ -254,7 +263,6 @@ def parse_mission(data: dict, path: Path) -> Mission:
         explorations=_names("mission.explorations", m.get("explorations", ["guidance"]),
                             EXPLORATIONS, allow_empty=False),
         seeds=seeds, jobs=_jobs("mission.jobs", m.get("jobs", 1)),
-        block_episodes=_int("mission.block_episodes", m.get("block_episodes", 100), 1),
         baselines=_names("mission.baselines", m.get("baselines", []), BASELINES,
                          allow_empty=True),
         baseline_episodes=_int("mission.baseline_episodes", m.get("baseline_episodes", 10), 1),

@@ -81,7 +81,7 @@ def _baseline(out: Path, policy: str, seed: int, rewards: list[float]) -> None:
 
 def _mission(tmp_path: Path, arms, seeds, baselines=("reactive", "random")) -> Mission:
     return Mission(name="t", path=tmp_path / "t.toml", description="test",
-                   explorations=tuple(arms), seeds=tuple(seeds), block_episodes=10,
+                   explorations=tuple(arms), seeds=tuple(seeds), train={"block_episodes": 10},
                    baselines=tuple(baselines), baseline_episodes=4,
                    paper=PaperFigures(reward_ratio_guidance_vs_epsilon=1.7, steps_guidance=90,
                                       steps_epsilon=60, note="Roghair et al., Fig. 5"))

@@ -56,6 +56,10 @@ def test_quickstart_is_one_bounded_guidance_run():
     ("[mission\nname='x'\n", "not valid TOML"),
     ("[mission]\nname='x'\nbaselines=['reactive','reactive']\n", "repeat"),
     ("[mission]\nname='x'\n[paper]\nreward_ratio_guidance_vs_epsilon=-1\n", "paper.reward_ratio"),
+    ("[mission]\nname='x'\nblock_episodes=0\n", "mission.block_episodes = 0"),
+    ("[mission]\nname='x'\nblock_episodes=20\n[train]\nblock_episodes=50\n",
+     "mission.block_episodes = 20 and train.block_episodes = 50 disagree"),
+    ("[mission]\nname='x'\n[train]\nblock_episodes=0\n", "block_episodes"),
 ])
 def test_bad_mission_names_the_key(tmp_path, text, needle):
     f = tmp_path / "bad.toml"
@@ -63,6 +67,22 @@ def test_bad_mission_names_the_key(tmp_path, text, needle):
     with pytest.raises(MissionError) as e:
         load_mission(f)
     assert needle in str(e.value) and str(f) in str(e.value)
+
+
+@pytest.mark.parametrize("text, block", [
+    ("[mission]\nname='x'\nblock_episodes=20\n", 20),
+    ("[mission]\nname='x'\n[train]\nblock_episodes=30\n", 30),
+    ("[mission]\nname='x'\nblock_episodes=40\n[train]\nblock_episodes=40\n", 40),
+    ("[mission]\nname='x'\n", 100),  # TrainConfig's default
+])
+def test_one_block_size_for_the_report_and_the_trials(tmp_path, text, block):
+    """mission.block_episodes is how a mission file sets the trials' block_episodes: the
+    report's blocks and each trial's own summary use the same number."""
+    f = tmp_path / "m.toml"
+    f.write_text(text)
+    m = load_mission(f)
+    assert m.block_episodes == block
+    assert m.train_config("epsilon", 3).block_episodes == block
 
 
 def test_unknown_mission_name_lists_the_shipped_ones():
