@@ -256,7 +256,7 @@ class KestrelEnvSource:
     def make(self):
         from agent.env import make_avoid_env
         self._ensure_bridge()
-        return make_avoid_env(url=self.url, config=self.cfg.env,
+        return make_avoid_env(self.url, config=self.cfg.env,
                               detector="auto" if self.spec.detector else False,
                               frame_stack=self.frame_stack)
 

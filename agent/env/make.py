@@ -12,10 +12,10 @@ from .config import EnvConfig
 from .uav_env import KestrelAvoidEnv
 
 
-def make_avoid_env(url: str | None = None, *, link=None, config: EnvConfig | None = None,
+def make_avoid_env(link, *, config: EnvConfig | None = None,
                    detector="auto", render_mode: str | None = None,
                    frame_stack: int | None = None, connect_timeout_s: float = 30.0) -> gym.Env:
-    """``KestrelAvoidEnv(url=url, link=link, …)`` wrapped in
+    """``KestrelAvoidEnv(link, …)`` (``link``: a link URL, or an open link) wrapped in
     ``FrameStackObservation(env, stack, padding_type="reset")``.
 
     Observation: float32 (stack, H, W) in [0, 1], oldest first, newest LAST; ``stack`` =
@@ -35,6 +35,6 @@ def make_avoid_env(url: str | None = None, *, link=None, config: EnvConfig | Non
         raise ValueError(f"frame_stack must be an int >= 1, got {stack!r}")
     if stack != cfg.frame_stack:
         cfg = dataclasses.replace(cfg, frame_stack=stack)
-    env = KestrelAvoidEnv(link, url=url, config=cfg, detector=detector,
+    env = KestrelAvoidEnv(link, config=cfg, detector=detector,
                           render_mode=render_mode, connect_timeout_s=connect_timeout_s)
     return FrameStackObservation(env, stack, padding_type="reset")

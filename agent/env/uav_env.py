@@ -88,9 +88,9 @@ class KestrelAvoidEnv(gym.Env):
     """Vision-based obstacle avoidance over a MAVLink link (lockstep Kestrel bridge).
 
     Observation: one shaped depth state, float32 (state_height_px, state_width_px) in [0, 1],
-    the newest; ``make_avoid_env`` stacks them. Construct with ``link=`` (an open, connected
-    lockstep link; not closed by the env) or ``url=`` / ``link_config=`` (the env opens,
-    connects and closes its own link).
+    the newest; ``make_avoid_env`` stacks them. ``link``: a link URL (a string: the env opens,
+    connects and closes its own link, configured from ``config``: clock, ``step_s``,
+    ``step_timeout_s``) or an open, connected link (not closed by the env).
 
     ``detector``: ``"auto"`` (default) loads the trained PersonDetector and raises
     DetectorUnavailable when it cannot; ``False``: no detector (NoDetector); or an object
@@ -101,8 +101,7 @@ class KestrelAvoidEnv(gym.Env):
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 5}
 
-    def __init__(self, link=None, *, url: str | None = None,
-                 link_config: LinkConfig | None = None, config: EnvConfig | None = None,
+    def __init__(self, link, *, config: EnvConfig | None = None,
                  detector="auto", render_mode: str | None = None,
                  connect_timeout_s: float = 30.0) -> None:
         super().__init__()
@@ -115,11 +114,10 @@ class KestrelAvoidEnv(gym.Env):
         self.observation_space = gym.spaces.Box(
             0.0, 1.0, (cfg.state_height_px, cfg.state_width_px), np.float32)
         self.detector = resolve_detector(detector, cfg.detector_threads)
-        self._owns_link = link is None
-        if link is None and link_config is None and url is None:
-            raise ValueError("give link=, url= or link_config=")
-        self.link = link if link is not None else self._open_link(url, link_config,
-                                                                    connect_timeout_s)
+        if link is None:
+            raise ValueError("link: give a link URL or an open link")
+        self._owns_link = isinstance(link, str)
+        self.link = self._open_link(link, connect_timeout_s) if self._owns_link else link
         try:
             check_vehicle(self.link, cfg)
             self.geofence_radius_m = self._geofence()
@@ -139,14 +137,11 @@ class KestrelAvoidEnv(gym.Env):
         self.timings_s: dict[str, float] = {}
 
     # ------------------------------------------------------------------ setup
-    def _open_link(self, url: str | None, link_config: LinkConfig | None,
-                   connect_timeout_s: float):
-        """Open and connect the env's own lockstep link (closed on a failed connect)."""
-        if link_config is None:
-            link_config = LinkConfig(url=url, clock=self.config.clock,
-                                     step_timeout_s=self.config.step_timeout_s,
-                                     step_s=self.config.step_s)
-        link = open_link(link_config)
+    def _open_link(self, url: str, connect_timeout_s: float):
+        """Open and connect the env's own link at ``url`` (closed on a failed connect)."""
+        link = open_link(LinkConfig(url=url, clock=self.config.clock,
+                                    step_timeout_s=self.config.step_timeout_s,
+                                    step_s=self.config.step_s))
         try:
             link.connect(timeout_s=connect_timeout_s)
         except BaseException:

@@ -60,7 +60,7 @@ def test_climbing_ends_the_episode_out_of_bounds_at_the_ceiling(empty_bridge):
     ceiling = cfg.max_altitude_m
     up = action_table()[action_index("up")]
     climb_m_s = -up.down_m_s  # 0.3 m/s
-    env = KestrelAvoidEnv(url=empty_bridge.url, config=cfg, detector=False)
+    env = KestrelAvoidEnv(empty_bridge.url, config=cfg, detector=False)
     try:
         _, info = env.reset(seed=0)
         assert -info["position_ned_m"][2] == pytest.approx(START_ALTITUDE_M, abs=0.05)

@@ -163,7 +163,7 @@ def test_reactive_policy_turns_toward_the_open_side():
 
 # ------------------------------------------------------------------ through the bridge
 def test_check_env_passes(simple_bridge):
-    env = KestrelAvoidEnv(url=simple_bridge.url, config=EnvConfig(max_steps=50), detector=False)
+    env = KestrelAvoidEnv(simple_bridge.url, config=EnvConfig(max_steps=50), detector=False)
     try:
         check_env(env, skip_render_check=True)
         assert env.observation_space.shape == (84, 84)
@@ -207,13 +207,13 @@ def test_injected_detector_shapes_depth_and_feeds_the_reward(simple_bridge):
     box = (49, 18, 111, 142)  # centred, large (RGB 160x160)
     cfg = EnvConfig(max_steps=5)
     # one client at a time: the bridge's endpoint latches its partner (docs/mavlink.md)
-    plain = KestrelAvoidEnv(url=simple_bridge.url, config=cfg, detector=False)
+    plain = KestrelAvoidEnv(simple_bridge.url, config=cfg, detector=False)
     try:
         obs_p, _ = plain.reset(seed=4)
         _, r_p, *_ = plain.step(1)
     finally:
         plain.close()
-    env = KestrelAvoidEnv(url=simple_bridge.url, config=cfg, detector=FixedDetector(box))
+    env = KestrelAvoidEnv(simple_bridge.url, config=cfg, detector=FixedDetector(box))
     try:
         obs, info = env.reset(seed=4)
         obs2, r, term, trunc, info = env.step(1)
@@ -227,7 +227,7 @@ def test_injected_detector_shapes_depth_and_feeds_the_reward(simple_bridge):
 
 
 def test_flying_into_a_wall_is_a_collision(wall_bridge):
-    env = KestrelAvoidEnv(url=wall_bridge.url, config=EnvConfig(max_steps=60), detector=False)
+    env = KestrelAvoidEnv(wall_bridge.url, config=EnvConfig(max_steps=60), detector=False)
     try:
         env.reset(seed=0)
         for _ in range(60):
@@ -243,7 +243,7 @@ def test_flying_into_a_wall_is_a_collision(wall_bridge):
 
 def test_geofence_out_of_bounds(wall_bridge):
     cfg = EnvConfig(max_steps=60, geofence_radius_m=1.5)
-    env = KestrelAvoidEnv(url=wall_bridge.url, config=cfg, detector=False)
+    env = KestrelAvoidEnv(wall_bridge.url, config=cfg, detector=False)
     try:
         env.reset(seed=0)
         for _ in range(60):
@@ -308,7 +308,7 @@ def test_real_detector_finds_the_person_where_the_world_put_them(person_bridge):
     projected pixels; yawing right sweeps the person from the right of the image to the
     left, and the box follows the projection (horizontal only: a turn rolls and pitches the
     vehicle, which moves the image vertically)."""
-    env = KestrelAvoidEnv(url=person_bridge.url, config=EnvConfig(max_steps=20))
+    env = KestrelAvoidEnv(person_bridge.url, config=EnvConfig(max_steps=20))
     try:
         obs, info = env.reset(seed=1)
         u, v_head, v_feet = _person_pixels(info)
@@ -348,7 +348,7 @@ def test_closer_person_is_a_larger_box_on_the_bearing_side(person_bridge):
     the column the person's bearing gives (right of centre: the world put them 2 m right),
     it grows as the range shrinks (height ~ 1/range), and BB_penalty grows with it while
     BB_distance grows as the bearing opens."""
-    env = KestrelAvoidEnv(url=person_bridge.url, config=EnvConfig(max_steps=20))
+    env = KestrelAvoidEnv(person_bridge.url, config=EnvConfig(max_steps=20))
     try:
         _, info = env.reset(seed=1)
         seen = []

@@ -120,7 +120,7 @@ def test_stacked_obs_equal_a_hand_built_stack_of_single_frames(bridge):
     the unwrapped env's frames stacked as the old env did (reset fills, then each step shifts
     one frame in, newest last); the sim clock runs the vehicle's KS_STEP_S."""
     actions = RandomPolicy(seed=11).rng.integers(10, size=7).tolist()
-    single = KestrelAvoidEnv(url=bridge.url, config=_cfg(max_steps=20), detector=False)
+    single = KestrelAvoidEnv(bridge.url, config=_cfg(max_steps=20), detector=False)
     try:
         frames, info = _fly(single, 3, actions)
         assert all(f.shape == (84, 84) and f.dtype == np.float32 for f in frames)
@@ -181,7 +181,7 @@ def test_step_s_other_than_ks_step_s_is_refused(bridge):
 
 def test_max_depth_beyond_the_cameras_range_is_refused_a_smaller_one_clips(bridge):
     with pytest.raises(EnvConfigMismatch) as ei:
-        KestrelAvoidEnv(url=bridge.url, config=_cfg(max_depth_m=25.0), detector=False)
+        KestrelAvoidEnv(bridge.url, config=_cfg(max_depth_m=25.0), detector=False)
     msg = str(ei.value)
     assert "max_depth_m" in msg and "KS_CAM_MAX_M" in msg and "25" in msg and "20" in msg
     env = make_avoid_env(bridge.url, config=_cfg(max_depth_m=10.0), detector=False)
@@ -190,6 +190,29 @@ def test_max_depth_beyond_the_cameras_range_is_refused_a_smaller_one_clips(bridg
         assert obs.max() == 1.0  # the sky (20 m) is clipped to 10 m = 1.0
     finally:
         env.close()
+
+
+def test_a_url_gives_the_env_its_own_link_an_open_link_stays_the_callers(bridge):
+    """One way to say which link: a URL (the env opens it with its config's clock and step,
+    and closes it) or an open link (used as it is, never closed by the env)."""
+    with pytest.raises(ValueError, match="link: give a link URL or an open link"):
+        KestrelAvoidEnv(None, config=_cfg(), detector=False)
+    env = KestrelAvoidEnv(bridge.url, config=_cfg(), detector=False)
+    own = env.link
+    assert own.config.url == bridge.url and own.config.clock is ClockMode.LOCKSTEP
+    assert own.config.step_s == env.config.step_s
+    env.close()
+    assert env.link is None
+    link = LinkProxy(bridge.url)
+    closed = []
+    link.close = lambda: closed.append(True)  # what the env would call
+    try:
+        env = KestrelAvoidEnv(link, config=_cfg(), detector=False)
+        assert env.link is link
+        env.close()
+        assert closed == [] and env.link is link
+    finally:
+        link._link.close()
 
 
 def test_a_vehicle_without_the_parameters_skips_the_checks(bridge, caplog):
@@ -226,7 +249,7 @@ def test_a_detector_that_fails_to_build_is_an_error_with_the_cause(tmp_path, mon
     broken.write_bytes(b"not a torch file")
     monkeypatch.setattr(detectors, "WEIGHTS_PATH", broken)
     with pytest.raises(DetectorUnavailable) as ei:
-        KestrelAvoidEnv(url="udpout:127.0.0.1:9", config=_cfg(), detector="auto")
+        KestrelAvoidEnv("udpout:127.0.0.1:9", config=_cfg(), detector="auto")
     msg = str(ei.value)
     assert str(broken) in msg and "DetectorWeightsError" in msg and "unreadable" in msg
 

@@ -145,7 +145,7 @@ def test_through_the_bridge_layouts_differ_repeat_exactly_and_stay(layout_bridge
 
 @pytest.mark.timeout(120)
 def test_the_env_passes_its_layout_option_and_reports_it(layout_bridge):
-    env = KestrelAvoidEnv(url=layout_bridge.url, config=EnvConfig(max_steps=3), detector=False)
+    env = KestrelAvoidEnv(layout_bridge.url, config=EnvConfig(max_steps=3), detector=False)
     try:
         obs_a, info = env.reset(seed=WORLD_SEED, options={"layout": 101})
         assert info["layout_seed"] == 101 and info["world_seed"] == WORLD_SEED

@@ -8,7 +8,7 @@ from agent.learn.world_seeds import train_world_seed
 n = int(sys.argv[1]); out = sys.argv[2]; seed = int(sys.argv[3]) if len(sys.argv) > 3 else 0
 r = BridgeRunner("simple", seed=seed, log_path=Path(f"/tmp/probe/bridge{seed}.log")).start()
 cfg = EnvConfig(max_altitude_m=2.5)
-env = make_avoid_env(url=r.url, config=cfg, detector="auto")
+env = make_avoid_env(r.url, config=cfg, detector="auto")
 rng = np.random.default_rng(seed)
 O = np.zeros((n, 4, 84, 84), np.float16); A = np.zeros(n, np.int64); N = np.zeros((n, 4, 84, 84), np.float16)
 D = np.zeros(n, bool)
