@@ -33,7 +33,8 @@ from mission import cli_output as say
 log = logging.getLogger("kestrel.train")
 
 DEFAULT_MISSION = "quickstart"
-"""What ``kestrel train`` with no --config/--mission trains (mission/missions/quickstart.toml)."""
+"""What ``kestrel train`` with no --config (alias --mission) trains
+(mission/missions/quickstart.toml)."""
 
 EXIT_CODES = {"completed": 0, "stopped": 130, "diverged": 3, "no_updates": 5}
 
@@ -43,9 +44,11 @@ class TrainCliError(RuntimeError):
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--config", metavar="FILE", help="TOML config (a run's config.toml works)")
-    p.add_argument("--mission", metavar="NAME|FILE",
-                   help="train a mission's setup (default: quickstart, when no --config)")
+    p.add_argument("--config", "--mission", dest="config", metavar="FILE|NAME",
+                   help="what to train: a TOML config (a run's config.toml works) or a mission "
+                        "(a shipped name, e.g. paper-simple, or a mission file: its [train] "
+                        f"setup with its first seed); --mission is the same flag (default: "
+                        f"the {DEFAULT_MISSION} mission)")
     p.add_argument("--world", help="empty | simple | complex | world file (default simple)")
     p.add_argument("--env-id", metavar="ID", help="a registered gymnasium id, e.g. CartPole-v1")
     p.add_argument("--explore", choices=["epsilon", "convergence", "guidance"],
@@ -101,9 +104,35 @@ def _overrides(args: argparse.Namespace) -> dict:
     return overrides
 
 
+def _is_mission_file(path: Path) -> bool:
+    """True for a readable TOML file with a ``[mission]`` table (anything else is read as a
+    config, which says what is wrong with it)."""
+    try:
+        return isinstance(tomllib.loads(path.read_text(encoding="utf-8")).get("mission"), dict)
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError):
+        return False
+
+
+def load_setup(name_or_file: str):
+    """What ``--config`` (alias ``--mission``) names → TrainConfig: a TOML config (a run's
+    ``config.toml``), or a mission — a shipped mission's name, or a file with a ``[mission]``
+    table — whose ``[train]`` setup is taken with its first seed. ConfigError or MissionError
+    saying what is wrong."""
+    from agent.learn.config import load_config
+    from mission.mission_file import load_mission
+    p = Path(name_or_file)
+    if not p.is_file() and p.suffix != ".toml" and len(p.parts) == 1:
+        mission = load_mission(name_or_file)  # a shipped name (the error lists them)
+    elif _is_mission_file(p):
+        mission = load_mission(p)
+    else:
+        return load_config(p)
+    return mission.train_config(seed=mission.seeds[0])
+
+
 def resolve_config(args: argparse.Namespace):
-    """Config file (or the run's config.toml on --resume) → flags → --set overrides."""
-    from agent.learn.config import ConfigError, TrainConfig, apply_overrides, load_config
+    """Config or mission (or the run's config.toml on --resume) → flags → --set overrides."""
+    from agent.learn.config import ConfigError, TrainConfig, apply_overrides
     base_file = args.config
     if args.resume and not base_file:
         if not args.run_dir:
@@ -113,18 +142,14 @@ def resolve_config(args: argparse.Namespace):
             raise TrainCliError(f"--resume: {cand} does not exist (the run never started): "
                                 "start it without --resume")
         base_file = str(cand)
-    from mission.mission_file import MissionError, load_mission
-    if args.mission and base_file:
-        raise TrainCliError("give --config or --mission, not both")
+    from mission.mission_file import MissionError
     try:
         if base_file:
-            cfg = load_config(base_file)
+            cfg = load_setup(base_file)  # with --env-id too: the file's setup is kept
         else:
-            mission = load_mission(args.mission or DEFAULT_MISSION)
             # --env-id alone trains that env from the config's defaults (quickstart's [train]
-            # is the Kestrel env's); a mission named with it keeps its [train] setup
-            cfg = (mission.train_config(seed=mission.seeds[0])
-                   if args.mission or not args.env_id else TrainConfig())
+            # is the Kestrel env's)
+            cfg = load_setup(DEFAULT_MISSION) if not args.env_id else TrainConfig()
         overrides = _overrides(args)
         if overrides:
             cfg = apply_overrides(cfg, overrides)
@@ -153,20 +178,19 @@ def config_diff(old, new) -> list[tuple[str, object, object]]:
 def resolve_resume(args: argparse.Namespace, run_dir: Path):
     """``--resume``: (config, the checkpoint found or None, the changes asked for).
 
-    The newest readable checkpoint's own config is the run's; ``config.toml`` (or
-    ``--config``) and the flags must agree with it: a field that differs is refused, naming
+    The newest readable checkpoint's own config is the run's; ``config.toml`` (or what
+    ``--config``/``--mission`` names) and the flags must agree with it: a field that differs is refused, naming
     it, unless ``--allow-config-change`` (then the change is returned, to be recorded). With
     no checkpoint: refused when the directory holds episodes; else a fresh start from
     ``config.toml`` and the flags."""
     import tomllib
 
     from agent.learn.checkpoint import CheckpointError, CheckpointManager
-    from agent.learn.config import ConfigError, apply_overrides, config_from_dict, load_config
+    from agent.learn.config import ConfigError, apply_overrides, config_from_dict
     from agent.learn.trainer import count_rows
+    from mission.mission_file import MissionError
     if not run_dir.is_dir():
         raise TrainCliError(f"--resume: {run_dir} is not a run directory")
-    if args.mission:
-        raise TrainCliError("--resume takes the config from the run's checkpoint: drop --mission")
     try:
         found = CheckpointManager(run_dir).load_latest()
     except CheckpointError as exc:
@@ -186,20 +210,22 @@ def resolve_resume(args: argparse.Namespace, run_dir: Path):
     except (KeyError, TypeError, tomllib.TOMLDecodeError, ConfigError) as exc:
         raise TrainCliError(f"--resume: {found[0]} carries no usable config ({exc}): start "
                             "fresh with another --run-dir") from None
-    base_file = Path(args.config) if args.config else run_dir / "config.toml"
+    run_file = run_dir / "config.toml"
+    source = args.config or (str(run_file) if run_file.exists() else None)
     try:
-        asked = load_config(base_file) if base_file.exists() else ckpt_cfg
+        asked = load_setup(source) if source else ckpt_cfg
         overrides = _overrides(args)
         if overrides:
             asked = apply_overrides(asked, overrides)
-    except ConfigError as exc:
-        raise TrainCliError(f"config: {exc} (the checkpoint holds the run's config: remove "
-                            f"{base_file} to use it)") from None
+    except (ConfigError, MissionError) as exc:
+        fix = "drop --config" if args.config else f"remove {run_file}"
+        raise TrainCliError(f"config: {exc} (the checkpoint holds the run's config: {fix} to "
+                            "use it)") from None
     changes = config_diff(ckpt_cfg, asked)
     if changes and not args.allow_config_change:
         fields = ", ".join(f"{k} ({a!r} -> {b!r})" for k, a, b in changes)
-        raise TrainCliError(f"--resume: {base_file.name if base_file.exists() else 'the flags'}"
-                            f"{' and flags' if overrides and base_file.exists() else ''} "
+        raise TrainCliError(f"--resume: {Path(source).name if source else 'the flags'}"
+                            f"{' and flags' if overrides and source else ''} "
                             f"differ from the checkpoint's config in {fields}: drop those "
                             "flags (or restore config.toml), or pass --allow-config-change "
                             "to change them (recorded in config-changes.log)")

@@ -127,6 +127,38 @@ def test_train_with_a_mission_and_an_env_id_keeps_the_missions_train_setup(tmp_p
     assert alone.env_id == "CartPole-v1" and alone.d3qn.batch_size != 16
 
 
+def test_train_config_and_mission_are_one_flag(tmp_path, capsys):
+    """``kestrel train --mission X`` is ``--config X``: a shipped mission's name, a mission
+    file or a config file, whichever flag names it, through one reading."""
+    import argparse
+
+    from agent.learn.config import config_to_dict, to_toml
+    from mission.train import TrainCliError, add_arguments, resolve_config
+    p = argparse.ArgumentParser()
+    add_arguments(p)
+
+    def cfg(*argv):
+        return config_to_dict(resolve_config(p.parse_args(list(argv))))
+
+    quick = load_mission("quickstart")
+    assert cfg("--mission", "quickstart") == cfg("--config", "quickstart") == cfg() == \
+        config_to_dict(quick.train_config(seed=quick.seeds[0]))
+    m = tmp_path / "m.toml"
+    m.write_text("[mission]\nname='m'\nseeds=[4]\n[train]\nepisodes=7\n")
+    assert cfg("--config", str(m)) == cfg("--mission", str(m))
+    assert (cfg("--config", str(m))["episodes"], cfg("--config", str(m))["seed"]) == (7, 4)
+    run_cfg = tmp_path / "config.toml"  # a run's config.toml: a config, not a mission
+    run_cfg.write_text(to_toml(resolve_config(p.parse_args(["--mission", str(m)]))))
+    assert cfg("--mission", str(run_cfg)) == cfg("--config", str(run_cfg)) == cfg("--config", str(m))
+    assert p.parse_args(["--mission", "a"]).config == "a"
+    p.print_help()
+    assert "--config FILE|NAME, --mission FILE|NAME" in " ".join(capsys.readouterr().out.split())
+    with pytest.raises(TrainCliError, match="no mission 'nonesuch': shipped missions are"):
+        resolve_config(p.parse_args(["--config", "nonesuch"]))
+    with pytest.raises(TrainCliError, match="none.toml: cannot read"):
+        resolve_config(p.parse_args(["--mission", str(tmp_path / "none.toml")]))
+
+
 def test_jobs_auto_is_one_trial_per_cpu_of_this_process(monkeypatch):
     import os
 
