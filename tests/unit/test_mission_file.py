@@ -56,6 +56,10 @@ def test_quickstart_is_one_bounded_guidance_run():
     ("[mission\nname='x'\n", "not valid TOML"),
     ("[mission]\nname='x'\nbaselines=['reactive','reactive']\n", "repeat"),
     ("[mission]\nname='x'\n[paper]\nreward_ratio_guidance_vs_epsilon=-1\n", "paper.reward_ratio"),
+    ("[mission]\nname='x'\nblock_episodes=0\n", "mission.block_episodes = 0"),
+    ("[mission]\nname='x'\nblock_episodes=20\n[train]\nblock_episodes=50\n",
+     "mission.block_episodes = 20 and train.block_episodes = 50 disagree"),
+    ("[mission]\nname='x'\n[train]\nblock_episodes=0\n", "block_episodes"),
 ])
 def test_bad_mission_names_the_key(tmp_path, text, needle):
     f = tmp_path / "bad.toml"
@@ -63,6 +67,22 @@ def test_bad_mission_names_the_key(tmp_path, text, needle):
     with pytest.raises(MissionError) as e:
         load_mission(f)
     assert needle in str(e.value) and str(f) in str(e.value)
+
+
+@pytest.mark.parametrize("text, block", [
+    ("[mission]\nname='x'\nblock_episodes=20\n", 20),
+    ("[mission]\nname='x'\n[train]\nblock_episodes=30\n", 30),
+    ("[mission]\nname='x'\nblock_episodes=40\n[train]\nblock_episodes=40\n", 40),
+    ("[mission]\nname='x'\n", 100),  # TrainConfig's default
+])
+def test_one_block_size_for_the_report_and_the_trials(tmp_path, text, block):
+    """mission.block_episodes is how a mission file sets the trials' block_episodes: the
+    report's blocks and each trial's own summary use the same number."""
+    f = tmp_path / "m.toml"
+    f.write_text(text)
+    m = load_mission(f)
+    assert m.block_episodes == block
+    assert m.train_config("epsilon", 3).block_episodes == block
 
 
 def test_unknown_mission_name_lists_the_shipped_ones():
@@ -105,6 +125,38 @@ def test_train_with_a_mission_and_an_env_id_keeps_the_missions_train_setup(tmp_p
     assert (cfg.env_id, cfg.episodes, cfg.d3qn.batch_size, cfg.seed) == ("CartPole-v1", 7, 16, 4)
     alone = resolve_config(p.parse_args(["--env-id", "CartPole-v1"]))  # the config's defaults
     assert alone.env_id == "CartPole-v1" and alone.d3qn.batch_size != 16
+
+
+def test_train_config_and_mission_are_one_flag(tmp_path, capsys):
+    """``kestrel train --mission X`` is ``--config X``: a shipped mission's name, a mission
+    file or a config file, whichever flag names it, through one reading."""
+    import argparse
+
+    from agent.learn.config import config_to_dict, to_toml
+    from mission.train import TrainCliError, add_arguments, resolve_config
+    p = argparse.ArgumentParser()
+    add_arguments(p)
+
+    def cfg(*argv):
+        return config_to_dict(resolve_config(p.parse_args(list(argv))))
+
+    quick = load_mission("quickstart")
+    assert cfg("--mission", "quickstart") == cfg("--config", "quickstart") == cfg() == \
+        config_to_dict(quick.train_config(seed=quick.seeds[0]))
+    m = tmp_path / "m.toml"
+    m.write_text("[mission]\nname='m'\nseeds=[4]\n[train]\nepisodes=7\n")
+    assert cfg("--config", str(m)) == cfg("--mission", str(m))
+    assert (cfg("--config", str(m))["episodes"], cfg("--config", str(m))["seed"]) == (7, 4)
+    run_cfg = tmp_path / "config.toml"  # a run's config.toml: a config, not a mission
+    run_cfg.write_text(to_toml(resolve_config(p.parse_args(["--mission", str(m)]))))
+    assert cfg("--mission", str(run_cfg)) == cfg("--config", str(run_cfg)) == cfg("--config", str(m))
+    assert p.parse_args(["--mission", "a"]).config == "a"
+    p.print_help()
+    assert "--config FILE|NAME, --mission FILE|NAME" in " ".join(capsys.readouterr().out.split())
+    with pytest.raises(TrainCliError, match="no mission 'nonesuch': shipped missions are"):
+        resolve_config(p.parse_args(["--config", "nonesuch"]))
+    with pytest.raises(TrainCliError, match="none.toml: cannot read"):
+        resolve_config(p.parse_args(["--mission", str(tmp_path / "none.toml")]))
 
 
 def test_jobs_auto_is_one_trial_per_cpu_of_this_process(monkeypatch):
