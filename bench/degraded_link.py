@@ -111,10 +111,11 @@ def main(argv: list[str] | None = None) -> int:
     print(f"\nmachine: {platform.machine()}, {os.cpu_count()} cores, load {load0:.1f} → "
           f"{os.getloadavg()[0]:.1f}; {a.episodes} episodes × ≤ {a.max_steps} steps, "
           f"{a.world} world, {a.policy} policy, seeds {a.seed}…{a.seed + a.episodes - 1}\n")
-    keys = ["frames_ok", "frames_dropped", "packets_lost", "packets_duplicated",
-            "packets_reordered", "heartbeat_losses", "parser.stale_after_reset",
-            "parser.out_of_order"]
-    drop_keys = sorted({k for r in res for k in r["link"] if k.startswith("frame_drops.")})
+    keys = ["frames_ok", "frame_drops", "packets_lost", "packets_duplicated",
+            "packets_reordered", "heartbeat_losses", "packets_stale_after_reset",
+            "telemetry_out_of_order"]
+    drop_keys = sorted({k for r in res for k, v in r["link"].items()
+                        if k.startswith("frame_drops_") and v})
     print("| | " + " | ".join(r["name"] + (" (" + " ".join(r["proxy"]) + ")" if r["proxy"] else "")
                                 for r in res) + " |")
     print("|---|" + "---|" * len(res))

@@ -19,26 +19,26 @@ from array import array
 from pathlib import Path
 
 from agent.learn import atomic
+from agent.link.health import LINK_COUNTERS
 from mission.proc_stats import CpuMeter
 
 FIELDS = (
     "elapsed_s", "episodes", "steps", "statuses",
     "agent_rss_mb", "agent_cpu_pct", "agent_threads", "agent_fds",
     "bridge_rss_mb", "bridge_cpu_pct", "bridge_threads", "bridge_fds",
-    "heartbeats", "heartbeat_age_s", "heartbeat_losses", "link_lost",
-    "packets_received", "packets_lost", "loss_frac", "duplicates", "reordered",
-    "crc_failures", "unparsed_bytes", "decode_errors",
-    "frames_ok", "frame_drops", "frame_drops_period",
+    "heartbeat_age_s", "link_lost", *LINK_COUNTERS, "loss_frac", "frame_drops_period",
     "frame_latency_p50_ms", "frame_latency_p95_ms", "frame_latency_max_ms",
     "frame_age_p50_ms", "frame_age_p95_ms", "stale_steps", "late_steps",
     "step_interval_p50_ms", "step_interval_p95_ms", "step_interval_p99_ms",
     "step_interval_max_ms",
     "stream_interval_p50_ms", "stream_interval_p95_ms", "stream_interval_max_ms",
-    "stream_rate_hz", "setpoints_sent", "command_timeouts",
+    "stream_rate_hz",
     "statustexts", "warnings", "failsafes", "mode_changes", "flight_mode",
     "bridge_restarts", "reconnects",
 )
-"""Columns of endurance.csv. Counters are cumulative over the run (over reconnects too);
+"""Columns of endurance.csv: the link's counters under their own names
+(``agent.link.health.LINK_COUNTERS``) among them. Counters are cumulative over the run (over
+reconnects too);
 ``*_period`` columns, ``loss_frac`` (lost / expected packets), ``*_cpu_pct`` and the
 step-interval, frame-latency and frame-age percentiles are over the sample period; the
 ``stream_*`` columns are the link's window of its last ``LinkConfig.jitter_window`` (2,000)
@@ -52,10 +52,6 @@ episode's start). An episode still flying when the run ends has status ``running
 EVENT_FIELDS = ("elapsed_s", "episode", "kind", "detail")
 """events.csv: ``statustext`` (severity: text), ``mode`` (old -> new), ``heartbeat_lost``,
 ``bridge_restarted``, ``reconnect``, ``link_unrecoverable``."""
-
-LINK_COUNTERS = ("heartbeats", "heartbeat_losses", "packets_received", "packets_lost",
-                 "duplicates", "reordered", "crc_failures", "unparsed_bytes", "decode_errors",
-                 "frames_ok", "frame_drops", "setpoints_sent", "command_timeouts")
 
 WARNING_SEVERITY = 4
 """MAV_SEVERITY_WARNING: STATUSTEXTs at this level or more severe count as ``warnings``."""
@@ -78,18 +74,6 @@ def percentile(values, q: float) -> float:
 
 def _ms(x: float) -> float | str:
     return "" if x is None or not math.isfinite(x) else round(1000.0 * x, 3)
-
-
-def link_counters(h) -> dict:
-    """The cumulative counters of a ``LinkHealth``."""
-    seq, p = h.sequence_total, h.parser
-    return {"heartbeats": h.heartbeats_received, "heartbeat_losses": h.heartbeat_losses,
-            "packets_received": seq.received, "packets_lost": seq.lost,
-            "duplicates": seq.duplicates, "reordered": seq.reordered,
-            "crc_failures": p.bad_crc, "unparsed_bytes": p.unparsed_bytes,
-            "decode_errors": p.decode_errors, "frames_ok": sum(h.frames_ok.values()),
-            "frame_drops": sum(h.frame_drops.values()), "setpoints_sent": h.setpoints_sent,
-            "command_timeouts": h.command_timeouts}
 
 
 class Recorder:
@@ -123,9 +107,7 @@ class Recorder:
         self.step_intervals_s = array("f")
         self.frame_latency_s = array("f")
         self.frame_age_s = array("f")
-        self.frame_drops_by_reason: dict[str, int] = {}
         self._retired = dict.fromkeys(LINK_COUNTERS, 0)
-        self._retired_drops: dict[str, int] = {}
         self._prev = dict.fromkeys(LINK_COUNTERS, 0)
         self._last_text_wall = time.monotonic()
         self._mode = None
@@ -168,11 +150,8 @@ class Recorder:
                 except Exception:  # noqa: BLE001 - a link that cannot report: counts lost
                     h = None
                 if h is not None:
-                    for k, v in link_counters(h).items():
+                    for k, v in h.counters().items():
                         self._retired[k] += v
-                    for r, n in h.frame_drops.items():
-                        key = getattr(r, "value", str(r))
-                        self._retired_drops[key] = self._retired_drops.get(key, 0) + n
             self._hb_losses_seen = 0
             self.stepper.swap_link(link)
             self._mode = None
@@ -245,18 +224,13 @@ class Recorder:
         self._proc_columns(row, "bridge", s, pct)
         p = self.stepper.take_period()
         with self._lock:
-            cur, drops, h = dict.fromkeys(LINK_COUNTERS, 0), {}, None
+            cur, h = dict.fromkeys(LINK_COUNTERS, 0), None
             try:
                 h = self.stepper.link.health()
-                cur = link_counters(h)
-                drops = {getattr(r, "value", str(r)): n for r, n in h.frame_drops.items()}
+                cur = h.counters()
             except Exception:  # noqa: BLE001, S110 - no link (a reconnect): retired counts
                 pass
             tot = {k: self._retired[k] + cur[k] for k in LINK_COUNTERS}
-            by_reason = dict(self._retired_drops)
-            for k, n in drops.items():
-                by_reason[k] = by_reason.get(k, 0) + n
-            self.frame_drops_by_reason = by_reason
             d_recv = tot["packets_received"] - self._prev["packets_received"]
             d_lost = tot["packets_lost"] - self._prev["packets_lost"]
             row.update(tot)
@@ -412,7 +386,6 @@ def summarise(rec: Recorder, samples: list[dict], args, growth: dict, flags: lis
     lost = _num(last.get("packets_lost")) or 0
     link = {k: _num(last.get(k)) for k in LINK_COUNTERS}
     link["loss_frac"] = lost / (recv + lost) if recv + lost else 0.0
-    link["frame_drops_by_reason"] = rec.frame_drops_by_reason
     link["stale_steps"] = _num(last.get("stale_steps"))
     link["late_steps"] = _num(last.get("late_steps"))
     stream_p95 = _col(samples, "stream_interval_p95_ms")
@@ -476,7 +449,8 @@ def print_summary(console, s: dict, out: Path) -> None:
         ("statuses", ", ".join(f"{k}: {v}" for k, v in s["statuses"].items()) or "—"),
         ("packets received / lost", (f"{f(ln['packets_received'])} / {f(ln['packets_lost'])} "
                                      f"({100 * ln['loss_frac']:.3g} %)")),
-        ("CRC failures / unparsed bytes", f"{f(ln['crc_failures'])} / {f(ln['unparsed_bytes'])}"),
+        ("bad CRC packets / unparsed bytes",
+         f"{f(ln['packets_bad_crc'])} / {f(ln['unparsed_bytes'])}"),
         ("frames ok / dropped", f"{f(ln['frames_ok'])} / {f(ln['frame_drops'])}"),
         ("heartbeat losses", f(ln["heartbeat_losses"])),
         ("step interval p50/p95/p99/max (ms)",

@@ -300,28 +300,12 @@ def fly_episode(env, policy, seed: int, episode: int, video=None, pbar=None,
             "world_seed": world_seed, "layout_seed": layout_seed}
 
 
-def link_counters(env) -> dict:
-    """What the env's link counted (frames whole and dropped by reason, packets lost, stale,
-    reordered and bad ones): the numbers behind "no frame that failed its checks was used"."""
-    link = getattr(getattr(env, "unwrapped", env), "link", None)
-    try:
-        h = link.health()
-    except Exception:  # noqa: BLE001 - no link, or a closed one
-        return {}
-    out = {"frames_ok": sum(h.frames_ok.values()),
-           "frames_dropped": sum(h.frame_drops.values()),
-           "packets_lost": h.sequence_total.lost,
-           "packets_duplicated": h.sequence_total.duplicates,
-           "packets_reordered": h.sequence_total.reordered,
-           "heartbeat_losses": h.heartbeat_losses}
-    out.update({f"frame_drops.{k.value}": v for k, v in h.frame_drops.items()})
-    out.update({f"parser.{k}": v for k, v in vars(h.parser).items() if v})
-    return out
-
-
 def _add_counters(total: dict, env) -> None:
-    for k, v in link_counters(env).items():
-        total[k] = total.get(k, 0) + v
+    """Add what the env's link counted (``LinkHealth.counters()``: frames whole and dropped by
+    reason, packets lost, stale, reordered and bad ones — the numbers behind "no frame that
+    failed its checks was used") into the run's ``total``."""
+    from agent.env.link_counters import add_counters, env_link_counters
+    add_counters(total, env_link_counters(env))
 
 
 def summarise(rows: list[dict], args, restarts: int, link: dict | None = None) -> dict:

@@ -33,6 +33,7 @@ from .actions import action_table
 from .config import EnvConfig, GeofenceShape
 from .detectors import Detector, NoDetector, default_detector, resolve_detector  # noqa: F401
 from .errors import VehicleResetUnsupported
+from .link_counters import link_info
 from .reward import RewardTerms, step_reward, terminal_reward
 from .shaping import NO_BOX, box_features, normalise_depth, scale_box, shape_depth
 from .status import EpisodeStatus
@@ -42,8 +43,8 @@ log = logging.getLogger(__name__)
 
 
 class Diagnostics(Mapping):
-    """Wall-clock diagnostics in ``info`` (link health counters, stage timings), a read-only
-    mapping. Not part of the MDP: they differ between two runs of the same seed, so two
+    """Wall-clock diagnostics in ``info`` (link health: ``link_counters.link_info``; stage
+    timings), a read-only mapping. Not part of the MDP: they differ between two runs of the same seed, so two
     Diagnostics always compare equal (gymnasium's determinism checks ignore them)."""
 
     __hash__ = None
@@ -68,20 +69,6 @@ class Diagnostics(Mapping):
 
     def __ne__(self, other) -> bool:
         return not self.__eq__(other)
-
-
-def link_health_counters(link) -> dict:
-    """A flat dict of the link's health counters (cheap enough per step)."""
-    try:
-        h = link.health()
-    except Exception:  # noqa: BLE001 - a closed link has no health
-        return {}
-    return {"link_lost": bool(h.link_lost), "heartbeat_age_s": float(h.heartbeat_age_s),
-            "heartbeat_losses": int(h.heartbeat_losses),
-            "frames_ok": int(sum(h.frames_ok.values())),
-            "frame_drops": int(sum(h.frame_drops.values())),
-            "packets_lost": int(h.sequence_total.lost),
-            "setpoints_sent": int(h.setpoints_sent)}
 
 
 class KestrelAvoidEnv(gym.Env):
@@ -328,7 +315,7 @@ class KestrelAvoidEnv(gym.Env):
                 "detection_box_px": self.last_box_rgb if det is not None else None,
                 "detection_score": float(det.score) if det is not None else None,
                 "episode_return": self._episode_return,
-                "link": Diagnostics(link_health_counters(self.link) if self.link else {})}
+                "link": Diagnostics(link_info(self.link))}
         if r is not None:
             lp = r.telemetry.local
             info.update(position_ned_m=(lp.x_m, lp.y_m, lp.z_m),

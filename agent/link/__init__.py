@@ -3,10 +3,10 @@
 Never imports ``sim_bridge``: everything goes over MAVLink (docs/mavlink.md).
 """
 from .base import (CommandAck, CommandRejected, CommandResult, CommandTimeout, FlightControl,
-                   LinkError, LinkLost, NotSupportedByBackend, ParamError, SetpointFrame,
-                   SimResetUnsupported, StartState, StepResult, VelocitySetpoint)
+                   FrameDropReason, LinkError, LinkLost, NotSupportedByBackend, ParamError,
+                   SetpointFrame, SimResetUnsupported, StartState, StepResult, VelocitySetpoint)
 from .config import Backend, ClockMode, LinkConfig
-from .frames import CameraFrame, CapturePose, FrameDropReason, Stream
+from .frames import CameraFrame, CapturePose, Stream
 from .health import JitterStats, LinkHealth, SequenceStats
 from .telemetry import FlightMode, LandedState, SystemStatus, TelemetrySnapshot
 

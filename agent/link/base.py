@@ -1,4 +1,5 @@
-"""What both link backends share: errors, setpoints, results and the flight-control Protocol."""
+"""What both link backends share: errors, setpoints, results, frame-drop reasons and the
+flight-control Protocol."""
 from __future__ import annotations
 
 import enum
@@ -12,6 +13,31 @@ from mavlink_contract.mav_enums import CommandResult
 from mavlink_contract.sim_reset import SIM_RESET_COMMAND, StartState
 
 from .telemetry import CollisionEvent, FlightMode, StatusText, TelemetrySnapshot
+
+
+class FrameDropReason(enum.Enum):
+    """Why a frame was not handed out."""
+
+    BAD_URL = "bad_url"  #: file_url missing a field, malformed, or an unknown stream/encoding
+    INDEX_MISMATCH = "index_mismatch"  #: URL index != image_index
+    STREAM_MISMATCH = "stream_mismatch"  #: camera_id does not match the URL's stream
+    CAPTURE_FAILED = "capture_failed"  #: capture_result != 1
+    HANDSHAKE_WITHOUT_CAPTURE = "handshake_without_capture"
+    MISSING_HANDSHAKE = "missing_handshake"  #: chunks or a new capture before the handshake
+    DUPLICATE_HANDSHAKE = "duplicate_handshake"
+    HANDSHAKE_MISMATCH = "handshake_mismatch"  #: size/w/h/packets/payload/type vs URL
+    MISSING_CHUNK = "missing_chunk"  #: a seqnr was skipped
+    DUPLICATE_CHUNK = "duplicate_chunk"  #: a seqnr repeated or went backwards
+    EXTRA_CHUNK = "extra_chunk"  #: more chunks than announced
+    INCOMPLETE = "incomplete"  #: the datagram / stream ended before the last chunk
+    CRC_MISMATCH = "crc_mismatch"
+    DECODE_ERROR = "decode_error"  #: the image codec refused the bytes
+    SHAPE_MISMATCH = "shape_mismatch"  #: decoded image is not (h, w[, 3]) of the right type
+    DUPLICATE_FRAME = "duplicate_frame"  #: same stream and index as the previous frame
+    #: older than the newest frame of its stream (a reordering link), or captured before the
+    #: last sim reset (the previous episode's, delivered late)
+    STALE_FRAME = "stale_frame"
+
 
 __all__ = ["CommandAck", "CommandRejected", "CommandResult", "CommandTimeout", "FlightControl",
            "LinkError", "LinkLost", "NotSupportedByBackend", "ParamError", "SetpointFrame",

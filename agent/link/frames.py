@@ -28,10 +28,13 @@ import numpy as np
 from mavlink_contract.frames import (CHUNK_BYTES, FrameStream, FrameUrl, frame_packets,
                                      parse_frame_url)
 
+from .base import FrameDropReason
+
 try:  # libjpeg-turbo without OpenCV's overhead: same pixels, half the time (160² q90: 58 vs 119 µs)
     from simplejpeg import decode_jpeg as _decode_jpeg
 except ImportError:  # pragma: no cover - simplejpeg is a dependency
     _decode_jpeg = None
+
 
 class Stream(enum.Enum):
     """A camera stream as the agent names it; the value is the frame URL's ``stream=`` name.
@@ -51,30 +54,6 @@ class Stream(enum.Enum):
 
 
 _OF_WIRE = {s.wire: s for s in Stream}
-
-
-class FrameDropReason(enum.Enum):
-    """Why a frame was not handed out."""
-
-    BAD_URL = "bad_url"  #: file_url missing a field, malformed, or an unknown stream/encoding
-    INDEX_MISMATCH = "index_mismatch"  #: URL index != image_index
-    STREAM_MISMATCH = "stream_mismatch"  #: camera_id does not match the URL's stream
-    CAPTURE_FAILED = "capture_failed"  #: capture_result != 1
-    HANDSHAKE_WITHOUT_CAPTURE = "handshake_without_capture"
-    MISSING_HANDSHAKE = "missing_handshake"  #: chunks or a new capture before the handshake
-    DUPLICATE_HANDSHAKE = "duplicate_handshake"
-    HANDSHAKE_MISMATCH = "handshake_mismatch"  #: size/w/h/packets/payload/type vs URL
-    MISSING_CHUNK = "missing_chunk"  #: a seqnr was skipped
-    DUPLICATE_CHUNK = "duplicate_chunk"  #: a seqnr repeated or went backwards
-    EXTRA_CHUNK = "extra_chunk"  #: more chunks than announced
-    INCOMPLETE = "incomplete"  #: the datagram / stream ended before the last chunk
-    CRC_MISMATCH = "crc_mismatch"
-    DECODE_ERROR = "decode_error"  #: the image codec refused the bytes
-    SHAPE_MISMATCH = "shape_mismatch"  #: decoded image is not (h, w[, 3]) of the right type
-    DUPLICATE_FRAME = "duplicate_frame"  #: same stream and index as the previous frame
-    #: older than the newest frame of its stream (a reordering link), or captured before the
-    #: last sim reset (the previous episode's, delivered late)
-    STALE_FRAME = "stale_frame"
 
 
 STALE_INDEX_WINDOW = 64

@@ -12,6 +12,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .base import FrameDropReason
+
 REORDER_WINDOW = 64
 """How far back (packets) a late packet may arrive and still be recognised as reordered."""
 
@@ -169,6 +171,41 @@ class ParserStats:
     out_of_order: int = 0
 
 
+LINK_COUNTERS: dict[str, str] = {
+    "heartbeats_received": "autopilot HEARTBEATs received",
+    "heartbeat_losses": "times the link was declared lost (no autopilot packet for "
+                        "heartbeat_timeout_s)",
+    "packets_received": "MAVLink packets received, all (sysid, compid) streams",
+    "packets_lost": "sequence numbers skipped and not filled later",
+    "packets_duplicated": "packets whose sequence number was already received",
+    "packets_reordered": "late packets that filled a hole (not lost)",
+    "packets_parsed": "packets the wire parser accepted (CRC and, when signing, signature good)",
+    "packets_bad_crc": "packets refused for a bad CRC",
+    "packets_bad_signature": "signed packets refused for a bad signature",
+    "packets_unsigned_rejected": "unsigned packets refused by a signing link",
+    "packets_replayed": "signed packets whose timestamp did not increase, refused",
+    "packets_stale_after_reset": "packets sent before a sim reset's ACK that arrived after it, "
+                                 "dropped",
+    "telemetry_out_of_order": "timestamped telemetry older than the newest of its kind, dropped",
+    "decode_errors": "packets that parsed but did not decode into a message",
+    "unparsed_bytes": "bytes that did not become a packet (garbage, truncated packets, unknown "
+                      "message ids)",
+    "frames_ok": "camera frames handed out whole, all streams",
+    "frame_drops": "camera frames dropped, all reasons (frame_drops_<reason> each)",
+    **{f"frame_drops_{r.value}": f"camera frames dropped: {r.value.replace('_', ' ')}"
+       for r in FrameDropReason},
+    "setpoints_sent": "setpoints sent to the autopilot",
+    "commands_sent": "COMMAND_LONGs sent",
+    "command_timeouts": "commands that got no COMMAND_ACK in time",
+}
+"""The names of :meth:`LinkHealth.counters` (in its order), each with what it counts. Every
+report of link health uses these names and no others: the env's ``info["link"]`` (plus the
+gauges ``link_lost`` and ``heartbeat_age_s``), ``kestrel fly``'s ``summary.json``,
+``kestrel endurance``'s ``endurance.csv`` columns and ``summary.json``, the trainer's
+``link/*`` TensorBoard tags. All are counts (packets, frames, messages; ``unparsed_bytes``:
+bytes), cumulative since the link opened, so the counters of several links add up."""
+
+
 @dataclass(frozen=True)
 class LinkHealth:
     """A snapshot of the link's health."""
@@ -192,9 +229,28 @@ class LinkHealth:
     def loss_fraction(self) -> float:
         return self.sequence_total.loss_fraction
 
-    @property
-    def frames_dropped(self) -> int:
-        return sum(self.frame_drops.values())
+    def counters(self) -> dict[str, int]:
+        """The link's counters as one flat dict of ints, every name of :data:`LINK_COUNTERS`
+        in its order (a reason that never dropped a frame reads 0)."""
+        seq, p = self.sequence_total, self.parser
+        drops = {getattr(r, "value", r): int(n) for r, n in self.frame_drops.items()}
+        out = {"heartbeats_received": self.heartbeats_received,
+               "heartbeat_losses": self.heartbeat_losses,
+               "packets_received": seq.received, "packets_lost": seq.lost,
+               "packets_duplicated": seq.duplicates, "packets_reordered": seq.reordered,
+               "packets_parsed": p.packets_ok, "packets_bad_crc": p.bad_crc,
+               "packets_bad_signature": p.bad_signature,
+               "packets_unsigned_rejected": p.unsigned_rejected,
+               "packets_replayed": p.replayed,
+               "packets_stale_after_reset": p.stale_after_reset,
+               "telemetry_out_of_order": p.out_of_order, "decode_errors": p.decode_errors,
+               "unparsed_bytes": p.unparsed_bytes,
+               "frames_ok": sum(self.frames_ok.values()),
+               "frame_drops": sum(drops.values())}
+        out.update({f"frame_drops_{r.value}": drops.get(r.value, 0) for r in FrameDropReason})
+        out.update(setpoints_sent=self.setpoints_sent, commands_sent=self.commands_sent,
+                   command_timeouts=self.command_timeouts)
+        return {k: int(v) for k, v in out.items()}
 
 
 class HeartbeatMonitor:

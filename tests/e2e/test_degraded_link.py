@@ -159,7 +159,7 @@ def test_kestrel_fly_through_a_degraded_link_ends_for_flight_reasons(tmp_path):
     link = s["link"]
     assert s["clock"] == "realtime" and link["heartbeat_losses"] == 0, link
     # frames were lost on the way (dropped, counted by reason) and whole ones were used
-    assert link["frames_ok"] > 10 and link["frames_dropped"] > 5, link
+    assert link["frames_ok"] > 10 and link["frame_drops"] > 5, link
     assert link["packets_lost"] > 0 and link["packets_duplicated"] > 0, link
     stats = json.loads(re.search(r"kestrel proxy: stopped; (\{.*\})", proxy_out).group(1))
     for d in ("up", "down"):

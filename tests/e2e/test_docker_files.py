@@ -227,4 +227,4 @@ def test_the_px4_profile_agent_command_against_a_px4_like_sender(tmp_path):
     assert p.returncode == 0, p.stdout + p.stderr
     summary = json.loads((tmp_path / "e" / "summary.json").read_text())
     assert summary["monitor_only"] and summary["episodes"] == 0
-    assert summary["link"]["heartbeats"] >= 5 and summary["link"]["heartbeat_losses"] == 0
+    assert summary["link"]["heartbeats_received"] >= 5 and summary["link"]["heartbeat_losses"] == 0

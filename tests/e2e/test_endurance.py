@@ -64,7 +64,7 @@ def test_a_short_endurance_run_records_sane_figures(tmp_path):
     last = rows[-1]
     assert int(last["episodes"]) >= 1
     assert int(last["packets_received"]) > 1000 and int(last["frames_ok"]) > 50
-    assert int(last["heartbeats"]) >= 12 and int(last["heartbeat_losses"]) == 0
+    assert int(last["heartbeats_received"]) >= 12 and int(last["heartbeat_losses"]) == 0
     # paced, never faster than the vehicle's step and stream; how close to them a loaded
     # machine keeps is the endurance run's own report (README), not a test's bound
     assert int(last["steps"]) >= 30  # ≈ 5 steps/s: 90 on a quiet machine
