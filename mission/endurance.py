@@ -5,8 +5,10 @@ Starts its own bridge in **real time** (``--clock realtime`` ×1, supervised by
 episode through the agent's real-time link (``mission.realtime_steps``: one env step per
 ``step_s`` = 0.2 s, the setpoint streamed at 20 Hz in between, as PX4 wants) with
 ``kestrel fly``'s policies (reactive, random, a ``kestrel train`` run directory or checkpoint)
-and detector, for ``--minutes``. Every ``--sample-s`` it writes a row of ``OUT/endurance.csv``
-(``mission.endurance_record.FIELDS``: link health counters, setpoint jitter, frame drops,
+and detector (``mission.flight_setup``), for ``--minutes``, each episode through
+``agent.env.EpisodeRunner`` (its one link-loss policy: a lost link is followed by a
+reconnect, a dead bridge restarted first). Every ``--sample-s`` it writes a row of
+``OUT/endurance.csv`` (``mission.endurance_record.FIELDS``: link health counters, setpoint jitter, frame drops,
 latency and age, RSS and CPU of both processes, failsafe events, episode statuses); also
 ``OUT/episodes.csv``, ``OUT/events.csv`` (STATUSTEXTs, mode changes, heartbeat losses,
 restarts), ``OUT/summary.json``, ``OUT/endurance.png`` and the bridge's log, and prints a
@@ -48,20 +50,12 @@ from tqdm import tqdm
 from agent.learn import atomic
 from mission import cli_output as say
 from mission.endurance_record import EPISODE_FIELDS, Recorder, judge, plot, print_summary, summarise
-from mission.fly import (
-    FlyError,
-    Terminated,
-    _on_sigterm_raise,
-    check_connect_url,
-    check_world,
-    claim_out,
-    check_policy_fits,
-    flight_env_config,
-    load_detector,
-    make_policy,
-    policy_env_config,
-)
+from mission.episode_row import episode_row
+from mission.flight_setup import (FlyError, check_connect_url, check_policy_fits, check_world,
+                                  claim_out, flight_env_config, load_detector, make_policy,
+                                  policy_env_config)
 from mission.realtime_steps import RealtimeStepper, RunDeadline, realtime_link_config
+from mission.sigterm import Terminated, on_sigterm_raise
 
 EXIT_OK, EXIT_USAGE, EXIT_FLAGGED = 0, 2, 3
 _STARTED = (time.time(), time.process_time())
@@ -247,7 +241,7 @@ class Endurance:
         self.link = None
         self.stepper = None
         self.recorder = None
-        self.env = None
+        self.episodes = None  #: the EpisodeRunner flying the env over the stepper
         self.policy = None
         self.detector = None
         self.pbar = None
@@ -282,15 +276,9 @@ class Endurance:
             _check_realtime(self.link, url)
         self.stepper = RealtimeStepper(self.link, step_s=cfg.step_s)
         if not args.monitor_only:
-            from agent.env import EnvConfigMismatch, make_avoid_env
-            from agent.link import LinkError
-            try:
-                self.env = make_avoid_env(link=self.stepper, config=cfg, detector=self.detector)
-            except EnvConfigMismatch as exc:
-                raise FlyError(f"{url}: {exc}") from None
-            except LinkError as exc:
-                raise FlyError(f"{url}: {exc}") from None
-            check_policy_fits(self.policy, self.env, args.policy)
+            from agent.env import EpisodeRunner
+            self.episodes = EpisodeRunner(self._make_env, self._reconnect)
+            check_policy_fits(self.policy, self.episodes.open(), args.policy)
         t0 = time.monotonic()
         self.stepper.deadline_s = t0 + args.minutes * 60.0
         self.recorder = Recorder(self.out, args.sample_s, self.stepper, os.getpid(),
@@ -302,6 +290,17 @@ class Endurance:
     def url(self) -> str:
         return self.args.connect or self.runner.url
 
+    def _make_env(self):
+        """The avoidance env over the stepper (whichever link it flies now); FlyError for a
+        vehicle that refuses its config or does not answer."""
+        from agent.env import EnvConfigMismatch, make_avoid_env
+        from agent.link import LinkError
+        try:
+            return make_avoid_env(link=self.stepper, config=self.env_config,
+                                  detector=self.detector)
+        except (EnvConfigMismatch, LinkError) as exc:
+            raise FlyError(f"{self.url}: {exc}") from None
+
     def _bridge_pid(self) -> int | None:
         r = self.runner
         return r.proc.pid if r is not None and r.proc is not None and r.alive() else None
@@ -311,70 +310,50 @@ class Endurance:
         if self.args.monitor_only:
             self._monitor()
             return
-        from agent.env import EpisodeStatus
+        from agent.env import EpisodeEnd, VehicleLost, VehicleResetUnsupported
         self._episodes_f = open(self.out / "episodes.csv", "a", newline="")
         w = csv.DictWriter(self._episodes_f, fieldnames=EPISODE_FIELDS)
-        ep = 0
-        while time.monotonic() < self.stepper.deadline_s:
-            self.recorder.episode = ep
-            row = self._episode(ep)
-            if row["status"] == EpisodeStatus.LINK_LOST.value and self.stepper.reset_unsupported:
-                raise FlyError(f"{self.url}: the vehicle refused the Kestrel sim reset (a real "
-                               "PX4 or ArduPilot?): episodes need a Kestrel bridge; "
-                               "--monitor-only records the link without flying")
-            recover = row["status"] == EpisodeStatus.LINK_LOST.value
-            if recover and self.runner is not None and not self.runner.alive():
-                row["status"] = EpisodeStatus.BRIDGE_RESTARTED.value
+
+        def record(ep: int, result, start_s: float) -> None:
+            row = episode_row(ep, result) | {"start_s": round(start_s, 3)}
             w.writerow(row)
             self._episodes_f.flush()
             self.recorder.episode_done(row)
             self._bar(row["status"], force=True)
-            if row["status"] == EpisodeStatus.RUNNING.value:
+
+        ep = 0
+        while time.monotonic() < self.stepper.deadline_s:
+            self.recorder.episode = ep
+            start_s = self.recorder.elapsed_s()
+            try:
+                # cut at the run's deadline (RunDeadline out of a step): status running
+                res = self.episodes.run(self.policy.act, self.args.seed + ep,
+                                        options={"episode": ep}, stop_on=(RunDeadline,),
+                                        on_step=lambda obs, reward, info: self._bar())
+            except VehicleResetUnsupported:
+                raise FlyError(f"{self.url}: the vehicle refused the Kestrel sim reset (a real "
+                               "PX4 or ArduPilot?): episodes need a Kestrel bridge; "
+                               "--monitor-only records the link without flying") from None
+            except VehicleLost as exc:
+                if exc.result is not None:
+                    record(ep, exc.result, start_s)
+                self.unrecoverable = str(exc)
+                self.recorder.event("link_unrecoverable", str(exc.__cause__ or exc))
+                raise _StopRun() from None
+            finally:
+                self.stepper.hold_still()
+            record(ep, res, start_s)
+            if res.end is EpisodeEnd.STOPPED:
                 break  # cut by the end of the run
-            if recover:
-                self._recover(row["status"])
             ep += 1
 
-    def _episode(self, ep: int) -> dict:
-        """One episode (``kestrel fly``'s row plus start_s); cut at the deadline with status
-        ``running``."""
-        from agent.env import EpisodeStatus
-        from agent.link import LinkError
-        args = self.args
-        env, policy = self.env, self.policy
-        seed = args.seed + ep
-        start_s = self.recorder.elapsed_s()
-        t0 = time.perf_counter()
-        steps, total, sim_s, world_seed = 0, 0.0, 0.0, seed
-        status = EpisodeStatus.LINK_LOST
-        try:
-            obs, info = env.reset(seed=seed, options={"episode": ep})
-            world_seed = info.get("world_seed", seed)
-            while True:
-                obs, r, term, trunc, info = env.step(policy.act(obs, info))
-                steps += 1
-                total += r
-                sim_s = info.get("sim_time_s", sim_s)
-                self._bar()
-                if term or trunc:
-                    status = info["status"]
-                    break
-        except LinkError:
-            status = EpisodeStatus.LINK_LOST
-        except RunDeadline:
-            status = EpisodeStatus.RUNNING
-        finally:
-            self.stepper.hold_still()
-        return {"episode": ep, "steps": steps, "reward": round(total, 4), "status": status.value,
-                "sim_s": round(sim_s, 3), "wall_s": round(time.perf_counter() - t0, 3),
-                "world_seed": world_seed, "start_s": round(start_s, 3)}
-
-    def _recover(self, status: str) -> None:
-        """After a LINK_LOST episode: restart a dead bridge, open a new link."""
-        from agent.link import LinkError
+    def _reconnect(self) -> bool:
+        """After a lost link (the runner's ``recover``): restart a dead bridge, open a new
+        link for the stepper; True when the bridge had died."""
         from mission.runner import BridgeStartError
         rec = self.recorder
-        if status == "bridge_restarted":
+        dead = self.runner is not None and not self.runner.alive()
+        if dead:
             rec.bridge_restarts += 1
             rec.event("bridge_restarted", f"bridge exit code {self.runner.proc.poll()}")
         old = self.link
@@ -384,15 +363,13 @@ class Endurance:
         try:
             if self.runner is not None:
                 self.runner.ensure_running()
-            self.link = _open_link(self.url, self.args.connect_timeout_s,
-                                   self.env_config.step_s)
-        except (BridgeStartError, LinkError, FlyError) as exc:
-            self.unrecoverable = f"lost the link and could not get it back: {exc}"
-            rec.event("link_unrecoverable", str(exc))
-            raise _StopRun() from None
+        except BridgeStartError as exc:
+            raise FlyError(str(exc)) from None
+        self.link = _open_link(self.url, self.args.connect_timeout_s, self.env_config.step_s)
         rec.replace_link(self.link)
         rec.reconnects += 1
         rec.event("reconnect", self.url)
+        return dead
 
     def _monitor(self) -> None:
         while (left := self.stepper.deadline_s - time.monotonic()) > 0:
@@ -456,8 +433,8 @@ class Endurance:
     def _close(self) -> None:
         if self._episodes_f is not None:
             self._episodes_f.close()
-        if self.env is not None:
-            self.env.close()
+        if self.episodes is not None:
+            self.episodes.close()
         if self.link is not None:
             self.link.close()
         if self.runner is not None:
@@ -467,7 +444,7 @@ class Endurance:
 def run(args: argparse.Namespace) -> int:
     console = Console(stderr=False)
     say.setup_logging(getattr(args, "log_level", "warning"))
-    previous = _on_sigterm_raise()
+    previous = on_sigterm_raise()
     e = Endurance(args, console)
     code, complete, error = EXIT_OK, False, None
     try:

@@ -20,6 +20,7 @@ from pathlib import Path
 
 from agent.learn import atomic
 from agent.link.health import LINK_COUNTERS
+from mission.episode_row import EPISODE_COLUMNS
 from mission.proc_stats import CpuMeter
 
 FIELDS = (
@@ -44,10 +45,10 @@ step-interval, frame-latency and frame-age percentiles are over the sample perio
 ``stream_*`` columns are the link's window of its last ``LinkConfig.jitter_window`` (2,000)
 streamed setpoints (≈ 100 s at 20 Hz)."""
 
-EPISODE_FIELDS = ("episode", "steps", "reward", "status", "sim_s", "wall_s", "world_seed",
-                  "start_s")
-"""episodes.csv: ``kestrel fly``'s columns, plus ``start_s`` (elapsed run seconds at the
-episode's start). An episode still flying when the run ends has status ``running``."""
+EPISODE_FIELDS = (*EPISODE_COLUMNS, "start_s")
+"""episodes.csv: the columns ``kestrel fly`` shares (``mission.episode_row``), plus ``start_s``
+(elapsed run seconds at the episode's start). An episode still flying when the run ends has
+status ``running``."""
 
 EVENT_FIELDS = ("elapsed_s", "episode", "kind", "detail")
 """events.csv: ``statustext`` (severity: text), ``mode`` (old -> new), ``heartbeat_lost``,

@@ -7,6 +7,9 @@ run goes on with a new bridge. ``--clock realtime`` flies a vehicle in real time
 ``--connect`` the vehicle's own clock is heard from its telemetry first
 (:mod:`mission.clock_probe`) and flown: a default ``kestrel bridge`` (real time) works as it
 is, and a ``--clock`` that disagrees, or a ``--world`` (the vehicle flies its own), is refused.
+Episodes fly through ``agent.env.EpisodeRunner``, whose link-loss policy is the one of every
+command: a reset that loses the link is retried after a reconnect (a dead bridge restarted)
+up to 3 times, an episode that ends ``link_lost`` is followed by one.
 Writes ``OUT/episodes.csv`` (episode, steps, reward, status, sim_s, wall_s, world_seed,
 layout_seed; the header before anything flies, each row as its episode ends) and
 ``OUT/summary.json`` (also after an interruption, with ``complete`` false); prints a summary
@@ -25,11 +28,8 @@ from __future__ import annotations
 
 import argparse
 import csv
-import io
 import json
-import os
 import signal
-import socket
 import statistics
 import sys
 import time
@@ -42,19 +42,17 @@ from tqdm import tqdm
 
 from agent.learn import atomic
 from mission import cli_output as say
+from mission.episode_row import EPISODE_COLUMNS, episode_row
+from mission.flight_setup import (FlyError, check_connect_url, check_policy_fits, check_world,
+                                  claim_out, flight_env_config, load_detector, make_policy,
+                                  policy_env_config)
+from mission.sigterm import Terminated, on_sigterm_raise
 
-FIELDS = ("episode", "steps", "reward", "status", "sim_s", "wall_s", "world_seed", "layout_seed")
+FIELDS = (*EPISODE_COLUMNS, "layout_seed")
+"""episodes.csv: the shared columns (``mission.episode_row``), then the layout seed (empty: the
+bridge's own layout)."""
 WORLDS = ("sequence", "test", "validation")
 """``--worlds`` choices."""
-
-
-class FlyError(RuntimeError):
-    """A user-facing error: printed without a traceback, exit code 2."""
-
-
-class Terminated(BaseException):
-    """SIGTERM arrived: unwind (stopping the bridge, closing the files) and exit 143.
-    A BaseException, so that no ``except Exception`` on the way swallows it."""
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -100,66 +98,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     say.add_log_level(p, "warning")
 
 
-# ------------------------------------------------------------------ policies
-def make_policy(spec: str, seed: int, n_actions: int, max_altitude_m: float | None = None):
-    """random | reactive | a `kestrel train` run directory or checkpoint (.pt: its greedy
-    policy) | a TorchScript module path (obs → Q-values, act = argmax). ``max_altitude_m``:
-    the flight's ceiling, below which the reactive policy keeps its climbs (0.4 m under it,
-    cruising 0.2 m lower still, as its defaults do under the env's 3 m)."""
-    from agent.policies import RandomPolicy, ReactivePolicy
-    if spec == "random":
-        return RandomPolicy(n_actions, seed=seed)
-    if spec == "reactive":
-        if max_altitude_m is None or max_altitude_m <= 0:
-            return ReactivePolicy()
-        from agent.policies.reactive import ReactiveConfig
-        base = ReactiveConfig()
-        climb = min(base.max_climb_altitude_m, max_altitude_m - 0.4)
-        return ReactivePolicy(ReactiveConfig(max_climb_altitude_m=climb,
-                                             cruise_altitude_m=min(base.cruise_altitude_m,
-                                                                   climb - 0.2)))
-    path = Path(spec)
-    if not path.exists():
-        raise FlyError(f"--policy {spec!r}: not 'random', 'reactive', a run directory or an "
-                       "existing checkpoint file")
-    from agent.learn.checkpoint import CheckpointError
-    from agent.learn.policy import GreedyPolicy
-    try:
-        policy = GreedyPolicy.load(path)
-    except CheckpointError as exc:
-        if path.is_dir():
-            raise FlyError(f"--policy {spec}: {exc}") from None
-        return TorchScriptPolicy.load(path)  # not a Kestrel checkpoint: maybe TorchScript
-    if policy.net.n_actions != n_actions:
-        raise FlyError(f"--policy {spec}: the network has {policy.net.n_actions} actions, "
-                       f"the env {n_actions}")
-    return policy
-
-
-class TorchScriptPolicy:
-    """A TorchScript module mapping obs (1, stack, H, W) float32 → Q-values (1, n)."""
-
-    def __init__(self, module) -> None:
-        self.module = module
-
-    @classmethod
-    def load(cls, path: Path) -> "TorchScriptPolicy":
-        try:
-            import torch
-            module = torch.jit.load(str(path), map_location="cpu")
-            module.eval()
-        except Exception as exc:  # noqa: BLE001 - anything but TorchScript
-            raise FlyError(f"{path}: not a TorchScript module ({type(exc).__name__}); "
-                           "checkpoint policies arrive with the trainer") from None
-        return cls(module)
-
-    def act(self, obs, info) -> int:
-        import torch
-        with torch.no_grad():
-            q = self.module(torch.as_tensor(obs, dtype=torch.float32).unsqueeze(0))
-        return int(torch.as_tensor(q).reshape(-1).argmax())
-
-
 # ------------------------------------------------------------------ video
 class VideoWriter:
     """Frames (uint8 HxWx3) → MP4 (imageio-ffmpeg) or GIF (pillow), by the file's suffix."""
@@ -192,55 +130,6 @@ def mp4_available() -> bool:
 
 
 # ------------------------------------------------------------------ flying
-def flight_env_config(args, policy_env=None):
-    """The EnvConfig of a flight: ``policy_env`` — a trained policy's own training EnvConfig
-    (:func:`policy_env_config`: the observations it learnt on) — or the defaults, with this
-    command's ``--max-steps`` and ``--clock``."""
-    import dataclasses
-
-    from agent.env import EnvConfig
-    clock = getattr(args, "clock", "lockstep")
-    over = {"max_steps": args.max_steps, "clock": clock}
-    if getattr(args, "max_altitude_m", None) is not None:
-        over["max_altitude_m"] = float(args.max_altitude_m)
-    if policy_env is None:
-        return EnvConfig(**over)
-    return dataclasses.replace(policy_env, **over)
-
-
-def policy_env_config(policy, spec: str):
-    """The EnvConfig a trained GreedyPolicy learnt on (None for the others); FlyError when its
-    stored config does not load."""
-    from agent.learn.checkpoint import CheckpointError
-    if not hasattr(policy, "train_env_config"):
-        return None
-    try:
-        return policy.train_env_config()
-    except CheckpointError as exc:
-        raise FlyError(f"--policy {spec}: {exc}") from None
-
-
-def check_policy_fits(policy, env, spec: str) -> None:
-    """FlyError, before anything flies, when a trained network's input is not the env's
-    observation (e.g. a policy of a run with another state size or frame stack)."""
-    want = getattr(policy, "obs_shape", None)
-    got = tuple(env.observation_space.shape)
-    if want is not None and tuple(want) != got:
-        raise FlyError(f"--policy {spec}: the network takes observations {tuple(want)}, this "
-                       f"env gives {got} (its training config is not with it)")
-
-
-def load_detector(args, env_config):
-    """The detector every env of the run shares: NoDetector for --no-detector, else the
-    trained PersonDetector (FlyError when it cannot load: no silent flying without it)."""
-    from agent.env import DetectorUnavailable, resolve_detector
-    try:
-        return resolve_detector(False if args.no_detector else "auto",
-                                env_config.detector_threads)
-    except DetectorUnavailable as exc:
-        raise FlyError(str(exc)) from None
-
-
 def _make_env(url: str, args, detector, env_config):
     """The frame-stacked env (obs (stack, H, W), newest last) of ``env_config`` on ``url``; a
     config the vehicle refuses (EnvConfigMismatch) is a FlyError."""
@@ -263,49 +152,6 @@ def episode_worlds(worlds: str, seed: int, episode: int) -> tuple[int, int | Non
     from agent.learn.world_seeds import test_world_seed, validation_world_seed
     s = (test_world_seed if worlds == "test" else validation_world_seed)(episode)
     return s, s
-
-
-def fly_episode(env, policy, seed: int, episode: int, video=None, pbar=None,
-                layout: int | None = None) -> dict:
-    """One episode in world ``seed`` (and layout ``layout``; None: the vehicle's current one);
-    returns a row of episodes.csv. LinkLost during reset → status link_lost."""
-    from agent.env import EpisodeStatus
-    from agent.link import LinkError
-    t0 = time.perf_counter()
-    steps, total, sim_s = 0, 0.0, 0.0
-    status = EpisodeStatus.LINK_LOST
-    world_seed, layout_seed = seed, layout
-    try:
-        obs, info = env.reset(seed=seed, options={"episode": episode, "layout": layout})
-        world_seed = info.get("world_seed", seed)
-        layout_seed = info.get("layout_seed", layout)
-        if video is not None:
-            video.add(env.render())
-        while True:
-            obs, r, term, trunc, info = env.step(policy.act(obs, info))
-            steps += 1
-            total += r
-            sim_s = info.get("sim_time_s", sim_s)
-            if video is not None:
-                video.add(env.render())
-            if pbar is not None:
-                pbar.update(1)
-            if term or trunc:
-                status = info["status"]
-                break
-    except LinkError:
-        status = EpisodeStatus.LINK_LOST
-    return {"episode": episode, "steps": steps, "reward": round(total, 4), "status": status.value,
-            "sim_s": round(sim_s, 3), "wall_s": round(time.perf_counter() - t0, 3),
-            "world_seed": world_seed, "layout_seed": layout_seed}
-
-
-def _add_counters(total: dict, env) -> None:
-    """Add what the env's link counted (``LinkHealth.counters()``: frames whole and dropped by
-    reason, packets lost, stale, reordered and bad ones — the numbers behind "no frame that
-    failed its checks was used") into the run's ``total``."""
-    from agent.env.link_counters import add_counters, env_link_counters
-    add_counters(total, env_link_counters(env))
 
 
 def summarise(rows: list[dict], args, restarts: int, link: dict | None = None) -> dict:
@@ -342,7 +188,7 @@ def print_summary(console: Console, s: dict, out: Path) -> None:
 def run(args: argparse.Namespace) -> int:
     console = Console(stderr=False)
     say.setup_logging(getattr(args, "log_level", "warning"))
-    previous = _on_sigterm_raise()
+    previous = on_sigterm_raise()
     try:
         return _run(args, console)
     except FlyError as exc:
@@ -360,91 +206,6 @@ def run(args: argparse.Namespace) -> int:
         lock = getattr(args, "_out_lock", None)
         if lock is not None:
             lock.release()
-
-
-def _on_sigterm_raise():
-    """SIGTERM → :class:`Terminated` in the main thread (once: a second SIGTERM during the
-    clean-up is ignored). Returns the previous handler (None off the main thread)."""
-    fired = []
-
-    def handler(signum, frame):
-        if not fired:
-            fired.append(signum)
-            raise Terminated()
-
-    try:
-        return signal.signal(signal.SIGTERM, handler)
-    except ValueError:  # not the main thread: leave signals alone
-        return None
-
-
-_UDP_SCHEMES = ("udpin", "udp", "udpout")
-_TCP_SCHEMES = ("tcp", "tcpin")
-
-
-def check_connect_url(url: str) -> str:
-    """``--connect`` URL → itself (stripped), or FlyError saying what is wrong with it:
-    ``udpin:``/``udp:``/``udpout:HOST:PORT`` (``//`` after the colon allowed),
-    ``tcp:``/``tcpin:HOST:PORT``, or a serial device path ``/dev/ttyX[,BAUD]`` (pyserial)."""
-    u = url.strip()
-    forms = "udpin:HOST:PORT, udpout:HOST:PORT, tcp:HOST:PORT or a serial device /dev/ttyX[,BAUD]"
-    scheme, sep, rest = u.partition(":")
-    scheme = scheme.lower()
-    if sep and scheme in _UDP_SCHEMES + _TCP_SCHEMES:
-        host, sep2, port_s = rest.lstrip("/").rpartition(":")
-        try:
-            port = int(port_s)
-        except ValueError:
-            port = None
-        if not sep2 or port is None:
-            raise FlyError(f"--connect {url!r}: expected {scheme}:HOST:PORT")
-        if not 1 <= port <= 65535:
-            raise FlyError(f"--connect {url!r}: port {port} is not in 1..65535")
-        if scheme in ("udpout", "tcp"):
-            if not host:
-                raise FlyError(f"--connect {url!r}: {scheme} needs a HOST")
-            try:
-                socket.getaddrinfo(host, port)
-            except (socket.gaierror, UnicodeError) as exc:
-                raise FlyError(f"--connect {url!r}: unknown host {host!r} "
-                               f"({getattr(exc, 'strerror', None) or exc})") from None
-        if scheme == "tcp":  # pymavlink would retry and print; say it once
-            try:
-                socket.create_connection((host, port), timeout=5.0).close()
-            except OSError as exc:
-                raise FlyError(f"cannot connect to {u}: {exc.strerror or exc}") from None
-        return u
-    device = u.partition(",")[0]
-    if u and (device.startswith("/dev/") or os.path.exists(device)):
-        if not os.path.exists(device):
-            raise FlyError(f"--connect {url!r}: no such serial device {device}")
-        try:
-            import serial  # noqa: F401 - what mavutil needs for a serial port
-        except ImportError:
-            raise FlyError(f"--connect {url!r}: a serial port needs pyserial "
-                           "(pip install 'kestrel[serial]')") from None
-        return u
-    raise FlyError(f"--connect {url!r}: not a connection URL (expected {forms})")
-
-
-BUILTIN_WORLDS = ("empty", "simple", "complex")
-"""The bridge's built-in worlds (``kestrel bridge --world``); anything else is a file."""
-
-
-def check_world(world: str) -> str:
-    """``--world`` → what the bridge is given: a built-in world's name, or an existing file's
-    absolute path (the bridge runs in the checkout, not in the caller's folder; a path
-    relative to the checkout is passed on as it is). FlyError for anything else, before
-    anything is written; whether the file can be flown the bridge says when it starts."""
-    from mission.launch import ROOT
-    if world in BUILTIN_WORLDS:
-        return world
-    if Path(world).is_file():
-        return str(Path(world).resolve())
-    if (ROOT / world).is_file():
-        return world
-    raise FlyError(f"--world {world!r}: no such world file (built-in worlds: "
-                   f"{', '.join(BUILTIN_WORLDS)})")
 
 
 def connected_clock(url: str, asked: str | None) -> str:
@@ -467,41 +228,6 @@ def connected_clock(url: str, asked: str | None) -> str:
     return heard.value
 
 
-def claim_out(out: Path, fields: tuple[str, ...], overwrite: bool, what: str,
-              stale: tuple[str, ...] = ("summary.json",)):
-    """Lock the output folder (``agent.learn.run_lock``), refuse one that holds an earlier
-    run unless ``overwrite``, then write episodes.csv's header (atomically) and remove the
-    ``stale`` results of an earlier run. Returns the lock, held until the caller releases it.
-    FlyError (exit 2) naming the cause and the fix."""
-    from agent.learn.run_lock import RunLock, RunLocked
-    from agent.learn.trainer import count_rows
-    try:
-        lock = RunLock(out, what).acquire()
-    except RunLocked as exc:
-        raise FlyError(str(exc)) from None
-    except OSError as exc:
-        raise FlyError(f"--out {out}: cannot write there: {exc.strerror or exc}") from None
-    try:
-        n = count_rows(out / "episodes.csv")
-        if not overwrite and (n or (out / "summary.json").exists()):
-            raise FlyError(f"--out {out} holds an earlier run ({n} episodes): pass --overwrite "
-                           "to replace it, or give another --out")
-        buf = io.StringIO(newline="")
-        csv.DictWriter(buf, fieldnames=fields).writeheader()
-        atomic.write_text(out / "episodes.csv", buf.getvalue())
-        for name in stale:
-            (out / name).unlink(missing_ok=True)
-    except OSError as exc:
-        lock.release()
-        why = exc.strerror or str(exc)
-        where = f" ({exc.filename})" if exc.filename and str(exc.filename) != str(out) else ""
-        raise FlyError(f"--out {out}: cannot write there: {why}{where}") from None
-    except BaseException:
-        lock.release()
-        raise
-    return lock
-
-
 def _prepare_out(args) -> Path:
     """The output folder, locked for this run (``args._out_lock``), with episodes.csv's
     header written (FlyError if it cannot be: a file in the way, no permission, an earlier
@@ -512,7 +238,7 @@ def _prepare_out(args) -> Path:
 
 
 def _run(args, console: Console) -> int:
-    from agent.env import EpisodeStatus
+    from agent.env import EpisodeRunner, VehicleLost, VehicleResetUnsupported
     from agent.link import LinkError
     from mission.runner import BridgeRunner, BridgeStartError
     if args.episodes < 1:
@@ -537,9 +263,15 @@ def _run(args, console: Console) -> int:
     runner = None
     video = None
     rows: list[dict] = []
-    env = None
+    episodes = None
     flew = False
     link_total: dict = {}  # the link counters of every env of the run
+
+    def bring_back() -> bool:
+        """After a lost link: a dead bridge is started again (True: the episode is marked
+        bridge_restarted); a live one is only reconnected (the runner builds a new env)."""
+        return runner is not None and runner.ensure_running()
+
     try:
         if args.connect is None:
             runner = BridgeRunner(args._bridge_world, seed=args.seed,
@@ -554,53 +286,59 @@ def _run(args, console: Console) -> int:
                 video = VideoWriter(Path(args.video), 5.0, console)
             except OSError as exc:
                 raise FlyError(f"--video {args.video}: {exc.strerror or exc}") from None
+        episodes = EpisodeRunner(lambda: _make_env(url, args, detector, env_config), bring_back)
         try:
-            env = _make_env(url, args, detector, env_config)
+            env = episodes.open()
         except LinkError as exc:
             raise FlyError(f"cannot connect to {url}: {exc}") from None
         check_policy_fits(policy, env, args.policy)
         flew = True
         pbar = tqdm(total=args.episodes * args.max_steps, unit="step", disable=args.quiet,
                     desc="fly", file=sys.stderr)
+
+        def watch(obs, reward, info) -> None:
+            if video is not None:
+                video.add(episodes.env.render())
+            if reward is not None:
+                pbar.update(1)
+
         with open(out / "episodes.csv", "a", newline="") as f:  # the header is written
             w = csv.DictWriter(f, fieldnames=FIELDS)
-            for ep in range(args.episodes):
-                world_seed, layout = episode_worlds(args.worlds, args.seed, ep)
-                row = fly_episode(env, policy, world_seed, ep, video, pbar, layout)
-                pbar.update(args.max_steps - row["steps"])
-                if row["status"] == EpisodeStatus.LINK_LOST.value:
-                    # a dead bridge is restarted (episode marked); a live one is reconnected
-                    if runner is not None and not runner.alive():
-                        row["status"] = EpisodeStatus.BRIDGE_RESTARTED.value
-                    _add_counters(link_total, env)
-                    env.close()
-                    env = None
-                    try:
-                        if runner is not None:
-                            runner.ensure_running()
-                        env = _make_env(url, args, detector, env_config)
-                    except (BridgeStartError, LinkError) as exc:
-                        rows.append(row)
-                        w.writerow(row)
-                        f.flush()
-                        raise FlyError(f"lost the link and could not get it back: {exc}") from None
+
+            def record(ep: int, result, layout: int | None) -> None:
+                row = episode_row(ep, result) | {
+                    "layout_seed": result.info.get("layout_seed", layout)}
                 rows.append(row)
                 w.writerow(row)
                 f.flush()
+
+            for ep in range(args.episodes):
+                world_seed, layout = episode_worlds(args.worlds, args.seed, ep)
+                try:
+                    res = episodes.run(policy.act, world_seed, on_step=watch,
+                                       options={"episode": ep, "layout": layout})
+                except VehicleLost as exc:
+                    if exc.result is not None:
+                        record(ep, exc.result, layout)
+                    raise FlyError(str(exc)) from None
+                except VehicleResetUnsupported as exc:
+                    raise FlyError(f"{url}: {exc}") from None
+                pbar.update(args.max_steps - res.steps)
+                record(ep, res, layout)
         pbar.close()
     except BaseException:
-        if env is not None:
-            _add_counters(link_total, env)
-            env.close()
-            env = None
+        if episodes is not None:
+            link_total = episodes.link_totals()
+            episodes.close()
+            episodes = None
         if flew:  # interrupted or failed mid-run: the summary of the episodes flown so far
             _write_summary(out, summarise(rows, args, runner.restarts if runner else 0,
                                           link_total), complete=False)
         raise
     finally:
-        if env is not None:
-            _add_counters(link_total, env)
-            env.close()
+        if episodes is not None:
+            link_total = episodes.link_totals()
+            episodes.close()
         if video is not None:
             video.close()
             console.print(f"video: {video.path}")

@@ -445,7 +445,7 @@ def check_inputs(cfg) -> None:
         except gym.error.Error:
             pass  # not registered: GymEnvSource says so
     elif cfg.kestrel.connect:
-        from mission.fly import FlyError, check_connect_url
+        from mission.flight_setup import FlyError, check_connect_url
         try:
             check_connect_url(cfg.kestrel.connect)
         except FlyError as exc:
