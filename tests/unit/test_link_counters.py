@@ -29,7 +29,7 @@ def test_the_names_are_documented_snake_case_and_in_order():
 def test_a_counter_moves_when_its_event_happens():
     base = LinkHealth().counters()
     t = SequenceTracker()
-    for seq in (0, 1, 4, 4, 2):  # 2 and 3 skipped, 4 repeated, 2 arrives late
+    for seq in (0, 1, 4, 4, 4, 2):  # 2 and 3 skipped, 4 twice repeated, 2 arrives late
         t.observe(1, 1, seq)
     hb = HeartbeatMonitor(timeout_s=1.0)
     hb.beat(0.0)
@@ -44,7 +44,7 @@ def test_a_counter_moves_when_its_event_happens():
     moved = {k: v for k, v in c.items() if v != base[k]}
     assert moved == {
         "heartbeats_received": 1, "heartbeat_losses": 1, "packets_received": 4,
-        "packets_lost": 1, "packets_duplicated": 1, "packets_reordered": 1,
+        "packets_lost": 1, "packets_duplicated": 2, "packets_reordered": 1,
         "packets_parsed": 7, "packets_bad_crc": 2, "unparsed_bytes": 13,
         "telemetry_out_of_order": 1, "packets_stale_after_reset": 3, "frames_ok": 9,
         "frame_drops": 3, "frame_drops_missing_chunk": 2, "frame_drops_stale_frame": 1,
