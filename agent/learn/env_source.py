@@ -2,7 +2,9 @@
 
 The trainer knows nothing of links, bridges or worlds: it asks the source for an env, for
 the reset options that start a given world, and — after an episode that ended with a lost
-link — to make the vehicle reachable again. :class:`GymEnvSource` serves any registered
+link (the status ``link_lost``, or a ``LinkError`` at reset: the one policy of
+agent/env/episode_runner.py, which the trainer flies every episode through) — to make the
+vehicle reachable again. The trainer itself never imports the link. :class:`GymEnvSource` serves any registered
 gymnasium id; the Kestrel env's source lives in ``mission/train.py`` (it owns the bridge).
 """
 from __future__ import annotations

@@ -35,6 +35,8 @@ import numpy as np
 import torch
 
 from . import atomic
+from agent.env.episode_runner import LINK_LOST_STATUS, EpisodeRunner, status_name
+
 from .checkpoint import CheckpointManager
 from .config import Device, TrainConfig, to_toml
 from .d3qn import D3QN, Diverged
@@ -108,7 +110,8 @@ class Trainer:
         self.device = resolve_device(config.device)
         self.schedules = Schedules(config.d3qn, config.explore, config.replay.beta0)
         self.timers = StageTimers()
-        self.env: gym.Env | None = None
+        self.episodes: EpisodeRunner | None = None
+        """Resets and flies the env with the one link-loss policy (agent/env/episode_runner.py)."""
         self.episode = 0  # completed training episodes
         self.global_step = 0  # env steps taken in training
         self.best_eval: float | None = None
@@ -193,7 +196,7 @@ class Trainer:
             choice = explorer.act(obs, self.global_step, ep_index + 1)
             tb = time.perf_counter()
             # step
-            obs, reward, terminated, truncated, info = self.env.step(choice.action)
+            obs, reward, terminated, truncated, info = self.episodes.env.step(choice.action)
             tc = time.perf_counter()
             tm.add("act", tb - ta)
             tm.add("env", tc - tb)
@@ -220,7 +223,7 @@ class Trainer:
                 updater.hard_target_update(self.global_step)
             # end of episode?
             if terminated or truncated:
-                status = _status_name(info, terminated, truncated)
+                status = status_name(info, terminated, truncated)
                 break
             if self.should_stop():
                 status = "interrupted"
@@ -228,7 +231,7 @@ class Trainer:
             if cfg.total_steps is not None and self.global_step >= cfg.total_steps:
                 status = "step_budget"
                 break
-        if status == "link_lost" and self._recover():
+        if status == LINK_LOST_STATUS and self.episodes.recover():
             status = "bridge_restarted"
         self._log_link(info)
         return EpisodeRow(ep_index, self.global_step, steps, total, status,
@@ -297,27 +300,21 @@ class Trainer:
                          ) -> tuple[list[float], list[int]]:
         """``n`` greedy episodes on the first ``n`` worlds of ``which``; rows → eval.csv."""
         rets, lens = [], []
+
+        def finite(obs, reward, info) -> None:  # reward None: the reset
+            _check_finite("observation at reset" if reward is None else "observation", obs)
+
         for j in range(n):
             ws = (validation_world_seed(j) if which is WorldSet.VALIDATION
                   else test_world_seed(j))
-            obs, info = self._reset(ws, None)
-            _check_finite("observation at reset", obs)
-            total, steps = 0.0, 0
-            while True:
-                obs, r, term, trunc, info = self.env.step(greedy(obs))
-                _check_finite("observation", obs)
-                total += float(r)
-                steps += 1
-                if term or trunc:
-                    break
-            status = _status_name(info, term, trunc)
-            if status == "link_lost":
-                self._recover()
-            rets.append(total)
-            lens.append(steps)
+            res = self.episodes.run(lambda obs, info: greedy(obs), ws,
+                                    options=self.envs.reset_options(ws, None), on_step=finite)
+            rets.append(res.episode_return)
+            lens.append(res.steps)
             self.records.eval_row(after_episode=self.episode, global_step=self.global_step,
-                                  split=which.value, eval_episode=j, steps=steps,
-                                  reward=round(total, 5), status=status, world_seed=ws)
+                                  split=which.value, eval_episode=j, steps=res.steps,
+                                  reward=round(res.episode_return, 5), status=res.status,
+                                  world_seed=ws)
         self.records.flush_eval()
         return rets, lens
 
@@ -396,12 +393,12 @@ class Trainer:
         self.run_dir.mkdir(parents=True, exist_ok=True)
         torch.manual_seed(cfg.seed)
         self.updater = Updater(cfg.d3qn, self.timers)
-        self.env = self.envs.make()
-        torch.set_num_threads(cfg.torch_threads)  # after the env: the detector sets its own
-        space = self.env.action_space
+        self.episodes = EpisodeRunner(self._make_env, self.envs.recover)
+        env = self.episodes.open()
+        space = env.action_space
         if not isinstance(space, gym.spaces.Discrete):
             raise ValueError(f"the env's action space is {space}: the learner needs Discrete")
-        obs_space = self.env.observation_space
+        obs_space = env.observation_space
         if not isinstance(obs_space, gym.spaces.Box):
             raise ValueError(f"the env's observation space is {obs_space}: expected a Box")
         self.obs_shape = tuple(obs_space.shape)
@@ -432,9 +429,8 @@ class Trainer:
             self.updater.close()
         if self.records is not None:
             self.records.close()
-        if self.env is not None:
-            self.env.close()
-            self.env = None
+        if self.episodes is not None:
+            self.episodes.close()
         self.envs.close()
 
     # ================================================================== state
@@ -481,28 +477,20 @@ class Trainer:
         return self.updater is not None and self.updater.compiled
 
     # ================================================================== env and link
-    def _reset(self, world_seed: int, episode: int | None):
-        """Reset to ``world_seed``; a lost link is recovered (up to 3 tries)."""
-        from agent.link import LinkError
-        options = self.envs.reset_options(world_seed, episode)
-        for _ in range(3):
-            if self.env is None:
-                self.env = self.envs.make()
-            try:
-                return self.env.reset(seed=world_seed, options=options)
-            except LinkError as exc:
-                log.warning("reset failed (%s): recovering the vehicle", exc)
-                self._recover()
-        raise RuntimeError("the vehicle did not come back after 3 resets")
+    def _make_env(self) -> gym.Env:
+        env = self.envs.make()
+        torch.set_num_threads(self.cfg.torch_threads)  # after the env: the detector sets its own
+        return env
 
-    def _recover(self) -> bool:
-        if self.env is not None:
-            self.env.close()
-            self.env = None
-        restarted = self.envs.recover()
-        self.env = self.envs.make()
-        torch.set_num_threads(self.cfg.torch_threads)
-        return restarted
+    def _reset(self, world_seed: int, episode: int | None):
+        """Reset to ``world_seed``; a lost link is recovered (the runner's policy: 3 tries)."""
+        obs, info, _ = self.episodes.reset(world_seed, self.envs.reset_options(world_seed, episode))
+        return obs, info
+
+    @property
+    def env(self) -> gym.Env | None:
+        """The env flying now."""
+        return self.episodes.env if self.episodes is not None else None
 
     def _frame(self, obs: np.ndarray) -> np.ndarray:
         return obs[-1] if self.stack > 1 else obs
@@ -541,15 +529,6 @@ class Trainer:
     def _sps(self) -> float:
         dt = time.perf_counter() - self._sps_t0
         return (self.global_step - self._sps_step0) / dt if dt > 0 else 0.0
-
-
-def _status_name(info: dict, terminated: bool, truncated: bool) -> str:
-    s = info.get("status")
-    if isinstance(s, enum.Enum):
-        return str(s.value)
-    if isinstance(s, str):
-        return s
-    return "terminated" if terminated else ("truncated" if truncated else "running")
 
 
 def resolve_device(d: Device) -> torch.device:
