@@ -135,6 +135,8 @@ def plan(mission: Mission, out: Path, episodes: int | None,
                 args = ["train", "--run-dir", str(run_dir), "--resume", "--quiet"]
             jobs.append(Job(f"{arm}-s{seed}", run_dir, "mission.cli", args))
     cfg = mission.train_config()
+    if cfg.env_id is not None:  # the hand-written baselines fly the Kestrel env only
+        return jobs
     world, max_steps = cfg.kestrel.world, cfg.env.max_steps
     n_test = cfg.test_episodes or mission.baseline_episodes
     for policy in mission.baselines:

@@ -252,9 +252,13 @@ def parse_mission(data: dict, path: Path) -> Mission:
                                f"{train['block_episodes']!r} disagree: give one")
         train = {**train, "block_episodes": block}
     try:
-        config_from_dict(train)
+        train_cfg = config_from_dict(train)
     except ConfigError as exc:
         raise MissionError(f"train: {exc}") from None
+    if train_cfg.env_id is not None and m.get("baselines"):
+        raise MissionError(f"mission.baselines = {m['baselines']!r}: the hand-written baselines "
+                           f"fly the Kestrel env, not train.env_id = {train_cfg.env_id!r}; "
+                           "remove them")
     endurance = data.get("endurance", {})
     if not isinstance(endurance, dict):
         raise MissionError("[endurance] must be a table")

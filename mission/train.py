@@ -88,6 +88,13 @@ _FLAG_KEYS = (("world", "kestrel.world"), ("env_id", "env_id"), ("explore", "exp
 
 def _overrides(args: argparse.Namespace) -> dict:
     """The config fields the command line sets (flags, then ``--set``)."""
+    if args.env_id is not None:  # flags of the Kestrel env: a gymnasium env has none of them
+        for flag, given in (("--world", args.world), ("--connect", args.connect),
+                            ("--no-detector", args.no_detector)):
+            if given:
+                raise TrainCliError(f"{flag} configures the Kestrel env; --env-id "
+                                    f"{args.env_id} flies a gymnasium env, which has no such "
+                                    "setting")
     overrides: dict = {key: getattr(args, attr) for attr, key in _FLAG_KEYS
                        if getattr(args, attr) is not None}
     if args.episodes is not None:

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import dataclasses
 import enum
+import logging
 import math
 import tomllib
 import types
@@ -21,6 +22,8 @@ from agent.env.config import EnvConfig
 from .domain import DomainConfig
 from .familiarity import FamiliarityConfig
 from .replay import ReplayConfig
+
+log = logging.getLogger(__name__)
 
 
 class ConfigError(ValueError):
@@ -245,10 +248,13 @@ class TrainConfig:
 
     env_id: str | None = None
     """A registered gymnasium id (e.g. CartPole-v1) instead of the Kestrel env."""
-    kestrel: KestrelEnvSpec = field(default_factory=KestrelEnvSpec)
-    """The Kestrel env's world and bridge (ignored with env_id)."""
-    env: EnvConfig = field(default_factory=EnvConfig)
-    """The Kestrel env's config (reward weights, state size, frame_stack, max_steps…)."""
+    kestrel: KestrelEnvSpec | None = None
+    """The Kestrel env's world and bridge (its env source's settings, mission/train.py). Filled
+    with the defaults for a Kestrel run; None — and absent from config.toml — for a run of
+    ``env_id``, which refuses it (nothing of the Kestrel env applies there)."""
+    env: EnvConfig | None = None
+    """The Kestrel env's config (reward weights, state size, frame_stack, max_steps…); like
+    ``kestrel``, None and absent for a run of ``env_id``."""
     seed: int = 0
     """Seed of everything: networks, replay, exploration, training world seeds (episode i
     flies ``agent.learn.world_seeds.train_world_seed(seed, i)``; validation and test worlds
@@ -291,6 +297,16 @@ class TrainConfig:
     """Block size of the paper's curves (reward and steps per block) in reports."""
 
     def __post_init__(self) -> None:
+        if self.env_id is None:
+            self.kestrel = self.kestrel if self.kestrel is not None else KestrelEnvSpec()
+            self.env = self.env if self.env is not None else EnvConfig()
+        else:
+            given = [f"[{n}]" for n in ("kestrel", "env") if getattr(self, n) is not None]
+            if given:
+                raise ConfigError(
+                    f"{' and '.join(given)} configure the Kestrel env, but this run flies "
+                    f"env_id = {self.env_id!r}, which uses none of it: remove "
+                    f"{'them' if len(given) > 1 else 'it'} (or drop env_id to fly Kestrel)")
         for name in ("eval_every_episodes", "checkpoint_every_episodes"):
             _check(self, name, getattr(self, name) >= 0, ">= 0")
         _check(self, "eval_episodes", self.eval_episodes >= 1, ">= 1")
@@ -429,6 +445,24 @@ def _from_dict(cls, data: dict, where: str = ""):
         raise ConfigError(f"{where or cls.__name__}: {exc}") from None
 
 
+def _without_unused_sections(data: dict, where: Path) -> dict:
+    """A file of a gymnasium run: its [kestrel] and [env] are dropped — a run's config.toml
+    written before 2026-12-25 carries them at the then defaults, never used. When they differ
+    from today's defaults a warning says they are ignored (they always were). Everywhere
+    else (``--set``, flags, mission files) TrainConfig refuses them."""
+    if data.get("env_id") in (None, "none"):
+        return data
+    out = dict(data)
+    for key, cls in (("kestrel", KestrelEnvSpec), ("env", EnvConfig)):
+        table = out.pop(key, None)
+        if isinstance(table, dict):
+            defaults = tomllib.loads(to_toml(cls()))  # as a file carries them
+            if not all(k in defaults and defaults[k] == v for k, v in table.items()):
+                log.warning("%s: [%s] is ignored: it configures the Kestrel env and this run "
+                            "flies env_id = %r (remove it)", where, key, data["env_id"])
+    return out
+
+
 def config_from_dict(data: dict) -> TrainConfig:
     """A nested dict (parsed TOML) → TrainConfig; ConfigError names a bad key or value.
 
@@ -462,7 +496,7 @@ def load_config(path: str | Path) -> TrainConfig:
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{p}: not valid TOML ({exc})") from None
     try:
-        return config_from_dict(data)
+        return config_from_dict(_without_unused_sections(data, p))
     except ConfigError as exc:
         raise ConfigError(f"{p}: {exc}") from None
 
@@ -474,11 +508,17 @@ def apply_overrides(cfg: TrainConfig, overrides: dict[str, Any]) -> TrainConfig:
         node = data
         *parents, leaf = dotted.split(".")
         for i, p in enumerate(parents):
-            node = node.setdefault(p, {})
+            if node.get(p) is None:  # an absent section (e.g. [env] of a gymnasium run)
+                node[p] = {}
+            node = node[p]
             if not isinstance(node, dict):
                 raise ConfigError(f"{dotted!r}: {'.'.join(parents[:i + 1])} is a value, not a "
                                   "table (no field below it)")
         node[leaf] = value.value if isinstance(value, enum.Enum) else value
+    if "env_id" in overrides:  # the env changes: its sections go, unless set here too
+        for section in ("kestrel", "env"):
+            if not any(k.startswith(section + ".") for k in overrides):
+                data.pop(section, None)
     if "replay.prioritized" not in overrides:  # derived: resolved again from the overrides
         data.get("replay", {}).pop("prioritized", None)
     return config_from_dict(data)
@@ -534,5 +574,8 @@ def to_toml(cfg) -> str:
         for k, v in subs.items():
             emit(v, f"{prefix}.{k}" if prefix else k)
 
-    emit(config_to_dict(cfg), "")
+    data = config_to_dict(cfg)
+    for key in [k for k, v in data.items() if v is None and k in ("kestrel", "env")]:
+        del data[key]  # a section the run does not have (a gymnasium env's run)
+    emit(data, "")
     return "\n".join(lines).lstrip("\n") + "\n"

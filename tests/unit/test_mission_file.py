@@ -180,3 +180,15 @@ def test_a_folder_named_like_a_shipped_mission_does_not_shadow_it(tmp_path, monk
         find_mission(str(tmp_path / "image-chain"))
     with pytest.raises(MissionError, match="does not exist"):
         find_mission("nowhere/x.toml")
+
+
+@pytest.mark.parametrize("flag", [["--world", "complex"], ["--no-detector"],
+                                  ["--connect", "udpin:0.0.0.0:14540"]])
+def test_kestrel_env_flags_with_an_env_id_are_refused(flag):
+    import argparse
+
+    from mission.train import TrainCliError, add_arguments, resolve_config
+    p = argparse.ArgumentParser()
+    add_arguments(p)
+    with pytest.raises(TrainCliError, match=f"{flag[0]} configures the Kestrel env"):
+        resolve_config(p.parse_args(["--env-id", "CartPole-v1", *flag]))

@@ -78,3 +78,45 @@ def test_replay_prioritized_is_resolved_from_the_one_knob_and_a_disagreeing_file
         config_from_dict({"explore": {"kind": "epsilon"}, "replay": {"prioritized": True}})
     with pytest.raises(ConfigError, match="disagrees"):
         apply_overrides(guidance, {"replay.prioritized": False})
+
+
+def test_a_gymnasium_run_carries_no_kestrel_sections():
+    """A CartPole run's config.toml has no [kestrel] or [env]; giving one is refused (it
+    would be ignored), and switching env_id drops the other env's sections."""
+    import tomllib
+
+    from agent.learn.config import ConfigError, TrainConfig, apply_overrides, config_from_dict, to_toml
+    text = to_toml(TrainConfig(env_id="CartPole-v1"))
+    assert "[kestrel]" not in text and "[env]" not in text and "kestrel" not in text.split("[d3qn]")[0]
+    assert config_from_dict(tomllib.loads(text)).kestrel is None
+    with pytest.raises(ConfigError, match=r"\[kestrel\] configure the Kestrel env.*CartPole-v1"):
+        config_from_dict({"env_id": "CartPole-v1", "kestrel": {"world": "complex"}})
+    with pytest.raises(ConfigError, match=r"\[env\]"):
+        apply_overrides(TrainConfig(env_id="CartPole-v1"), {"env.max_steps": 50})
+    gym_run = apply_overrides(TrainConfig(), {"env_id": "CartPole-v1"})
+    assert gym_run.kestrel is None and gym_run.env is None
+    back = apply_overrides(gym_run, {"env_id": None})
+    assert back.kestrel.world == "simple" and back.env.max_steps == TrainConfig().env.max_steps
+
+
+def test_an_older_gymnasium_runs_config_toml_still_reads(tmp_path, caplog):
+    """Resume or report of a CartPole run written before the sections left: its config.toml
+    carries [kestrel] and [env] (written, never used). Read from a file they are dropped —
+    silently at the defaults, with a warning when they differ (they were always ignored)."""
+    import logging
+
+    from agent.env.config import EnvConfig
+    from agent.learn.config import KestrelEnvSpec, config_to_dict, load_config, to_toml
+    old = config_to_dict(TrainConfig(env_id="CartPole-v1"))
+    old["kestrel"] = config_to_dict(KestrelEnvSpec())
+    old["env"] = config_to_dict(EnvConfig())
+    f = tmp_path / "config.toml"
+    f.write_text(to_toml(old))
+    with caplog.at_level(logging.WARNING):
+        assert load_config(f).kestrel is None
+    assert not caplog.records
+    old["env"]["max_steps"] = 7
+    f.write_text(to_toml(old))
+    with caplog.at_level(logging.WARNING):
+        assert load_config(f).env is None
+    assert "[env] is ignored" in caplog.text and "[kestrel]" not in caplog.text
