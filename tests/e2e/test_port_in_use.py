@@ -7,7 +7,6 @@ import os
 import socket
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
@@ -25,27 +24,41 @@ def _kestrel_bridge(*args: str, timeout: float = 60.0) -> subprocess.CompletedPr
 
 
 @pytest.mark.timeout(120)
-def test_second_bridge_on_a_port_in_use_exits_2_and_the_first_keeps_its_client():
+def test_second_bridge_on_a_port_in_use_exits_2_and_the_first_keeps_its_client(tmp_path):
+    """The port is refused before anything is built: the second bridge is given a world file
+    that does not exist, and the error it exits with is the port's, not the world's (the world
+    is loaded before the camera and the numba warm-up, so none of them ran)."""
     first = BridgeProcess("--world", "empty", "--clock", "lockstep", "--no-camera")
     gcs = Gcs(first.port)
+    no_world = tmp_path / "no_such_world.toml"
     try:
         gcs.hello()
         url = f"udpin:127.0.0.1:{first.port}"
-        t0 = time.monotonic()
-        p = _kestrel_bridge("--world", "empty", "--no-camera", "--mavlink", url)
-        took = time.monotonic() - t0
+        p = _kestrel_bridge("--world", str(no_world), "--no-camera", "--mavlink", url)
         text = p.stdout + p.stderr
         assert p.returncode == 2, text
         assert "Traceback" not in text
         assert url in p.stderr and str(first.port) in p.stderr and "in use" in p.stderr
         assert len(p.stderr.strip().splitlines()) == 1, p.stderr
-        assert took < 30  # refused before the world, camera and numba warm-up
+        # refused before the world (then the camera and numba's warm-up) was even looked at
+        assert "world" not in p.stderr and str(no_world) not in p.stderr, p.stderr
+        assert "kestrel bridge: world" not in p.stdout  # it never listened
         # the first bridge still answers its ground station, and nobody took its traffic
         assert gcs.command(31337).result == 3
         assert first.proc.poll() is None
     finally:
         gcs.close()
         first.stop()
+
+
+def test_the_missing_world_is_what_a_free_port_reports():
+    """The control of the test above: with its port free, the same command line fails on the
+    world file (so the port's refusal there did come first)."""
+    port = free_udp_port()
+    p = _kestrel_bridge("--world", "/nonexistent/no_such_world.toml", "--no-camera",
+                        "--mavlink", f"udpin:127.0.0.1:{port}")
+    assert p.returncode == 2, p.stdout + p.stderr
+    assert "no_such_world.toml: no such world file" in p.stderr and "in use" not in p.stderr
 
 
 def test_a_port_held_by_another_program_is_named_too():
