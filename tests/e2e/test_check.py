@@ -9,7 +9,6 @@ import socket
 import subprocess
 import sys
 import threading
-import time
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
@@ -191,20 +190,22 @@ def test_a_check_that_gets_no_answer_fails_with_what_was_seen(tmp_path):
     failed = by_name["command_unsupported_acked"]
     assert failed["outcome"] == "fail"
     assert "timed out after 2 s" in failed["seen"] and "HEARTBEAT" in failed["seen"]
-    assert failed["duration_s"] < 3.0
+    # the 2-s limit ended it, not the check's own 3-s wait for the ACK (which fails saying
+    # "no COMMAND_ACK … within 3 s"), and not before the limit was reached
+    assert "no COMMAND_ACK" not in failed["seen"]
+    assert failed["duration_s"] >= 2.0
 
 
 def test_nothing_answering_is_exit_2_with_a_clear_message(tmp_path):
     port = free_udp_port()
     json_path = tmp_path / "none.json"
-    t0 = time.monotonic()
     p = _check("--connect", f"udpout:127.0.0.1:{port}", "--wait-s", "1.5",
                "--json", str(json_path), timeout=60)
     assert p.returncode == 2
+    # the wait that ran out is --wait-s's (a hang is the subprocess timeout's to catch)
     assert f"no autopilot HEARTBEAT on udpout:127.0.0.1:{port} within 1.5 s" in p.stderr
     assert "Traceback" not in p.stdout + p.stderr
     assert not json_path.exists()  # no results to report
-    assert time.monotonic() - t0 < 30
 
 
 @pytest.mark.parametrize("args, message", [
