@@ -229,13 +229,40 @@ def test_percentile_and_proc_stats():
     s = read_proc(os.getpid())
     assert s is not None and s.rss_mb > 10 and s.threads >= 1 and s.open_fds >= 3
     assert read_proc(2 ** 22 + 12345) is None
-    m = CpuMeter(os.getpid())
-    t = time.monotonic()
-    while time.monotonic() - t < 0.6:  # busy: ≈ 100 % of a core
-        pass
-    _, pct = m.sample()
-    assert pct is not None and 20 < pct <= 200
     assert CpuMeter(None).sample() == (None, None)
+
+
+def _bracketed_cpu_pct(work) -> tuple[float, float, float]:
+    """A CpuMeter's CPU % of this process over ``work()``, and the least and the most it may
+    be: this process's own CPU time (``time.process_time``: all threads, as /proc's utime +
+    stime) and wall time read just before and after each of the meter's two readings, with
+    three clock ticks of slack for /proc's rounding and the kernel's accounting lag. The bounds
+    hold however busy the machine is (a preempted process gets less CPU, and the meter must
+    say so); what they check is the meter's source and arithmetic."""
+    w0, c0 = time.monotonic(), time.process_time()
+    meter = CpuMeter(os.getpid())  # its first reading
+    c1, w1 = time.process_time(), time.monotonic()
+    work()
+    w2, c2 = time.monotonic(), time.process_time()
+    _, pct = meter.sample()
+    c3, w3 = time.process_time(), time.monotonic()
+    slack = 3.0 / os.sysconf("SC_CLK_TCK")
+    low = 100.0 * max(0.0, c2 - c1 - slack) / (w3 - w0)
+    high = 100.0 * (c3 - c0 + slack) / (w2 - w1)
+    assert pct is not None  # readings >= 0.5 s apart
+    return pct, low, high
+
+
+def test_the_cpu_meter_reports_the_share_the_process_got():
+    def busy():  # until this process has had 0.6 s of CPU, however long that takes
+        c = time.process_time()
+        while time.process_time() - c < 0.6:
+            pass
+
+    pct, low, high = _bracketed_cpu_pct(busy)
+    assert low <= pct <= high, (low, pct, high)
+    pct, low, high = _bracketed_cpu_pct(lambda: time.sleep(0.6))  # idle: near 0 %
+    assert low <= pct <= high, (low, pct, high)
 
 
 def test_frame_clock_takes_the_fastest_telemetry_as_reference():
@@ -348,19 +375,23 @@ def test_the_stepper_measures_a_link_that_steps_in_real_time_itself():
     class Stepping(_FakeLink):
         def step(self, setpoint=None, timeout_s=None):
             self.sent.append(setpoint)
-            time.sleep(0.02)
+            self.clock.sleep(0.02)  # the link waits one step_s (here on the test's clock)
             snap = self.telemetry()
             return StepResult(snap, (self.latest_frame(Stream.DEPTH),), (), (), 1.0, 0.02)
 
-    link = Stepping()
-    st = RealtimeStepper(link, step_s=0.02, native=True)
+    clock = _FakeClock()
+    link = Stepping(clock=clock)
+    st = RealtimeStepper(link, step_s=0.02, native=True, now=clock, sleep=clock.sleep)
     for _ in range(3):
         st.step(VelocitySetpoint.body(0.5, 0.0, 0.0))
-    time.sleep(0.05)  # the agent late for this one
+    clock.sleep(0.05)  # the agent late for this one: 0.07 s after the last, > 1.5 step_s
+    st.step()
+    clock.sleep(0.009)  # 0.029 s after the last: under 1.5 step_s (0.03), not late
     st.step()
     p = st.take_period()
-    assert link.sent[0].vx_m_s == 0.5 and p["steps"] == 4 and len(p["intervals_s"]) == 3
-    assert p["late_steps"] == 1 and p["stale_steps"] == 0 and len(p["latency_s"]) == 4
+    assert link.sent[0].vx_m_s == 0.5 and p["steps"] == 5
+    assert p["intervals_s"] == pytest.approx([0.02, 0.02, 0.07, 0.029], abs=1e-9)
+    assert p["late_steps"] == 1 and p["stale_steps"] == 0 and len(p["latency_s"]) == 5
 
 
 def test_the_endurance_mission_sets_the_flags_not_given():
