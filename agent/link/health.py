@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import time
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -198,11 +199,12 @@ class LinkHealth:
 
 
 class HeartbeatMonitor:
-    """Liveness of the autopilot (time.monotonic seconds): refreshed by its heartbeats
-    (:meth:`beat`, counted) and by any other packet of it (:meth:`alive`); lost after
-    ``timeout_s`` of silence."""
+    """Liveness of the autopilot (seconds of ``clock``, time.monotonic by default): refreshed
+    by its heartbeats (:meth:`beat`, counted) and by any other packet of it (:meth:`alive`);
+    lost after more than ``timeout_s`` of silence. A test passes a clock it advances itself."""
 
-    def __init__(self, timeout_s: float) -> None:
+    def __init__(self, timeout_s: float, *, clock: Callable[[], float] = time.monotonic) -> None:
+        self._clock = clock
         self.timeout_s = timeout_s
         self.last_s: float | None = None
         self.received = 0
@@ -210,7 +212,7 @@ class HeartbeatMonitor:
         self.lost = False
 
     def beat(self, t_s: float | None = None) -> None:
-        self.last_s = time.monotonic() if t_s is None else t_s
+        self.last_s = self._clock() if t_s is None else t_s
         self.received += 1
         self.lost = False
 
@@ -219,13 +221,13 @@ class HeartbeatMonitor:
         loses datagrams loses heartbeats too; telemetry at 20 Hz says more)."""
         if self.last_s is None:
             return  # connected only by a heartbeat
-        self.last_s = time.monotonic() if t_s is None else t_s
+        self.last_s = self._clock() if t_s is None else t_s
         self.lost = False
 
     def age_s(self, now_s: float | None = None) -> float:
         if self.last_s is None:
             return float("inf")
-        return (time.monotonic() if now_s is None else now_s) - self.last_s
+        return (self._clock() if now_s is None else now_s) - self.last_s
 
     def check(self, now_s: float | None = None) -> bool:
         """Update and return ``lost`` (only after a first heartbeat was seen)."""

@@ -17,6 +17,7 @@ from __future__ import annotations
 import math
 import threading
 import time
+from collections.abc import Callable
 
 
 from mavlink_contract.signing import sign_outgoing
@@ -49,10 +50,13 @@ class MavlinkLink:
     """MAVLink client for one autopilot. See the module docstring; public methods below.
 
     Usage: ``link = MavlinkLink(cfg); link.connect(); link.arm(); ...; link.close()``
-    (also a context manager).
+    (also a context manager). ``heartbeat_clock``: the clock (seconds) the autopilot's
+    liveness is judged on against ``heartbeat_timeout_s`` (time.monotonic; a test passes one
+    it advances itself).
     """
 
-    def __init__(self, config: LinkConfig | None = None) -> None:
+    def __init__(self, config: LinkConfig | None = None, *,
+                 heartbeat_clock: Callable[[], float] = time.monotonic) -> None:
         self.config = cfg = config or LinkConfig()
         self._cv = threading.Condition()  # guards the receive side (self._rx)
         self._send_lock = threading.Lock()
@@ -61,7 +65,7 @@ class MavlinkLink:
         self._threads: list[threading.Thread] = []
         self._transport = None
         self._key = cfg.load_signing_key()
-        self._rx = Receiver(cfg, self._key)
+        self._rx = Receiver(cfg, self._key, heartbeat_clock=heartbeat_clock)
         self._params = ParamClient(
             self._rx.params, self._cv,
             send_read=lambda name: self._send(self._mav.param_request_read_send,

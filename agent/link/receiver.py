@@ -9,6 +9,9 @@ the step log. Not thread-safe: the link calls it under its lock.
 """
 from __future__ import annotations
 
+import time
+from collections.abc import Callable
+
 from mavlink_contract.clock import STEP_END_MSG_ID
 from mavlink_contract.mav_enums import AutopilotType, CommandResult
 from mavlink_contract.sim_reset import SIM_RESET_COMMAND
@@ -63,13 +66,14 @@ def is_autopilot_heartbeat(m) -> bool:
 class Receiver:
     """The receive side of one link: the parser and everything it fills."""
 
-    def __init__(self, cfg: LinkConfig, key: bytes | None) -> None:
+    def __init__(self, cfg: LinkConfig, key: bytes | None, *,
+                 heartbeat_clock: Callable[[], float] = time.monotonic) -> None:
         self._source_system = cfg.source_system_id
         self._signing = key is not None
         self.parser = PacketParser(self._on_packet, key, cfg.accept_unsigned_rx)
         self.counters = dict(decode_errors=0, stale_after_reset=0, out_of_order=0)
         self.sequence = SequenceTracker()
-        self.heartbeat = HeartbeatMonitor(cfg.heartbeat_timeout_s)
+        self.heartbeat = HeartbeatMonitor(cfg.heartbeat_timeout_s, clock=heartbeat_clock)
         self.telemetry = TelemetryTracker(cfg.max_statustexts)
         self.frames = FrameAssembler()
         self.params = ParamTable()
