@@ -3,6 +3,7 @@ wraparound, heartbeat loss."""
 from __future__ import annotations
 
 import math
+import threading
 import time
 
 import pytest
@@ -33,7 +34,7 @@ def send_seqs(link, seqs, sysid=1, compid=1):
         enc.mav.seq = s
         peer.send(enc.pack(mavlink2.MAVLink_system_time_message(0, 0)))
     peer.close()
-    deadline = time.monotonic() + 5.0
+    deadline = time.monotonic() + 30.0  # only a hang runs out
     while time.monotonic() < deadline:
         if link.health().parser.packets_ok >= ok_before + len(seqs):
             break
@@ -125,28 +126,66 @@ def test_jitter_stats_uneven_intervals_and_small_windows():
     assert same.stats().mean_rate_hz == float("inf")
 
 
+class ManualClock:
+    """A clock (seconds) that moves only when the test says: the link's ``heartbeat_clock``."""
+
+    def __init__(self, t_s: float = 1000.0) -> None:
+        self.t_s = t_s
+
+    def __call__(self) -> float:
+        return self.t_s
+
+    def advance(self, dt_s: float) -> None:
+        self.t_s += dt_s
+
+
+def _eventually(predicate, what: str, wall_s: float = 30.0) -> None:
+    """Wait for ``predicate()`` (a thread of the link to run); only a hang runs out."""
+    deadline = time.monotonic() + wall_s
+    while not predicate():
+        if time.monotonic() > deadline:
+            raise AssertionError(f"{what}: not within {wall_s:g} s")
+        time.sleep(0.01)
+
+
 def test_heartbeat_loss_detected_and_raised():
-    link = MavlinkLink(LinkConfig(url="udpin:127.0.0.1:0", heartbeat_timeout_s=0.4,
-                                    command_timeout_s=2.0))
+    """Liveness is judged on the link's heartbeat clock, here one the test advances, and the
+    autopilot's heartbeats are the test's to send: fresh, at the timeout, past it while a
+    command waits for its ACK (LinkLost from that wait, not the command's timeout), back."""
+    clock = ManualClock()
+    link = MavlinkLink(LinkConfig(url="udpin:127.0.0.1:0", heartbeat_timeout_s=0.5,
+                                  command_timeout_s=60.0, command_retries=0),
+                       heartbeat_clock=clock)
     link.open()
-    ap = FakeAutopilot(link.local_address, heartbeat_hz=10)
+    ap = FakeAutopilot(link.local_address, heartbeat_hz=1e-4)  # its own loop never sends
     try:
-        link.connect(timeout_s=2.0)
-        assert link.health().connected and not link.health().link_lost
-        assert link.health().heartbeat_age_s < 0.4
-        ap.heartbeats = False
-        ap.results[400] = None  # the autopilot goes silent
-        t0 = time.monotonic()
-        with pytest.raises(LinkLost):
-            link.arm()
-        assert time.monotonic() - t0 < 5.0  # raised, not hung (command_timeout_s 2 s)
+        ap.send(ap.heartbeat_msg())
+        link.connect(timeout_s=30.0)
         h = link.health()
-        assert h.link_lost and h.heartbeat_losses == 1 and h.heartbeat_age_s > 0.4
-        ap.heartbeats = True  # it comes back
-        deadline = time.monotonic() + 2
-        while link.health().link_lost and time.monotonic() < deadline:
-            time.sleep(0.02)
-        assert not link.health().link_lost
+        assert h.connected and not h.link_lost and h.heartbeats_received == 1
+        assert h.heartbeat_age_s == 0.0  # no time passed on the link's clock since it came
+        clock.advance(0.5)
+        h = link.health()
+        assert not h.link_lost and h.heartbeat_age_s == 0.5  # lost only *after* the timeout
+        ap.results[400] = None  # the autopilot goes silent
+
+        def silence_passes_while_arm_waits():
+            _eventually(lambda: ap.command_times(400), "the ARM command reached the autopilot")
+            clock.advance(0.25)
+
+        helper = threading.Thread(target=silence_passes_while_arm_waits, daemon=True)
+        helper.start()
+        with pytest.raises(LinkLost, match="heartbeat lost"):
+            link.arm()
+        helper.join(timeout=30)
+        h = link.health()
+        assert h.link_lost and h.heartbeat_losses == 1 and h.heartbeat_age_s == 0.75
+        # raised from the first attempt's wait: no command timeout (60 s), no resend
+        assert h.command_timeouts == 0 and len(ap.command_times(400)) == 1
+        ap.send(ap.heartbeat_msg())  # it comes back
+        _eventually(lambda: link.health().heartbeats_received == 2, "the second heartbeat")
+        h = link.health()
+        assert not h.link_lost and h.heartbeat_losses == 1 and h.heartbeat_age_s == 0.0
     finally:
         ap.close()
         link.close()
@@ -176,9 +215,9 @@ def test_signing_rejects_unsigned_and_accepts_signed(tmp_path):
         good.mav.signing.timestamp = 10
         pkt = good.pack(hb)
         peer.send(pkt)
-        link.connect(timeout_s=1.0)
+        link.connect(timeout_s=30.0)
         peer.send(pkt)  # a replay
-        time.sleep(0.1)
+        _eventually(lambda: link.health().parser.replayed >= 1, "the replay parsed")
         p = link.health().parser
         assert p.bad_signature == 1 and p.replayed == 1
     finally:
