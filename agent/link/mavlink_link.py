@@ -8,9 +8,9 @@ command ACKs and the step log), :mod:`.params` (parameter reads and writes) and
 :mod:`.steps` (what one step's reply carried). pymavlink encodes what is sent.
 
 Threads: a reader (receives, parses, wakes waiters) and a ticker (own HEARTBEAT at 1 Hz; the
-setpoint stream at ``setpoint_rate_hz`` in real time). Lockstep over UDP has no reader: the
-calling thread receives while it waits. Every wait has a timeout; a lost autopilot heartbeat
-raises ``LinkLost`` from waits.
+setpoint stream at ``setpoint_rate_hz`` in real time; both on :class:`.pacing.Pacer`
+schedules). Lockstep over UDP has no reader: the calling thread receives while it waits.
+Every wait has a timeout; a lost autopilot heartbeat raises ``LinkLost`` from waits.
 """
 from __future__ import annotations
 
@@ -30,6 +30,7 @@ from .base import (CommandAck, CommandRejected, CommandResult, CommandTimeout, L
 from .config import ClockMode, LinkConfig
 from .frames import Stream
 from .health import LinkHealth, ParserStats, SendJitter
+from .pacing import Pacer
 from .params import ParamClient, param_from_wire, param_to_wire
 from .receiver import NON_VEHICLE_TYPES, REBOOT_MS, is_autopilot_heartbeat
 from .receiver import Receiver
@@ -84,7 +85,7 @@ class MavlinkLink:
         self._mav = None
         self._setpoint = VelocitySetpoint()
         self._streaming = False
-        self._next_sp_s = 0.0
+        self._setpoint_pacer = Pacer(1.0 / cfg.setpoint_rate_hz)  # the real-time stream
         self._jitter = SendJitter(cfg.jitter_window)
         self._setpoints_sent = 0
         self._commands_sent = 0
@@ -227,24 +228,18 @@ class MavlinkLink:
     # ------------------------------------------------------------------ sending
     def _ticker(self) -> None:
         cfg = self.config
-        next_hb = time.monotonic()
-        period_sp = 1.0 / cfg.setpoint_rate_hz
+        beats = Pacer(cfg.heartbeat_period_s, time.monotonic())
+        setpoints = self._setpoint_pacer
         while not self._stop.is_set():
             now = time.monotonic()
-            if now >= next_hb:
+            if beats.due(now):
                 self._send_heartbeat()
-                next_hb += cfg.heartbeat_period_s
-                if next_hb < now:
-                    next_hb = now + cfg.heartbeat_period_s
-            wake = next_hb
+            wake = beats.next_s
             if self._streaming and cfg.clock is ClockMode.REALTIME:
                 with self._send_lock:
-                    if now >= self._next_sp_s:
+                    if setpoints.due(now):
                         self._send_setpoint_locked(self._setpoint)
-                        self._next_sp_s += period_sp
-                        if self._next_sp_s < now:
-                            self._next_sp_s = now + period_sp
-                    wake = min(wake, self._next_sp_s)
+                    wake = min(wake, setpoints.next_s)
             delay = wake - time.monotonic()
             if delay > 0:
                 self._stop.wait(min(delay, 0.05))
@@ -274,7 +269,7 @@ class MavlinkLink:
         """Send one setpoint now (real time: also re-phases the stream)."""
         with self._send_lock:
             self._send_setpoint_locked(sp)
-            self._next_sp_s = time.monotonic() + 1.0 / self.config.setpoint_rate_hz
+            self._setpoint_pacer.restart(time.monotonic())
 
     def send_message(self, msg) -> None:
         """Send any pymavlink message object (advanced use)."""
