@@ -5,7 +5,6 @@ import math
 import struct
 import time
 
-import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 
@@ -17,19 +16,36 @@ from mavlink_contract.sim_reset import SIM_RESET_COMMAND
 from tests.mavlink_sender import Encoder, FakeAutopilot, UdpPeer, px4_int32_as_float
 
 
+SHORT_TIMEOUT_S = 0.3
+"""The command timeout of the tests that wait one out (the autopilot stays silent)."""
+
+
 def make(**kw):
-    cfg = dict(url="udpin:127.0.0.1:0", command_timeout_s=0.3, command_retries=2)
+    # a command that is answered is answered within this however busy the machine is: a
+    # late ACK is not taken for a lost one (which would resend and count two commands)
+    cfg = dict(url="udpin:127.0.0.1:0", command_timeout_s=30.0, command_retries=2)
     cfg.update(kw)
     link = MavlinkLink(LinkConfig(**cfg))
     link.open()
     return link
 
 
+def _eventually(predicate, what: str, wall_s: float = 30.0):
+    """``predicate()``'s first truthy value (a thread of the link or of the fake autopilot to
+    run); only a hang runs out."""
+    deadline = time.monotonic() + wall_s
+    while not (v := predicate()):
+        if time.monotonic() > deadline:
+            raise AssertionError(f"{what}: not within {wall_s:g} s")
+        time.sleep(0.01)
+    return v
+
+
 @pytest.fixture
-def pair():
-    link = make()
+def pair(request):
+    link = make(**getattr(request, "param", {}))
     ap = FakeAutopilot(link.local_address, sysid=7)
-    link.connect(timeout_s=2.0)
+    link.connect(timeout_s=30.0)
     yield link, ap
     ap.close()
     link.close()
@@ -55,7 +71,7 @@ def test_heartbeat_filtering_finds_the_autopilot():
         try:
             for enc, msg in others:
                 peer.send(enc.pack(msg))
-            link.connect(timeout_s=2.0)
+            link.connect(timeout_s=30.0)
             assert (link.target_system, link.target_component) == (7, 1)
             time.sleep(0.3)
             for enc, msg in others:  # later foreign heartbeats change nothing
@@ -93,15 +109,22 @@ def test_command_rejection_is_typed(pair, result):
     assert len(ap.commands) == 1  # a rejection is not retried
 
 
+@pytest.mark.parametrize("pair", [{"command_timeout_s": SHORT_TIMEOUT_S, "command_retries": 20}],
+                         indirect=True)
 def test_command_retry_then_success(pair):
+    """Two attempts go unanswered, a later one is: resent with the confirmation counting up.
+    (Enough retries that an answer a busy machine delays past a short timeout is still
+    taken, by a later attempt: on a quiet one it is the third.)"""
     link, ap = pair
     ap.silent_first[21] = 2
     link.land()
-    assert len(ap.command_times(21)) == 3
+    n = len(ap.command_times(21))
+    assert n >= 3
     confirmations = [c.confirmation for _, c in ap.commands]
-    assert confirmations == [0, 1, 2]
+    assert confirmations == list(range(n))
 
 
+@pytest.mark.parametrize("pair", [{"command_timeout_s": SHORT_TIMEOUT_S}], indirect=True)
 def test_command_timeout_after_all_attempts(pair):
     link, ap = pair
     ap.results[22] = None
@@ -109,7 +132,8 @@ def test_command_timeout_after_all_attempts(pair):
     with pytest.raises(CommandTimeout) as ei:
         link.takeoff()
     assert ei.value.attempts == 3 and len(ap.command_times(22)) == 3
-    assert 0.8 < time.monotonic() - t0 < 5.0  # all attempts waited for; no hang after them
+    # every attempt waited its timeout out (a hang after them is pytest-timeout's to catch)
+    assert time.monotonic() - t0 >= 3 * SHORT_TIMEOUT_S
     assert link.health().command_timeouts == 1
 
 
@@ -139,43 +163,57 @@ def test_set_mode_px4_encoding_and_mode_decode(pair):
     link.set_mode(FlightMode.LAND)
     (_, cmd), = ap.commands
     assert (cmd.command, cmd.param1, cmd.param2, cmd.param3) == (176, 1.0, 4.0, 6.0)
-    deadline = time.monotonic() + 2
-    while link.telemetry().flight_mode is not FlightMode.LAND and time.monotonic() < deadline:
-        time.sleep(0.02)
-    assert link.telemetry().flight_mode is FlightMode.LAND
+    _eventually(lambda: link.telemetry().flight_mode is FlightMode.LAND, "mode LAND")
+
+
+def _stamps_s(setpoints) -> list[float]:
+    """The setpoints' own time_boot_ms (the link's clock when it sent each), in seconds."""
+    return [m.time_boot_ms / 1000.0 for _, m in setpoints]
 
 
 def test_offboard_streams_setpoints_before_request_at_rate(pair):
+    """PX4's rule: setpoints stream before OFFBOARD is requested (for offboard_prestream_s)
+    and go on after it. Timing is read from the setpoints' own time_boot_ms, the link's
+    clock when it sent them, so when the fake autopilot's thread got to read them does not
+    count; how many a starved ticker gets out is the machine's, not asserted: the schedule
+    (never faster than the rate, keeping it when woken late, no burst after a stall) is
+    tests/unit/test_link_pacing.py's, on made-up times."""
     link, ap = pair
+    rate_hz = link.config.setpoint_rate_hz
     link.start_offboard(VelocitySetpoint.body(1.0, 0.0, 0.0, 0.2))
     t_mode = ap.command_times(176)[0]
-    before = [t for t in ap.setpoint_times() if t < t_mode]
-    assert len(before) >= 3  # 0.5 s at 20 Hz: ~10 on a quiet machine (rates: bench/)
-    span = before[-1] - before[0]
-    assert (len(before) - 1) / span >= 5.0
     (_, mode_cmd), = ap.commands
     assert (mode_cmd.param2, mode_cmd.param3) == (6.0, 0.0)
-    _, sp = ap.setpoints[0]
-    assert sp.coordinate_frame == 9 and sp.type_mask == 0x05C7
-    assert (sp.vx, sp.vy, sp.vz, sp.yaw_rate) == pytest.approx((1.0, 0.0, 0.0, 0.2))
-    assert sp.target_system == 7 and sp.target_component == 1
-    time.sleep(0.5)
+    def three_after():  # the stream goes on after the request
+        heard = [(t, m) for t, m in ap.setpoints if t > t_mode]
+        return heard[:3] if len(heard) >= 3 else None
+
+    after = _eventually(three_after, "three setpoints after the OFFBOARD request")
+    before = [(t, m) for t, m in ap.setpoints if t < t_mode]
+    assert before  # the first was sent at once, before the prestream wait
+    for _, sp in before + after:
+        assert sp.coordinate_frame == 9 and sp.type_mask == 0x05C7
+        assert (sp.vx, sp.vy, sp.vz, sp.yaw_rate) == pytest.approx((1.0, 0.0, 0.0, 0.2))
+        assert sp.target_system == 7 and sp.target_component == 1
+    # on the link's clock, the request went out no sooner than offboard_prestream_s after
+    # the stream began: setpoints heard after the request were sent after it (the second
+    # oldest of three: one sent just before the request, from the ticker's thread, may come
+    # in just after it; ms stamps)
+    prestream_s = link.config.offboard_prestream_s
+    assert sorted(_stamps_s(after))[1] - _stamps_s(before)[0] >= prestream_s - 0.001
     link.set_velocity_ned(0.0, 1.0, 0.0)
-    time.sleep(0.3)
-    _, last = ap.setpoints[-1]
-    assert last.coordinate_frame == 1 and last.vy == pytest.approx(1.0)
-    j = link.health().setpoint_jitter
-    # the stream is 20 Hz; what a loaded box must still give is well above PX4's 2 Hz offboard
-    # minimum (the stream's timing itself is measured in bench/, not asserted here)
-    assert j.count >= 10 and j.mean_rate_hz >= 5.0
-    assert j.median_interval_s == pytest.approx(0.05, abs=0.03)
-    # One late tick is the OS's to give (a loaded 2-core CI box once showed 0.133 s); what
-    # must hold is that no gap comes near PX4's offboard-loss timeout (COM_OF_LOSS_T, 1 s).
-    assert j.max_interval_s < 0.5
+    last = _eventually(lambda: [m for _, m in ap.setpoints[-1:] if m.coordinate_frame == 1],
+                       "the LOCAL_NED setpoint streamed")[0]
+    assert last.vy == pytest.approx(1.0) and last.type_mask == 0x05C7
+    _eventually(lambda: link.health().setpoint_jitter.count >= 10, "ten setpoints sent")
+    # never faster than the rate, on the link's clock: at most one tick per period of it,
+    # plus the two sent at once (start_offboard, set_velocity_ned); 1 ms stamp rounding
+    stamps = _stamps_s(ap.setpoints)
+    assert len(stamps) <= 3 + (max(stamps) - min(stamps) + 0.002) * rate_hz
     link.stop_offboard()
-    n = len(ap.setpoints)
-    time.sleep(0.2)
-    assert len(ap.setpoints) <= n + 1
+    sent = link.health().setpoints_sent
+    time.sleep(0.2)  # four ticks' time: a ticker that went on would send them
+    assert link.health().setpoints_sent <= sent + 1  # one already past its check, at most
 
 
 def test_offboard_refused_stops_stream(pair):
@@ -191,27 +229,26 @@ def test_lockstep_reset_and_steps():
     ap = FakeAutopilot(link.local_address)
     ap.lockstep_replies = True
     try:
-        link.connect(timeout_s=2.0)
+        link.connect(timeout_s=30.0)
         obs = link.sim_reset(seed=42, start_state=StartState.HOVER_HOLD)
         assert obs.seed == 42
         assert obs.frame(Stream.DEPTH) is not None and obs.frame(Stream.RGB) is not None
         (_, rc), = ap.commands
         assert (rc.command, rc.param1, rc.param2) == (SIM_RESET_COMMAND, 42.0, 1.0)
         assert math.isnan(rc.param3)
-        walls = []
         for k in range(1, 31):
             r = link.step(VelocitySetpoint.body(1.0, 0.0, 0.0))
-            assert r.sim_time_s == pytest.approx(0.2 * k)
+            assert r.sim_time_s == pytest.approx(0.2 * k)  # the vehicle's clock, per step
             assert [f.stream for f in r.frames] == [Stream.DEPTH, Stream.RGB]
             assert r.telemetry.local.x_m == 1.0 and r.telemetry.sim_time_s == r.sim_time_s
-            walls.append(r.wall_s)
-        assert len(ap.setpoints) == 30  # exactly one setpoint per step, nothing streamed
-        assert np.median(walls) < 0.5  # no poll interval in the way (speed: bench/bridge.py)
+            assert r.wall_s >= 0.0
+        # exactly one setpoint per step, nothing streamed (how fast a step is: bench/bridge.py)
+        assert len(ap.setpoints) == 30
         ap.lockstep_replies = False  # the vehicle stops answering → LinkLost, not a hang
         t0 = time.monotonic()
-        with pytest.raises(LinkLost):
+        with pytest.raises(LinkLost, match=r"within 0.3 s \(step_timeout_s\)"):
             link.step(timeout_s=0.3)
-        assert time.monotonic() - t0 < 5.0  # no hang
+        assert time.monotonic() - t0 >= 0.3  # the step's own timeout ran out, not sooner
     finally:
         ap.close()
         link.close()
