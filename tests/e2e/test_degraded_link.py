@@ -95,7 +95,7 @@ def test_proxy_forwards_both_ways_and_follows_the_client():
             client.close()
         # the proxy's thread counts a datagram after sending it: the client may read the last
         # one before it is counted
-        deadline = time.monotonic() + 5.0
+        deadline = time.monotonic() + 30.0  # only a hang runs out
         while proxy.stats.down.sent < 100 and time.monotonic() < deadline:
             time.sleep(0.01)
         assert proxy.stats.clients == 2 and proxy.stats.up.sent == 100
@@ -322,7 +322,8 @@ def test_lockstep_lost_reply_is_a_clear_timeout_and_a_late_one_is_not_taken(
         t0 = time.monotonic()
         with pytest.raises(LinkLost, match=r"no reply .* within 0\.6 s \(step_timeout_s\)"):
             link.step()
-        assert 0.55 < time.monotonic() - t0 < 5.0  # not before the timeout; no hang after it
+        # not before the timeout (a hang after it is pytest-timeout's to catch)
+        assert time.monotonic() - t0 >= 0.6
         # the reply turns up after all, late: the next step must not take it for its own
         proxy.client_sock.sendto(dropper.kept[-1], proxy.client)
         time.sleep(0.1)
@@ -334,7 +335,7 @@ def test_lockstep_lost_reply_is_a_clear_timeout_and_a_late_one_is_not_taken(
         t0 = time.monotonic()
         with pytest.raises(LinkLost, match=r"within 0\.3 s"):
             link.step(timeout_s=0.3)
-        assert time.monotonic() - t0 < 5.0  # no hang (how soon: bench/, not a test)
+        assert time.monotonic() - t0 >= 0.3  # not before its own timeout (named above)
     finally:
         link.close()
 
@@ -355,7 +356,8 @@ def test_lockstep_env_ends_a_lost_reply_as_link_lost_naming_the_timeout(
         dropper.armed = True
         t0 = time.monotonic()
         _, reward, term, trunc, info = env.step(0)
-        assert 0.75 < time.monotonic() - t0 < 5.0  # not before the timeout; no hang after it
+        # not before the timeout (a hang after it is pytest-timeout's to catch)
+        assert time.monotonic() - t0 >= 0.8
         assert info["status"] is EpisodeStatus.LINK_LOST and trunc and not term and reward == 0
         assert "within 0.8 s" in info["error"]["message"]
         # the next episode flies on the same link
