@@ -5,7 +5,6 @@ against the vehicle and the detector errors: tests/e2e/test_env_stack.py."""
 from __future__ import annotations
 
 import math
-import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -268,10 +267,10 @@ def test_link_lost_ends_the_episode_without_hanging():
             for _ in range(3):
                 obs, *_ = env.step(0)
             br.kill()
-            t0 = time.monotonic()
             lost, r, term, trunc, info = env.step(0)
-            assert time.monotonic() - t0 < 5.0
             assert info["status"] is EpisodeStatus.LINK_LOST
+            # ended by the step's own timeout, named (a hang is pytest-timeout's to catch)
+            assert "within 1.5 s (step_timeout_s)" in info["error"]["message"]
             assert trunc and not term and r == 0.0 and lost.shape == (4, 84, 84)
             # no new frame: the newest state is repeated, like a dropped depth frame
             assert np.array_equal(lost[:3], obs[1:]) and np.array_equal(lost[3], obs[3])
