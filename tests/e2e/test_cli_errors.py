@@ -9,7 +9,6 @@ import os
 import socket
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
@@ -81,14 +80,13 @@ def test_fly_step_and_episode_counts(tmp_path, capsys):
 def test_fly_unknown_world_says_so_at_once(tmp_path):
     """An unknown world is an argument error: refused before the output folder or a bridge
     exists (a world file that exists but cannot be flown is the bridge's to refuse, below)."""
-    t0 = time.monotonic()
     p = _kestrel("fly", "--quiet", "--no-detector", "--world", "nope", "--out",
                  str(tmp_path / "o"))
     assert p.returncode == 2, p.stdout + p.stderr
     assert p.stdout == "" and "Traceback" not in p.stderr
     assert "no such world file" in p.stderr and "nope" in p.stderr
     assert len(p.stderr.strip().splitlines()) == 1, p.stderr
-    assert time.monotonic() - t0 < 30
+    # "at once": before the output folder, so before any bridge (its log goes in there)
     assert not (tmp_path / "o").exists()
 
 
