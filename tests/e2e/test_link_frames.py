@@ -37,7 +37,12 @@ def noisy_depth(seed: int) -> np.ndarray:
     return rng.integers(0, 20000, size=(H, W), dtype=np.uint16)  # ~28 chunks like the contract
 
 
-def wait_until(pred, timeout=2.0):
+WAIT_S = 30.0
+"""How long a test waits for the link's reader thread to hand over what was sent: a bound on a
+hang only (each wait returns as soon as it holds), so a busy machine cannot fail a test."""
+
+
+def wait_until(pred, timeout=WAIT_S):
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         v = pred()
@@ -61,7 +66,7 @@ def test_whole_depth_and_rgb_frames_decode_exactly(link, peer):
     blob = encode_depth_png(depth_mm)
     assert len(blob) > 20 * 253
     send_frame(peer, frame_packets(enc, "depth", 7, blob, W, H, time_boot_ms=4200))
-    f = link.wait_for_frame(Stream.DEPTH, timeout_s=2.0)
+    f = link.wait_for_frame(Stream.DEPTH, timeout_s=WAIT_S)
     assert f is not None and f.index == 7 and f.time_boot_ms == 4200
     assert f.raw.dtype == np.uint16 and np.array_equal(f.raw, depth_mm)
     assert f.image.dtype == np.float32
@@ -72,7 +77,7 @@ def test_whole_depth_and_rgb_frames_decode_exactly(link, peer):
     rgb[:, :, 0] = 200  # red
     rgb[20:40, 30:50] = (0, 0, 255)
     send_frame(peer, frame_packets(enc, "rgb", 3, encode_rgb_jpeg(rgb), W, H))
-    g = link.wait_for_frame(Stream.RGB, timeout_s=2.0)
+    g = link.wait_for_frame(Stream.RGB, timeout_s=WAIT_S)
     assert g is not None and g.image.shape == (H, W, 3) and g.image.dtype == np.uint8
     assert abs(int(g.image[5, 5, 0]) - 200) < 8 and g.image[5, 5, 2] < 10  # RGB order
     assert link.health().frames_ok == {Stream.DEPTH: 1, Stream.RGB: 1}
@@ -139,7 +144,7 @@ def test_bad_frames_are_dropped_and_counted(link, peer, case):
     # the link keeps working: the next whole frame comes through
     good = noisy_depth(3)
     send_frame(peer, frame_packets(enc, "depth", 9, encode_depth_png(good), W, H))
-    f = link.wait_for_frame(Stream.DEPTH, timeout_s=2.0)
+    f = link.wait_for_frame(Stream.DEPTH, timeout_s=WAIT_S)
     assert f is not None and f.index == 9 and np.array_equal(f.raw, good)
 
 
@@ -174,8 +179,8 @@ def test_frames_spanning_datagrams_are_reassembled(link, peer):
     assert len(datagrams) > 10 and max(len(d) for d in datagrams) <= 1472
     for d in datagrams:
         peer.send(d)
-    f = link.wait_for_frame(Stream.DEPTH, timeout_s=2.0)
-    g = link.wait_for_frame(Stream.RGB, timeout_s=2.0)
+    f = link.wait_for_frame(Stream.DEPTH, timeout_s=WAIT_S)
+    g = link.wait_for_frame(Stream.RGB, timeout_s=WAIT_S)
     assert f is not None and f.index == 1 and np.array_equal(f.raw, depth_mm)
     assert g is not None and g.index == 1 and g.image.shape == (H, W, 3)
     assert link.health().frames_ok == {Stream.DEPTH: 1, Stream.RGB: 1}
@@ -197,7 +202,7 @@ def test_a_lost_middle_datagram_drops_the_frame_and_counts_it(link, peer):
     good = noisy_depth(6)
     for d in _mtu_datagrams(frame_packets(enc, "depth", 2, encode_depth_png(good), W, H)):
         peer.send(d)
-    f = link.wait_for_frame(Stream.DEPTH, timeout_s=2.0)
+    f = link.wait_for_frame(Stream.DEPTH, timeout_s=WAIT_S)
     assert f is not None and f.index == 2 and np.array_equal(f.raw, good)
 
 
@@ -231,7 +236,7 @@ def test_chunks_of_the_next_frame_filling_a_lost_gap_fail_the_crc(link, peer):
     peer.send(b"".join(b[2 + k:]))  # B's chunks k..: seqnrs k.. as A expects
     good = noisy_depth(10)
     peer.send(b"".join(frame_packets(enc, "depth", 3, encode_depth_png(good), W, H)))
-    f = link.wait_for_frame(Stream.DEPTH, timeout_s=2.0)
+    f = link.wait_for_frame(Stream.DEPTH, timeout_s=WAIT_S)
     assert f is not None and f.index == 3 and np.array_equal(f.raw, good)
     assert drops(link) == {FrameDropReason.CRC_MISMATCH: 1}, drops(link)
     assert link.health().frames_ok == {Stream.DEPTH: 1}
@@ -260,7 +265,7 @@ def test_interleaved_garbage_is_skipped_and_counted(link, peer):
         mixed.append(bytes(rng.integers(0, 256, 17, dtype=np.uint8)).replace(b"\xfd", b"\x00")
                      .replace(b"\xfe", b"\x00"))
     send_frame(peer, mixed)
-    f = link.wait_for_frame(Stream.DEPTH, timeout_s=2.0)
+    f = link.wait_for_frame(Stream.DEPTH, timeout_s=WAIT_S)
     # every real packet survives its garbage neighbours: the frame is whole and verified
     assert f is not None and np.array_equal(f.raw, good)
     assert link.health().parser.unparsed_bytes >= 17 * len(pkts) - 17
@@ -284,7 +289,7 @@ def test_random_bytes_do_not_crash(link, peer):
     enc = Encoder(1, 100)
     good = noisy_depth(8)
     send_frame(peer, frame_packets(enc, "depth", 11, encode_depth_png(good), W, H))
-    f = link.wait_for_frame(Stream.DEPTH, timeout_s=3.0)
+    f = link.wait_for_frame(Stream.DEPTH, timeout_s=WAIT_S)
     assert f is not None and np.array_equal(f.raw, good)
     assert link.health().parser.unparsed_bytes > 0
 
@@ -296,7 +301,7 @@ def test_many_frames_in_order_latest_kept(link, peer):
         d = noisy_depth(100 + i)
         imgs[i] = d
         send_frame(peer, frame_packets(enc, "depth", i, encode_depth_png(d), W, H))
-    assert wait_until(lambda: link.health().frames_ok.get(Stream.DEPTH, 0) == 50, 5.0), \
+    assert wait_until(lambda: link.health().frames_ok.get(Stream.DEPTH, 0) == 50), \
         link.health()
     f = link.latest_frame(Stream.DEPTH)
     assert f.index == 49 and np.array_equal(f.raw, imgs[49])
