@@ -184,6 +184,7 @@ def test_offboard_streams_setpoints_before_request_at_rate(pair):
     t_mode = ap.command_times(176)[0]
     (_, mode_cmd), = ap.commands
     assert (mode_cmd.param2, mode_cmd.param3) == (6.0, 0.0)
+
     def three_after():  # the stream goes on after the request
         heard = [(t, m) for t, m in ap.setpoints if t > t_mode]
         return heard[:3] if len(heard) >= 3 else None
