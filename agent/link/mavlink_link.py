@@ -8,15 +8,16 @@ command ACKs and the step log), :mod:`.params` (parameter reads and writes) and
 :mod:`.steps` (what one step's reply carried). pymavlink encodes what is sent.
 
 Threads: a reader (receives, parses, wakes waiters) and a ticker (own HEARTBEAT at 1 Hz; the
-setpoint stream at ``setpoint_rate_hz`` in real time). Lockstep over UDP has no reader: the
-calling thread receives while it waits. Every wait has a timeout; a lost autopilot heartbeat
-raises ``LinkLost`` from waits.
+setpoint stream at ``setpoint_rate_hz`` in real time; both on :class:`.pacing.Pacer`
+schedules). Lockstep over UDP has no reader: the calling thread receives while it waits.
+Every wait has a timeout; a lost autopilot heartbeat raises ``LinkLost`` from waits.
 """
 from __future__ import annotations
 
 import math
 import threading
 import time
+from collections.abc import Callable
 
 
 from mavlink_contract.signing import sign_outgoing
@@ -29,6 +30,7 @@ from .base import (CommandAck, CommandRejected, CommandResult, CommandTimeout, L
 from .config import ClockMode, LinkConfig
 from .frames import Stream
 from .health import LinkHealth, ParserStats, SendJitter
+from .pacing import Pacer
 from .params import ParamClient, param_from_wire, param_to_wire
 from .receiver import NON_VEHICLE_TYPES, REBOOT_MS, is_autopilot_heartbeat
 from .receiver import Receiver
@@ -49,10 +51,13 @@ class MavlinkLink:
     """MAVLink client for one autopilot. See the module docstring; public methods below.
 
     Usage: ``link = MavlinkLink(cfg); link.connect(); link.arm(); ...; link.close()``
-    (also a context manager).
+    (also a context manager). ``heartbeat_clock``: the clock (seconds) the autopilot's
+    liveness is judged on against ``heartbeat_timeout_s`` (time.monotonic; a test passes one
+    it advances itself).
     """
 
-    def __init__(self, config: LinkConfig | None = None) -> None:
+    def __init__(self, config: LinkConfig | None = None, *,
+                 heartbeat_clock: Callable[[], float] = time.monotonic) -> None:
         self.config = cfg = config or LinkConfig()
         self._cv = threading.Condition()  # guards the receive side (self._rx)
         self._send_lock = threading.Lock()
@@ -61,7 +66,7 @@ class MavlinkLink:
         self._threads: list[threading.Thread] = []
         self._transport = None
         self._key = cfg.load_signing_key()
-        self._rx = Receiver(cfg, self._key)
+        self._rx = Receiver(cfg, self._key, heartbeat_clock=heartbeat_clock)
         self._params = ParamClient(
             self._rx.params, self._cv,
             send_read=lambda name: self._send(self._mav.param_request_read_send,
@@ -80,7 +85,7 @@ class MavlinkLink:
         self._mav = None
         self._setpoint = VelocitySetpoint()
         self._streaming = False
-        self._next_sp_s = 0.0
+        self._setpoint_pacer = Pacer(1.0 / cfg.setpoint_rate_hz)  # the real-time stream
         self._jitter = SendJitter(cfg.jitter_window)
         self._setpoints_sent = 0
         self._commands_sent = 0
@@ -223,24 +228,18 @@ class MavlinkLink:
     # ------------------------------------------------------------------ sending
     def _ticker(self) -> None:
         cfg = self.config
-        next_hb = time.monotonic()
-        period_sp = 1.0 / cfg.setpoint_rate_hz
+        beats = Pacer(cfg.heartbeat_period_s, time.monotonic())
+        setpoints = self._setpoint_pacer
         while not self._stop.is_set():
             now = time.monotonic()
-            if now >= next_hb:
+            if beats.due(now):
                 self._send_heartbeat()
-                next_hb += cfg.heartbeat_period_s
-                if next_hb < now:
-                    next_hb = now + cfg.heartbeat_period_s
-            wake = next_hb
+            wake = beats.next_s
             if self._streaming and cfg.clock is ClockMode.REALTIME:
                 with self._send_lock:
-                    if now >= self._next_sp_s:
+                    if setpoints.due(now):
                         self._send_setpoint_locked(self._setpoint)
-                        self._next_sp_s += period_sp
-                        if self._next_sp_s < now:
-                            self._next_sp_s = now + period_sp
-                    wake = min(wake, self._next_sp_s)
+                    wake = min(wake, setpoints.next_s)
             delay = wake - time.monotonic()
             if delay > 0:
                 self._stop.wait(min(delay, 0.05))
@@ -270,7 +269,7 @@ class MavlinkLink:
         """Send one setpoint now (real time: also re-phases the stream)."""
         with self._send_lock:
             self._send_setpoint_locked(sp)
-            self._next_sp_s = time.monotonic() + 1.0 / self.config.setpoint_rate_hz
+            self._setpoint_pacer.restart(time.monotonic())
 
     def send_message(self, msg) -> None:
         """Send any pymavlink message object (advanced use)."""
