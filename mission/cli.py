@@ -4,6 +4,9 @@
 - ``kestrel fly`` — fly a policy against a bridge it starts itself (or ``--connect URL``).
 - ``kestrel train`` — train D3QN with ε-greedy, convergence or guidance exploration.
 - ``kestrel report`` — per-block curves over seeds and a table from training runs.
+- ``kestrel endurance`` — long real-time runs: link, memory, CPU, failsafes, judged.
+- ``kestrel compare`` — the paper's comparison: every exploration over seeds on the same
+  worlds and budget, baselines, rliable statistics, plots.
 - ``kestrel proxy`` — a degraded UDP link (loss, duplicates, reordering, jitter) between a
   client and a vehicle.
 - ``kestrel check`` — MAVLink message tests against any vehicle: table, JSON, JUnit XML.

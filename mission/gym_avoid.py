@@ -17,7 +17,6 @@ states are already in [0, 1], channel-first): ``examples/sb3_dqn.py``.
 """
 from __future__ import annotations
 
-import dataclasses
 from pathlib import Path
 
 import gymnasium as gym
@@ -51,8 +50,8 @@ def make_avoid(world: str = "simple", seed: int | None = 0, *, url: str | None =
     """The ``Kestrel/Avoid-v0`` entry point.
 
     ``world``: ``empty`` | ``simple`` | ``complex`` | a world file (ignored with ``url=``).
-    ``seed``: the bridge's layout seed and, unless ``config.seed`` is set, the seed of the
-    env's world-seed sequence for ``reset()`` without a seed (None: nondeterministic).
+    ``seed``: the bridge's layout seed and the seed of the first ``reset()`` that gets none
+    (:class:`FirstResetSeed`; None: nondeterministic).
     ``url``: a running vehicle's link URL (then no bridge is started and ``close()`` leaves
     it running). ``config``, ``detector`` (``"auto"``: the trained person detector; False:
     none), ``render_mode``, ``frame_stack``: as :func:`agent.env.make_avoid_env`.
@@ -61,12 +60,10 @@ def make_avoid(world: str = "simple", seed: int | None = 0, *, url: str | None =
     (a fresh clone compiles numba kernels first). ``connect_timeout_s``: the link's, wall s.
     """
     cfg = config or EnvConfig()
-    if seed is not None and cfg.seed is None:
-        cfg = dataclasses.replace(cfg, seed=int(seed))
     kwargs = dict(config=cfg, detector=detector, render_mode=render_mode,
                   frame_stack=frame_stack, connect_timeout_s=connect_timeout_s)
     if url is not None:
-        return make_avoid_env(url, **kwargs)
+        return FirstResetSeed(make_avoid_env(url, **kwargs), seed)
     bridge = BridgeRunner(str(world), seed=0 if seed is None else int(seed),
                           log_path=bridge_log, start_timeout_s=start_timeout_s)
     bridge.start()
@@ -75,4 +72,20 @@ def make_avoid(world: str = "simple", seed: int | None = 0, *, url: str | None =
     except BaseException:
         bridge.stop()
         raise
-    return OwnedBridge(env, bridge)
+    return OwnedBridge(FirstResetSeed(env, seed), bridge)
+
+
+class FirstResetSeed(gym.Wrapper):
+    """The first ``reset()`` without a seed gets ``seed`` (gymnasium's rule then carries the
+    world-seed sequence on from the env's ``np_random``); an explicit ``reset(seed=)`` always
+    wins. None: the first unseeded reset is nondeterministic, as gymnasium's."""
+
+    def __init__(self, env: gym.Env, seed: int | None) -> None:
+        super().__init__(env)
+        self._first_seed = None if seed is None else int(seed)
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        if seed is None:
+            seed = self._first_seed
+        self._first_seed = None
+        return self.env.reset(seed=seed, options=options)

@@ -190,10 +190,8 @@ def resolve_resume(args: argparse.Namespace, run_dir: Path):
     it, unless ``--allow-config-change`` (then the change is returned, to be recorded). With
     no checkpoint: refused when the directory holds episodes; else a fresh start from
     ``config.toml`` and the flags."""
-    import tomllib
-
     from agent.learn.checkpoint import CheckpointError, CheckpointManager
-    from agent.learn.config import ConfigError, apply_overrides, config_from_dict
+    from agent.learn.config import ConfigError, apply_overrides, config_from_toml
     from agent.learn.trainer import count_rows
     from mission.mission_file import MissionError
     if not run_dir.is_dir():
@@ -213,8 +211,8 @@ def resolve_resume(args: argparse.Namespace, run_dir: Path):
                                 f"{run_dir})")
         return resolve_config(args), None, []
     try:
-        ckpt_cfg = config_from_dict(tomllib.loads(found[1]["config"]))
-    except (KeyError, TypeError, tomllib.TOMLDecodeError, ConfigError) as exc:
+        ckpt_cfg = config_from_toml(found[1]["config"], found[0])
+    except (KeyError, TypeError, ConfigError) as exc:
         raise TrainCliError(f"--resume: {found[0]} carries no usable config ({exc}): start "
                             "fresh with another --run-dir") from None
     run_file = run_dir / "config.toml"

@@ -119,9 +119,6 @@ class EnvConfig:
     real one): the action's setpoint streams while each step waits for ``step_s`` of the
     vehicle's clock, and the step sees the frames and events that arrived meanwhile."""
 
-    seed: int | None = None
-    """Seed of the world-seed sequence when ``reset()`` gets none (None: nondeterministic)."""
-
     def __post_init__(self) -> None:
         if isinstance(self.shaping_rule, str):
             self.shaping_rule = ShapingRule(self.shaping_rule)

@@ -114,7 +114,6 @@ class KestrelAvoidEnv(gym.Env):
         self._steps = 0
         self._episode_return = 0.0
         self._ended = True
-        self._seeded = False
         self.world_seed: int | None = None
         self.layout_seed: int | None = None
         self._t0_sim_s = 0.0
@@ -154,12 +153,7 @@ class KestrelAvoidEnv(gym.Env):
         current layout; ``info["layout_seed"]`` says which was asked for). Raises
         VehicleResetUnsupported on a real vehicle, LinkLost when the bridge does not
         answer."""
-        if seed is None and not self._seeded and self.config.seed is not None:
-            seed_rng = self.config.seed
-            super().reset(seed=seed_rng)
-        else:
-            super().reset(seed=seed)
-        self._seeded = self._seeded or seed is not None or self.config.seed is not None
+        super().reset(seed=seed)  # gymnasium's rule: a seed (re)seeds np_random, None keeps it
         world_seed = int(seed) if seed is not None else int(self.np_random.integers(0, 2**31 - 1))
         episode = (options or {}).get("episode")
         layout = (options or {}).get("layout")

@@ -463,6 +463,22 @@ def _without_unused_sections(data: dict, where: Path) -> dict:
     return out
 
 
+def _without_retired(data: dict) -> dict:
+    """Keys that older config.toml files carry and that mean nothing now: dropped when they
+    hold their old default, refused (with what replaced them) when set.
+
+    - ``env.seed`` (until 2026-12-25): the env's own world-seed sequence, a twin of
+      ``reset(seed=)``; the trainer passes every episode's world seed
+      (agent/learn/world_seeds.py), and a gymnasium caller passes ``reset(seed=)``."""
+    env = data.get("env")
+    if not (isinstance(env, dict) and "seed" in env):
+        return data
+    if env["seed"] not in (None, "none"):
+        raise ConfigError(f"env.seed = {env['seed']!r}: retired — every episode's world is "
+                          "the trial seed's (seed, agent/learn/world_seeds.py); remove it")
+    return {**data, "env": {k: v for k, v in env.items() if k != "seed"}}
+
+
 def config_from_dict(data: dict) -> TrainConfig:
     """A nested dict (parsed TOML) → TrainConfig; ConfigError names a bad key or value.
 
@@ -472,6 +488,7 @@ def config_from_dict(data: dict) -> TrainConfig:
     config.toml) and refused when it does not (it used to be overwritten silently)."""
     replay = data.get("replay")
     given = replay.get("prioritized") if isinstance(replay, dict) else None
+    data = _without_retired(data)
     cfg = _from_dict(TrainConfig, data)
     if isinstance(given, bool) and given != cfg.replay.prioritized:
         knob = cfg.d3qn.prioritized_replay
@@ -483,20 +500,29 @@ def config_from_dict(data: dict) -> TrainConfig:
     return cfg
 
 
+def config_from_toml(text: str, where: str | Path = "config") -> TrainConfig:
+    """A config file's text → TrainConfig, read as files are: keys retired since it was
+    written are dropped (``_without_retired``), a gymnasium run's Kestrel sections too
+    (``_without_unused_sections``). ConfigError on bad TOML, a bad key or value."""
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"not valid TOML ({exc})") from None
+    return config_from_dict(_without_unused_sections(_without_retired(data), Path(where)))
+
+
 def load_config(path: str | Path) -> TrainConfig:
     """Read a TOML file into a TrainConfig (ConfigError on a bad file, key or value)."""
     p = Path(path)
     try:
-        data = tomllib.loads(p.read_text(encoding="utf-8"))
+        text = p.read_text(encoding="utf-8")
     except UnicodeDecodeError as exc:
         raise ConfigError(f"{p}: not a text file (byte {exc.start} is not UTF-8): give a TOML "
                           "config") from None
     except OSError as exc:
         raise ConfigError(f"{p}: cannot read ({exc.strerror or exc})") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{p}: not valid TOML ({exc})") from None
     try:
-        return config_from_dict(_without_unused_sections(data, p))
+        return config_from_toml(text, p)
     except ConfigError as exc:
         raise ConfigError(f"{p}: {exc}") from None
 

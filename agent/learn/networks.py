@@ -43,7 +43,8 @@ class QNetwork(nn.Module):
         self.dueling = bool(dueling)
         if is_image(self.obs_shape):
             channels = self.obs_shape[0] if len(self.obs_shape) == 3 else 1
-            # channels-last: oneDNN's faster convolution layout on CPU (bench/update.py)
+            # channels-last: oneDNN's faster convolution layout on CPU (BENCHMARKS.md, "the
+            # domain network's conv encoder in channels-last"; bench/detector.py measures it)
             self.torso = _conv_torso(channels).to(memory_format=torch.channels_last)
         elif len(self.obs_shape) == 1:
             self.torso = _mlp_torso(self.obs_shape[0], mlp_hidden)

@@ -65,12 +65,10 @@ class GreedyPolicy:
         CheckpointError when the stored config does not parse."""
         if self.train_config_toml is None:
             return None
-        import tomllib
-
-        from .config import ConfigError, config_from_dict
+        from .config import ConfigError, config_from_toml
         try:
-            cfg = config_from_dict(tomllib.loads(self.train_config_toml))
-        except (tomllib.TOMLDecodeError, ConfigError, ValueError, TypeError) as exc:
+            cfg = config_from_toml(self.train_config_toml, self.source)
+        except (ConfigError, ValueError, TypeError) as exc:
             raise CheckpointError(f"{self.source}: its training config does not load ({exc})") \
                 from None
         return None if cfg.env_id else cfg.env

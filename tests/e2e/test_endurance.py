@@ -145,7 +145,7 @@ def test_a_signal_stops_the_run_cleanly_with_its_files(tmp_path, signum, code):
     (["--warmup-s", "-1"], "--warmup-s must be a number >= 0"),
     (["--max-steps", "0"], "--max-steps must be >= 1"),
     (["--connect", "bogus"], "not a connection URL"),
-    (["--connect", "udpout:127.0.0.1:0"], "port 0 is not in 1..65535"),
+    (["--connect", "udpout:127.0.0.1:0"], "port 0: udpout needs the peer's port (1..65535)"),
     (["--policy", "no/such/run"], "not 'random', 'reactive'"),
 ])
 def test_bad_arguments_are_one_line_errors(tmp_path, capsys, argv, words):

@@ -120,3 +120,16 @@ def test_an_older_gymnasium_runs_config_toml_still_reads(tmp_path, caplog):
     with caplog.at_level(logging.WARNING):
         assert load_config(f).env is None
     assert "[env] is ignored" in caplog.text and "[kestrel]" not in caplog.text
+
+
+def test_the_retired_env_seed_reads_at_its_old_default_and_is_refused_when_set(tmp_path):
+    """env.seed was a twin of reset(seed=); older config.toml files carry ``seed = "none"``."""
+    from agent.learn.config import config_from_dict, config_to_dict, load_config, to_toml
+    old = config_to_dict(TrainConfig())
+    old["env"]["seed"] = None
+    f = tmp_path / "config.toml"
+    f.write_text(to_toml(old))
+    assert load_config(f).env == TrainConfig().env
+    old["env"]["seed"] = 3
+    with pytest.raises(ConfigError, match="env.seed = 3: retired"):
+        config_from_dict(old)
