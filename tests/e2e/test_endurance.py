@@ -329,69 +329,53 @@ class _FakeLink:
         return 0.2
 
 
-def test_the_stepper_paces_steps_and_counts_what_it_sees():
-    from agent.link import SimResetUnsupported, VelocitySetpoint
-    from mission.realtime_steps import RealtimeStepper, RunDeadline
-    clock = _FakeClock()
-    link = _FakeLink(clock=clock)
-    st = RealtimeStepper(link, step_s=0.05, native=False, now=clock, sleep=clock.sleep)
-    st.sim_reset(seed=1)
-    assert link.sent[-1] == VelocitySetpoint()  # zero streamed across the reset
-    for i in range(6):
-        r = st.step(VelocitySetpoint.body(1.0, 0.0, 0.0))
-        assert r.collisions == () and r.sim_time_s > 0
-    assert link.sent[-1].vx_m_s == 1.0
-    assert st.get_param("KS_STEP_S") == 0.2  # the link's
-    p = st.take_period()
-    assert p["steps"] == 6 and len(p["intervals_s"]) == 5
-    # paced on the clock: one step every step_s exactly, none late
-    assert p["intervals_s"] == pytest.approx([0.05] * 5, abs=1e-9)
-    assert st.late_steps == 0
-    assert p["stale_steps"] == 3  # every other step had no new depth frame
-    assert p["latency_s"] == pytest.approx([0.005] * len(p["latency_s"]), abs=1e-6)
-    # a step that starts after its slot is late, and the next slot is counted from it
-    clock.sleep(0.2)
-    st.step()
-    assert st.late_steps == 1
-    t = clock()
-    st.step()
-    assert clock() == pytest.approx(t + 0.05, abs=1e-9)
-    clock.sleep(0.001)  # a collision heard after the last step
-    link.collision = type("C", (), {"received_wall_s": clock()})()
-    assert len(st.step().collisions) == 1 and st.step().collisions == ()  # once
-    st.deadline_s = clock()
-    with pytest.raises(RunDeadline):
-        st.step()
-    refusing = RealtimeStepper(_FakeLink(refuse_reset=True), step_s=0.05, native=False)
-    with pytest.raises(SimResetUnsupported):
-        refusing.sim_reset()
-    assert refusing.reset_unsupported
+class _SteppingLink(_FakeLink):
+    """A link that steps in real time itself (as ``MavlinkLink`` with ``step_s``): it
+    waits one ``step_s`` on the test's clock and returns the newest depth frame."""
+
+    def step(self, setpoint=None, timeout_s=None):
+        from agent.link import StepResult, Stream
+        self.sent.append(setpoint)
+        self.clock.sleep(0.02)
+        snap = self.telemetry()
+        f = self.latest_frame(Stream.DEPTH)
+        frames = () if f.index == self.last_index else (f,)
+        self.last_index = f.index
+        return StepResult(snap, frames, (), (), 1.0, 0.02)
+
+    last_index = -1
 
 
 def test_the_stepper_measures_a_link_that_steps_in_real_time_itself():
-    from agent.link import StepResult, Stream, VelocitySetpoint
-    from mission.realtime_steps import RealtimeStepper
-
-    class Stepping(_FakeLink):
-        def step(self, setpoint=None, timeout_s=None):
-            self.sent.append(setpoint)
-            self.clock.sleep(0.02)  # the link waits one step_s (here on the test's clock)
-            snap = self.telemetry()
-            return StepResult(snap, (self.latest_frame(Stream.DEPTH),), (), (), 1.0, 0.02)
+    from agent.link import SimResetUnsupported, VelocitySetpoint
+    from mission.realtime_steps import RealtimeStepper, RunDeadline
 
     clock = _FakeClock()
-    link = Stepping(clock=clock)
-    st = RealtimeStepper(link, step_s=0.02, native=True, now=clock, sleep=clock.sleep)
+    link = _SteppingLink(clock=clock)
+    st = RealtimeStepper(link, step_s=0.02, now=clock)
+    st.sim_reset(seed=1)
+    assert link.sent[-1] == VelocitySetpoint()  # zero streamed across the reset
     for _ in range(3):
         st.step(VelocitySetpoint.body(0.5, 0.0, 0.0))
     clock.sleep(0.05)  # the agent late for this one: 0.07 s after the last, > 1.5 step_s
     st.step()
     clock.sleep(0.009)  # 0.029 s after the last: under 1.5 step_s (0.03), not late
     st.step()
+    assert st.get_param("KS_STEP_S") == 0.2  # the link's
     p = st.take_period()
-    assert link.sent[0].vx_m_s == 0.5 and p["steps"] == 5
+    assert link.sent[1].vx_m_s == 0.5 and link.sent[-1] == VelocitySetpoint()  # None → zero
+    assert p["steps"] == 5
     assert p["intervals_s"] == pytest.approx([0.02, 0.02, 0.07, 0.029], abs=1e-9)
-    assert p["late_steps"] == 1 and p["stale_steps"] == 0 and len(p["latency_s"]) == 5
+    assert p["late_steps"] == 1
+    assert p["stale_steps"] == 3  # new depth frames at steps 1 and 4 only (the fake link)
+    assert p["latency_s"] == pytest.approx([0.005] * len(p["latency_s"]), abs=1e-6)
+    st.deadline_s = clock()
+    with pytest.raises(RunDeadline):
+        st.step()
+    refusing = RealtimeStepper(_FakeLink(refuse_reset=True), step_s=0.05)
+    with pytest.raises(SimResetUnsupported):
+        refusing.sim_reset()
+    assert refusing.reset_unsupported
 
 
 def test_the_endurance_mission_sets_the_flags_not_given():
