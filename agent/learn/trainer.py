@@ -110,7 +110,7 @@ class Trainer:
         self.device = resolve_device(config.device)
         self.schedules = Schedules(config.d3qn, config.explore, config.replay.beta0)
         self.timers = StageTimers()
-        self.episodes: EpisodeRunner | None = None
+        self.episode_runner: EpisodeRunner | None = None
         """Resets and flies the env with the one link-loss policy (agent/env/episode_runner.py)."""
         self.episode = 0  # completed training episodes
         self.global_step = 0  # env steps taken in training
@@ -185,6 +185,7 @@ class Trainer:
         ep_index = self.episode
         world_seed = train_world_seed(cfg.seed, ep_index)
         obs, info = self._reset(world_seed, ep_index)
+        env = self.episode_runner.env
         _check_finite("observation at reset", obs)
         replay.start_episode(self._frame(obs))
         diag = EpisodeDiagnostics(self.n_actions)
@@ -196,7 +197,7 @@ class Trainer:
             choice = explorer.act(obs, self.global_step, ep_index + 1)
             tb = time.perf_counter()
             # step
-            obs, reward, terminated, truncated, info = self.episodes.env.step(choice.action)
+            obs, reward, terminated, truncated, info = env.step(choice.action)
             tc = time.perf_counter()
             tm.add("act", tb - ta)
             tm.add("env", tc - tb)
@@ -231,7 +232,7 @@ class Trainer:
             if cfg.total_steps is not None and self.global_step >= cfg.total_steps:
                 status = "step_budget"
                 break
-        if status == LINK_LOST_STATUS and self.episodes.recover():
+        if status == LINK_LOST_STATUS and self.episode_runner.recover():
             status = "bridge_restarted"
         self._log_link(info)
         return EpisodeRow(ep_index, self.global_step, steps, total, status,
@@ -307,7 +308,7 @@ class Trainer:
         for j in range(n):
             ws = (validation_world_seed(j) if which is WorldSet.VALIDATION
                   else test_world_seed(j))
-            res = self.episodes.run(lambda obs, info: greedy(obs), ws,
+            res = self.episode_runner.run(lambda obs, info: greedy(obs), ws,
                                     options=self.envs.reset_options(ws, None), on_step=finite)
             rets.append(res.episode_return)
             lens.append(res.steps)
@@ -393,8 +394,8 @@ class Trainer:
         self.run_dir.mkdir(parents=True, exist_ok=True)
         torch.manual_seed(cfg.seed)
         self.updater = Updater(cfg.d3qn, self.timers)
-        self.episodes = EpisodeRunner(self._make_env, self.envs.recover)
-        env = self.episodes.open()
+        self.episode_runner = EpisodeRunner(self._make_env, self.envs.recover)
+        env = self.episode_runner.open()
         space = env.action_space
         if not isinstance(space, gym.spaces.Discrete):
             raise ValueError(f"the env's action space is {space}: the learner needs Discrete")
@@ -429,8 +430,8 @@ class Trainer:
             self.updater.close()
         if self.records is not None:
             self.records.close()
-        if self.episodes is not None:
-            self.episodes.close()
+        if self.episode_runner is not None:
+            self.episode_runner.close()
         self.envs.close()
 
     # ================================================================== state
@@ -484,13 +485,13 @@ class Trainer:
 
     def _reset(self, world_seed: int, episode: int | None):
         """Reset to ``world_seed``; a lost link is recovered (the runner's policy: 3 tries)."""
-        obs, info, _ = self.episodes.reset(world_seed, self.envs.reset_options(world_seed, episode))
+        obs, info, _ = self.episode_runner.reset(world_seed, self.envs.reset_options(world_seed, episode))
         return obs, info
 
     @property
     def env(self) -> gym.Env | None:
         """The env flying now."""
-        return self.episodes.env if self.episodes is not None else None
+        return self.episode_runner.env if self.episode_runner is not None else None
 
     def _frame(self, obs: np.ndarray) -> np.ndarray:
         return obs[-1] if self.stack > 1 else obs
