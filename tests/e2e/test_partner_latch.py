@@ -253,7 +253,8 @@ def test_silence_closed_ports_the_runners_probe_and_udpout(tmp_path):
     """One bridge, five endpoints:
     E1 (default timeout 10 s): a silent partner keeps its place;
     E2 (?partner_timeout_s=2): after 2 s of silence another client takes it;
-    E3: a partner that closed its socket is replaced at once (loopback: port unreachable);
+    E3 (?partner_timeout_s=600): a partner that closed its socket is replaced at once
+    (loopback: port unreachable) — within 60 s, so not by the 600-s silence, however busy;
     E0: mission.runner's probe (a throwaway socket) and then the agent's link;
     E4 (udpout): the URL names the partner; a stranger talking to its socket is not heard."""
     from agent.link import ClockMode, LinkConfig
@@ -265,7 +266,7 @@ def test_silence_closed_ports_the_runners_probe_and_udpout(tmp_path):
     bridge = BridgeProcess("--world", "empty", "--clock", "lockstep", "--no-camera",
                            "--mavlink", f"udpin:127.0.0.1:{p1}",
                            "--mavlink", f"udpin:127.0.0.1:{p2}?partner_timeout_s=2",
-                           "--mavlink", f"udpin:127.0.0.1:{p3}",
+                           "--mavlink", f"udpin:127.0.0.1:{p3}?partner_timeout_s=600",
                            "--mavlink", f"udpout:127.0.0.1:{rx.getsockname()[1]}")
     clients: list[Raw] = []
 
@@ -311,17 +312,13 @@ def test_silence_closed_ports_the_runners_probe_and_udpout(tmp_path):
         a3, b3 = client(p3), client(p3)
         assert a3.heartbeat(10.0) is not None
         a3.close()
-        t = time.monotonic()
-        assert b3.heartbeat(2.0) is not None
-        assert time.monotonic() - t < 1.5
+        assert b3.heartbeat(60.0) is not None  # the closed port, not A3's silence (600 s)
 
         # E0: the runner's probe, then the agent's link, as BridgeRunner.start + make_avoid_env
         assert wait_for_heartbeat(bridge.port, 10.0)
         link = MavlinkLink(LinkConfig(url=f"udpout:127.0.0.1:{bridge.port}",
                                         clock=ClockMode.LOCKSTEP))
-        t = time.monotonic()
-        link.connect(timeout_s=5.0)
-        assert time.monotonic() - t < 2.0
+        link.connect(timeout_s=8.0)  # in before the probe's silence could free E0 (10 s)
         assert link.get_param("KS_STEP_S") == pytest.approx(0.2)  # and is answered
 
         # E4: a stranger talking to the udpout endpoint's socket is neither heard nor answered
