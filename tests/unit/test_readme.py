@@ -56,5 +56,5 @@ def test_the_evidence_names_its_runs_and_says_what_it_shows():
     assert len(links) >= 4
     for link in links:  # every claim's run directory is in the repository
         assert (ROOT / "docs" / link).exists(), link
-    assert "guidance does **not** reliably beat ε-greedy" in text  # what it shows, said plainly
+    assert "guidance does **not** beat ε-greedy" in text  # what it shows, said plainly
     assert "docs/results.md" in README.read_text()
