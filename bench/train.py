@@ -234,8 +234,9 @@ def run_ours(env: str, explore: str, steps: int, learning_starts: int, seed: int
         return wrapper
 
     class BenchTrainer(Trainer):
-        def _setup(self):
-            super()._setup()
+        def _build(self):  # the trainer's build step: the explorer exists after it
+            super()._build()
+            self.hooked = True
             fam = getattr(self.explorer, "familiarity", None)
             if fam is not None:
                 fam.step = timed(fam.step, "bgmm_fit_s", result_ms=True)
@@ -249,6 +250,8 @@ def run_ours(env: str, explore: str, steps: int, learning_starts: int, seed: int
         envs = _env_source(cfg, run_dir, clock, reseed=False)  # the trainer seeds every reset
         tr = BenchTrainer(cfg, run_dir, envs, progress=False, tensorboard=False)
         result = tr.run()
+        if not getattr(tr, "hooked", False):  # a renamed build step must not leave 0 ms columns
+            raise RuntimeError("bench/train.py: the timing hooks did not attach to the trainer")
         timers = dict(tr.timers.s)
         fam = getattr(tr.explorer, "familiarity", None)
         params = sum(p.numel() for p in tr.agent.online.parameters())

@@ -126,3 +126,21 @@ def test_busy_columns_come_from_the_threads_timers():
     assert cols["helper busy"] == pytest.approx(0.4)
     assert cols["acting busy"] == pytest.approx(3.5)  # wall less the waits for the learner
     assert bench._stage_ms(dict(r, helper=False))["helper busy"] is None
+
+
+@pytest.mark.timeout(180)
+def test_guidance_row_times_its_mixture_fits(capsys):
+    """The bench's hooks on the trainer's explorer attach (a renamed build step once left
+    the mixture-fit column at 0.00 while the fits ran inside "act")."""
+    bench = _load_bench()
+    rc = bench.main(["--env", "kestrel", "--explore", "guidance", "--steps", "200",
+                     "--learning-starts", "40", "--in-process", "--skip-rss", "--markdown",
+                     "--no-sb3", "--no-env-alone", "--set", "explore.familiarity.min_points=32",
+                     "--set", "explore.familiarity.window=128"])
+    out = capsys.readouterr().out
+    assert rc == 0
+    head = next(line for line in out.splitlines() if line.startswith("| row |"))
+    cols = [c.strip() for c in head.strip("|").split("|")]
+    row = next(line for line in out.splitlines() if line.startswith("| kestrel/guidance |"))
+    r = dict(zip(cols, [c.strip() for c in row.strip("|").split("|")]))
+    assert float(r["BGMM fit"]) > 0, r
