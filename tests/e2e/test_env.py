@@ -75,21 +75,23 @@ def simple_bridge(tmp_path_factory):
         yield br
 
 
+def _world_bridge(tmp_path_factory, name: str, world_toml: str):
+    """A bridge flying the world file ``world_toml`` (written to a fresh folder)."""
+    d = tmp_path_factory.mktemp(name)
+    (d / f"{name}.toml").write_text(world_toml)
+    with BridgeRunner(str(d / f"{name}.toml"), log_path=d / "bridge.log") as br:
+        yield br
+
+
 @pytest.fixture(scope="module")
 def person_bridge(tmp_path_factory):
     """A world with nothing but a person standing still at PERSON_NE_M."""
-    d = tmp_path_factory.mktemp("person")
-    (d / "person.toml").write_text(PERSON_WORLD)
-    with BridgeRunner(str(d / "person.toml"), log_path=d / "bridge.log") as br:
-        yield br
+    yield from _world_bridge(tmp_path_factory, "person", PERSON_WORLD)
 
 
 @pytest.fixture(scope="module")
 def wall_bridge(tmp_path_factory):
-    d = tmp_path_factory.mktemp("wall")
-    (d / "wall.toml").write_text(WALL_WORLD)
-    with BridgeRunner(str(d / "wall.toml"), log_path=d / "bridge.log") as br:
-        yield br
+    yield from _world_bridge(tmp_path_factory, "wall", WALL_WORLD)
 
 
 # ------------------------------------------------------------------ unit: functions
