@@ -258,10 +258,9 @@ class Updater:
     def close(self) -> None:
         """Let the updates in flight finish, stop the threads, restore the CPU affinity."""
         try:
-            self.join(self._last_step)
+            self.join(self._last_step)  # it clears _pending, whatever the job raised
         except Diverged:
             pass
-        self._pending = None
         if self._pool is not None:
             self._pool.shutdown(wait=True)
             self._pool = None
