@@ -38,7 +38,8 @@ from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
 from mavlink_contract.sim_reset import (SIM_RESET_COMMAND, StartState,  # noqa: E402
                                         encode_sim_reset)
-from mission.launch import BridgeProcess, Endpoint, LaunchConfig  # noqa: E402
+from mavlink_contract.urls import Scheme  # noqa: E402
+from mission.launch import BridgeProcess, LaunchConfig  # noqa: E402
 
 STEP_S = 0.2
 
@@ -95,7 +96,7 @@ class _Client:
         return self.until("SYSTEM_TIME")
 
 
-def _start_bridge(endpoint: Endpoint, rgb: str, camera: bool = True,
+def _start_bridge(endpoint: Scheme, rgb: str, camera: bool = True,
                   extra: tuple[str, ...] = ()) -> BridgeProcess:
     """A lockstep bridge on the simple world, launched without waiting: the client's own
     hello is its first contact (it becomes the partner)."""
@@ -114,7 +115,7 @@ def bench_lockstep(steps: int, repeats: int, camera: bool, rgb: str = "160x160",
                    extra: tuple[str, ...] = ()) -> dict:
     """Plain pymavlink client. Median steps/s, mean messages and bytes per step reply, and
     the bridge's own busy ms per step. ``extra``: more ``kestrel bridge`` flags."""
-    proc = _start_bridge(Endpoint.UDPIN, rgb, camera, extra)
+    proc = _start_bridge(Scheme.UDPIN, rgb, camera, extra)
     port = proc.port
     rates, msgs, nbytes, step_s, resets = [], [], [], [], 0
     try:
@@ -153,7 +154,7 @@ def bench_lockstep_link(steps: int, repeats: int, rgb: str = "160x160") -> dict:
     from agent.link import ClockMode, LinkConfig, StartState, VelocitySetpoint
     from agent.link.mavlink_link import MavlinkLink
 
-    proc = _start_bridge(Endpoint.UDPOUT, rgb)
+    proc = _start_bridge(Scheme.UDPOUT, rgb)
     rates, cpu = [], []
     try:
         link = MavlinkLink(LinkConfig(url=proc.client_url, clock=ClockMode.LOCKSTEP))

@@ -10,7 +10,6 @@ through the agent's link.
 """
 from __future__ import annotations
 
-import enum
 import json
 import os
 import signal
@@ -35,16 +34,6 @@ STOPPED_PREFIX = "kestrel bridge: stopped; "
 
 class BridgeStartError(RuntimeError):
     """The bridge process exited or never answered a heartbeat."""
-
-
-class Endpoint(enum.Enum):
-    """Which side of the loopback link binds the port (the bridge's ``--mavlink`` scheme)."""
-
-    UDPIN = "udpin"
-    """The bridge binds PORT and latches the first client that speaks (``udpout:HOST:PORT``)."""
-    UDPOUT = "udpout"
-    """The bridge sends to PORT, where the client listens (PX4 SITL's way; MAVSDK's
-    ``udpin://0.0.0.0:PORT``)."""
 
 
 def free_udp_port(host: str = "127.0.0.1") -> int:
@@ -120,8 +109,11 @@ class LaunchConfig:
     """``kestrel bridge`` options other than ``--mavlink`` (world, clock, seed, camera ...)."""
     port: int | None = None
     """The loopback UDP port of the link; None: a free one is picked."""
-    endpoint: Endpoint = Endpoint.UDPIN
-    """Which side binds the port."""
+    endpoint: Scheme = Scheme.UDPIN
+    """The bridge's own ``--mavlink`` scheme, which says which side binds the port: UDPIN — the
+    bridge binds PORT and latches the first client that speaks (``udpout:HOST:PORT``); UDPOUT —
+    the bridge sends to PORT, where the client listens (PX4 SITL's way; MAVSDK's
+    ``udpin://0.0.0.0:PORT``). Only these two: the loopback link is UDP."""
     host: str = "127.0.0.1"
     """The address of the link (loopback)."""
     log_path: Path | None = None
@@ -139,6 +131,11 @@ class LaunchConfig:
     bridges compile at once on a loaded 2-core machine, as `kestrel compare --jobs 2` did)."""
     stop_timeout_s: float = 10.0
     """How long :meth:`BridgeProcess.stop` waits after SIGTERM (and again after SIGKILL), wall s."""
+
+    def __post_init__(self) -> None:
+        if self.endpoint not in (Scheme.UDPIN, Scheme.UDPOUT):
+            raise ValueError(f"LaunchConfig.endpoint = {self.endpoint}: the loopback link is "
+                             "UDP, udpin or udpout")
 
 
 class BridgeProcess:
@@ -168,13 +165,13 @@ class BridgeProcess:
     @property
     def mavlink_url(self) -> str:
         """The bridge's own ``--mavlink`` URL."""
-        return str(LinkUrl(Scheme(self.config.endpoint.value), self.config.host, self.port))
+        return str(LinkUrl(self.config.endpoint, self.config.host, self.port))
 
     @property
     def client_url(self) -> str:
         """The URL a pymavlink client (e.g. the agent's link) connects with."""
-        other = Endpoint.UDPOUT if self.config.endpoint is Endpoint.UDPIN else Endpoint.UDPIN
-        return str(LinkUrl(Scheme(other.value), self.config.host, self.port))
+        other = Scheme.UDPOUT if self.config.endpoint is Scheme.UDPIN else Scheme.UDPIN
+        return str(LinkUrl(other, self.config.host, self.port))
 
     @property
     def bridge_args(self) -> list[str]:
@@ -221,7 +218,7 @@ class BridgeProcess:
         ``start_timeout_s``). A ``udpin`` bridge is probed with GCS heartbeats from a
         throwaway socket; for a ``udpout`` one the port is listened on, then freed."""
         timeout_s = self.config.start_timeout_s if timeout_s is None else timeout_s
-        probe = (wait_for_heartbeat if self.config.endpoint is Endpoint.UDPIN
+        probe = (wait_for_heartbeat if self.config.endpoint is Scheme.UDPIN
                  else listen_for_heartbeat)
         if not probe(self.port, timeout_s, self.proc, self.config.host):
             raise self.start_error(f"did not answer within {timeout_s:g} s")

@@ -16,7 +16,8 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from mavlink_contract.sim_reset import SIM_RESET_COMMAND, StartState
 from mission import launch
-from mission.launch import Endpoint, LaunchConfig, free_udp_port  # noqa: F401 - tests import it here
+from mavlink_contract.urls import Scheme  # noqa: F401 - tests import it here
+from mission.launch import LaunchConfig, free_udp_port  # noqa: F401 - tests import it here
 
 ROOT = Path(__file__).resolve().parents[1]
 NAN = float("nan")
@@ -30,7 +31,7 @@ class BridgeProcess:
     returns the bridge's output."""
 
     def __init__(self, *args: str, port: int | None = None,
-                 endpoint: Endpoint = Endpoint.UDPIN) -> None:
+                 endpoint: Scheme = Scheme.UDPIN) -> None:
         self.launch = launch.BridgeProcess(LaunchConfig(args=tuple(args), port=port,
                                                         endpoint=endpoint))
         self.port = self.launch.port

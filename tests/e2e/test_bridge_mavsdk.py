@@ -15,7 +15,7 @@ from mavsdk.plugins.action import Action
 from mavsdk.plugins.offboard import Offboard, VelocityBodyYawspeed, VelocityNedYaw
 from mavsdk.plugins.telemetry import FlightMode, LandedState, Telemetry
 
-from tests.gcs import BridgeProcess, Endpoint
+from tests.gcs import BridgeProcess, Scheme
 
 
 class Watch:
@@ -79,7 +79,7 @@ def _fly_sim(w: Watch, seconds: float) -> None:
 def mavsdk_flight():
     # the bridge sends to the port MAVSDK listens on, exactly as PX4 SITL does with 14540; the
     # bridge's defaults otherwise (real time ×1, camera on)
-    bridge = BridgeProcess("--world", "empty", endpoint=Endpoint.UDPOUT)
+    bridge = BridgeProcess("--world", "empty", endpoint=Scheme.UDPOUT)
     drone = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
     try:
         drone.add_any_connection(f"udpin://0.0.0.0:{bridge.port}")

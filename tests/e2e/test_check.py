@@ -17,7 +17,8 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from mission.check import cli
 from mission.check.registry import all_checks
-from mission.launch import BridgeProcess, Endpoint, LaunchConfig, free_udp_port
+from mavlink_contract.urls import Scheme
+from mission.launch import BridgeProcess, LaunchConfig, free_udp_port
 from mission.runner import BridgeRunner
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -105,7 +106,7 @@ def test_signing_on_both_sides_passes(tmp_path):
     key.write_bytes(os.urandom(32))
     launch = BridgeProcess(LaunchConfig(
         args=("--clock", "realtime", "--render-threads", "1", "--signing-key", str(key)),
-        endpoint=Endpoint.UDPOUT))
+        endpoint=Scheme.UDPOUT))
     json_path, xml_path = _reports(tmp_path, "signed")
     with launch:
         url = launch.client_url.replace("udpin:", "udpin://", 1)

@@ -14,7 +14,7 @@ import pytest
 from agent.link import ClockMode, LinkConfig, StartState, Stream, VelocitySetpoint
 from agent.link.mavlink_link import MavlinkLink
 from agent.link.telemetry import FlightMode
-from tests.gcs import BridgeProcess, Endpoint
+from tests.gcs import BridgeProcess, Scheme
 
 
 def _link(bridge: BridgeProcess, **kw) -> MavlinkLink:
@@ -161,7 +161,7 @@ def test_mavsdk_backend_flies_the_bridge():
     from agent.link.mavsdk_backend import MavsdkLink
 
     bridge = BridgeProcess("--world", "empty", "--speed", "2", "--no-camera",
-                           endpoint=Endpoint.UDPOUT)
+                           endpoint=Scheme.UDPOUT)
     link = MavsdkLink(LinkConfig(url=f"udpin:0.0.0.0:{bridge.port}", backend=Backend.MAVSDK,
                                  clock=ClockMode.REALTIME))
     # the backend's snapshot carries no timestamps: the simulated clock is read from MAVSDK's

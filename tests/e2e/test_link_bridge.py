@@ -10,12 +10,12 @@ import pytest
 
 from agent.link import ClockMode, LinkConfig, StartState, Stream, VelocitySetpoint
 from agent.link.mavlink_link import MavlinkLink
-from tests.gcs import BridgeProcess, Endpoint
+from tests.gcs import BridgeProcess, Scheme
 
 
 def _lockstep_bridge(*bridge_args: str) -> BridgeProcess:
     """``python -m sim_bridge`` in lockstep, sending to the port a link listens on (udpin)."""
-    return BridgeProcess("--clock", "lockstep", *bridge_args, endpoint=Endpoint.UDPOUT)
+    return BridgeProcess("--clock", "lockstep", *bridge_args, endpoint=Scheme.UDPOUT)
 
 
 @pytest.fixture(scope="module")

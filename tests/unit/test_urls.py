@@ -118,3 +118,17 @@ def test_written_back_for_pymavlink_and_mavsdk(text, pymavlink, mavsdk):
 def test_scheme_properties():
     assert [s for s in Scheme if s.binds] == [Scheme.UDPIN, Scheme.TCPIN]
     assert [s for s in Scheme if s.is_udp] == [Scheme.UDPIN, Scheme.UDPOUT]
+
+
+def test_a_launched_bridge_speaks_udp_and_its_client_takes_the_other_side(tmp_path):
+    """LaunchConfig's endpoint is one of the URL parser's schemes (no second enum of them):
+    the bridge's own URL and its client's are the two UDP sides; anything else is refused."""
+    from mission.launch import BridgeProcess, LaunchConfig
+
+    log = tmp_path / "bridge.log"
+    b = BridgeProcess(LaunchConfig(port=14999, endpoint=Scheme.UDPOUT, log_path=log))
+    assert parse_link_url(b.mavlink_url).scheme is Scheme.UDPOUT
+    assert parse_link_url(b.client_url).scheme is Scheme.UDPIN
+    assert BridgeProcess(LaunchConfig(port=14999, log_path=log)).client_url == "udpout:127.0.0.1:14999"
+    with pytest.raises(ValueError, match="udpin or udpout"):
+        LaunchConfig(endpoint=Scheme.TCP)
