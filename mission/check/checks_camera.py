@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import math
 import struct
-import time
 import zlib
 from dataclasses import dataclass, field
 
@@ -57,7 +56,7 @@ def _collect(ctx: CheckContext, per_stream: int = FRAMES_PER_STREAM) -> list[Fra
     link = ctx.link
     frames: list[Frame] = []
     current: Frame | None = None
-    start = time.monotonic()
+    start = link.clock()
     captured = False
     for msg in link.messages(COLLECT_WALL_S + FIRST_FRAME_WAIT_S):
         if msg.get_srcSystem() != link.target_system:
@@ -87,7 +86,7 @@ def _collect(ctx: CheckContext, per_stream: int = FRAMES_PER_STREAM) -> list[Fra
             current.problems.append(f"{mtype} inside the frame")
             frames.append(current)
             current = None
-        if not captured and time.monotonic() - start > FIRST_FRAME_WAIT_S:
+        if not captured and link.clock() - start > FIRST_FRAME_WAIT_S:
             break
         counts = {s: sum(1 for f in frames if f.url and f.url.stream is s) for s in FrameStream}
         if counts and min(counts.values()) >= per_stream:

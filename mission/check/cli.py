@@ -8,7 +8,6 @@ from __future__ import annotations
 import argparse
 import math
 import sys
-import time
 
 from mission.check.link import DEFAULT_URL, NoVehicle, UrlError, VehicleLink, normalize_url
 from mission.check.registry import SelectionError, all_checks, select
@@ -80,7 +79,7 @@ def run(args: argparse.Namespace) -> int:
         link = VehicleLink(url, signing_key=key)
     except OSError as exc:
         return _error(f"--connect {args.connect}: {exc.strerror or exc}")
-    t0 = time.monotonic()
+    t0 = link.clock()
     try:
         try:
             hb = link.connect(args.wait_s)
@@ -92,7 +91,7 @@ def run(args: argparse.Namespace) -> int:
         results, warnings = run_checks(link, checks, options)
     finally:
         link.close()
-    report = RunReport(url, vehicle, results, warnings, time.monotonic() - t0)
+    report = RunReport(url, vehicle, results, warnings, link.clock() - t0)
     print_table(report, plain=args.plain, quiet=args.quiet)
     if args.json:
         write_json(report, args.json)

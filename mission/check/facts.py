@@ -6,7 +6,6 @@ Checks never rely on another check having run (``--only`` runs one alone): each 
 
 from __future__ import annotations
 
-import time
 from dataclasses import dataclass, field
 
 from pymavlink.dialects.v20 import common as mavlink
@@ -33,7 +32,7 @@ class Observation:
     wall_s: float
     """How long it lasted, wall s."""
     heartbeat_wall_s: list[float] = field(default_factory=list)
-    """Arrival times (monotonic wall s) of the autopilot's HEARTBEATs."""
+    """Arrival times (the link's clock, s) of the autopilot's HEARTBEATs."""
     heartbeats: list = field(default_factory=list)
     """The autopilot's HEARTBEAT messages."""
     magic: dict[int, int] = field(default_factory=dict)
@@ -101,7 +100,7 @@ class Facts:
                 first = msg.get_msgbuf()[0]
                 obs.magic[first] = obs.magic.get(first, 0) + 1
                 if msg.get_type() == "HEARTBEAT":
-                    obs.heartbeat_wall_s.append(time.monotonic())
+                    obs.heartbeat_wall_s.append(link.clock())
                     obs.heartbeats.append(msg)
             self._observation = obs
         return self._observation
@@ -152,13 +151,13 @@ class Facts:
             return new
 
         link.mav.param_request_list_send(link.target_system, link.target_component)
-        last_new = time.monotonic()
-        while time.monotonic() - last_new < PARAM_QUIET_S:
+        last_new = link.clock()
+        while link.clock() - last_new < PARAM_QUIET_S:
             if table.count >= 0 and len(table.by_index) >= table.count:
                 break
             msg = link.wait_for("PARAM_VALUE", PARAM_QUIET_S)
             if msg is not None and take(msg):
-                last_new = time.monotonic()
+                last_new = link.clock()
         for _ in range(PARAM_RETRY_ROUNDS):
             missing = table.missing
             if not missing or table.count < 0:

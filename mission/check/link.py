@@ -123,11 +123,16 @@ class VehicleLink:
 
     ``signing_key``: 32 bytes: outgoing packets are signed with it and incoming signatures
     verified (every message keeps ``get_signed()``); unsigned packets are still read, so that a
-    vehicle which does not sign can be told apart from one that cannot be heard.
+    vehicle which does not sign can be told apart from one that cannot be heard. ``clock``:
+    the wall clock of every wait and period (``time.monotonic``; a test's fake one).
     """
 
-    def __init__(self, url: str, *, signing_key: bytes | None = None) -> None:
+    def __init__(self, url: str, *, signing_key: bytes | None = None,
+                 clock: Callable[[], float] = time.monotonic) -> None:
         self.url = normalize_url(url)
+        self.clock = clock
+        """The link's wall clock, s (monotonic): transport waits, the check's deadline, the
+        1 Hz HEARTBEAT and the 20 Hz setpoint stream all read it (injectable for tests)."""
         # MAVLink 2 from the first packet: a signing vehicle refuses MAVLink 1, and pymavlink
         # otherwise starts in MAVLink 1 until it has heard a MAVLink 2 packet
         os.environ["MAVLINK20"] = "1"
@@ -151,7 +156,7 @@ class VehicleLink:
         self.statustexts: list[str] = []
         self.seen = Seen()
         self.deadline = math.inf
-        """Monotonic time when the running check's limit passes (CheckTimeout)."""
+        """The :attr:`clock` time when the running check's limit passes (CheckTimeout)."""
         self.setpoint: Callable[[], None] | None = None
         """Called every SETPOINT_PERIOD_S while set: sends one setpoint (offboard stream)."""
         self.last_setpoint_vehicle_s: float | None = None
@@ -165,9 +170,9 @@ class VehicleLink:
     def connect(self, wait_s: float) -> object:
         """Send HEARTBEATs until an autopilot's HEARTBEAT arrives; it becomes the target.
         NoVehicle after ``wait_s`` wall seconds."""
-        end = time.monotonic() + wait_s
-        while time.monotonic() < end:
-            msg = self._next(min(0.2, max(0.0, end - time.monotonic())), bounded=False)
+        end = self.clock() + wait_s
+        while self.clock() < end:
+            msg = self._next(min(0.2, max(0.0, end - self.clock())), bounded=False)
             if msg is None or msg.get_type() != "HEARTBEAT":
                 continue
             if msg.autopilot == mavlink.MAV_AUTOPILOT_INVALID or msg.type == mavlink.MAV_TYPE_GCS:
@@ -186,7 +191,7 @@ class VehicleLink:
 
     # --------------------------------------------------------------- receive
     def _tick(self) -> None:
-        now = time.monotonic()
+        now = self.clock()
         if now >= self._next_heartbeat:
             self._next_heartbeat = now + GCS_HEARTBEAT_PERIOD_S
             self.mav.heartbeat_send(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
@@ -212,7 +217,7 @@ class VehicleLink:
     def _next(self, timeout_s: float, *, bounded: bool = True):
         """The next message (any source), or None after ``timeout_s``. ``bounded``: raise
         CheckTimeout when the check's deadline passes first."""
-        end = time.monotonic() + timeout_s
+        end = self.clock() + timeout_s
         while True:
             self._tick()
             if self._pending:
@@ -221,7 +226,7 @@ class VehicleLink:
                     continue
                 self._note(msg)
                 return msg
-            now = time.monotonic()
+            now = self.clock()
             if bounded and now >= self.deadline:
                 raise CheckTimeout("time limit passed")
             if now >= end:
@@ -262,9 +267,9 @@ class VehicleLink:
 
     def messages(self, timeout_s: float) -> Iterator:
         """Every message that arrives within ``timeout_s`` wall seconds (bounded by the check)."""
-        end = time.monotonic() + timeout_s
+        end = self.clock() + timeout_s
         while True:
-            left = end - time.monotonic()
+            left = end - self.clock()
             if left <= 0:
                 return
             msg = self._next(left)
@@ -331,7 +336,7 @@ class VehicleLink:
     def extra_time(self, seconds: float):
         """Move the deadline ``seconds`` past now while inside (cleanup after a timeout)."""
         saved = self.deadline
-        self.deadline = time.monotonic() + seconds
+        self.deadline = self.clock() + seconds
         try:
             yield
         finally:
@@ -357,18 +362,18 @@ class VehicleLink:
         """Send a command and wait for its final COMMAND_ACK (IN_PROGRESS is waited through);
         resent every ``resend_s`` wall seconds without an answer (COMMAND_LONG's confirmation
         counts up, as the command protocol says); None when no ACK came within ``timeout_s``."""
-        end = time.monotonic() + timeout_s
+        end = self.clock() + timeout_s
         confirmation = 0
         while True:
             self.send_command(command, list(params), use_int=use_int, confirmation=confirmation)
-            left = end - time.monotonic()
+            left = end - self.clock()
             wait = left if resend_s is None else min(left, resend_s)
             ack = self.wait_for("COMMAND_ACK", wait,
                                 lambda m: m.command == command
                                 and m.result != mavlink.MAV_RESULT_IN_PROGRESS)
             if ack is not None:
                 return ack
-            if time.monotonic() >= end:
+            if self.clock() >= end:
                 return None
             confirmation = min(confirmation + 1, 255)
 
@@ -377,15 +382,15 @@ class VehicleLink:
                    resend_s: float = 0.7):
         """PARAM_REQUEST_READ by name (``index`` −1) or by index; the matching PARAM_VALUE, or
         None within ``timeout_s`` (resent every ``resend_s`` s, as QGroundControl does)."""
-        end = time.monotonic() + timeout_s
+        end = self.clock() + timeout_s
 
         def match(m) -> bool:
             return param_name(m) == name if index < 0 else m.param_index == index
 
-        while time.monotonic() < end:
+        while self.clock() < end:
             self.mav.param_request_read_send(self.target_system, self.target_component,
                                              (name or "").encode("ascii"), index)
-            msg = self.wait_for("PARAM_VALUE", min(resend_s, end - time.monotonic()), match)
+            msg = self.wait_for("PARAM_VALUE", min(resend_s, end - self.clock()), match)
             if msg is not None:
                 return msg
         return None

@@ -10,7 +10,6 @@ landed and disarmed whatever state it was left in.
 
 from __future__ import annotations
 
-import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -57,7 +56,7 @@ def run_one(check: Check, link: VehicleLink, facts: Facts, options: RunOptions) 
     """Run ``check`` within its limit; its result."""
     ctx = CheckContext(link, facts, fly=options.fly, signing_key=options.signing_key)
     limit = options.timeout_s if options.timeout_s is not None else check.timeout_s
-    t0 = time.monotonic()
+    t0 = link.clock()
     link.seen = Seen()
     link.deadline = t0 + limit
     outcome = Outcome.PASSED
@@ -86,7 +85,7 @@ def run_one(check: Check, link: VehicleLink, facts: Facts, options: RunOptions) 
     else:
         seen = notes
     return CheckResult(check.name, check.group.value, check.description, outcome, check.expected,
-                       seen, time.monotonic() - t0)
+                       seen, link.clock() - t0)
 
 
 def _cleanup_flight(link: VehicleLink, facts: Facts) -> str | None:
@@ -94,7 +93,7 @@ def _cleanup_flight(link: VehicleLink, facts: Facts) -> str | None:
     from mission.check import flight
 
     ctx = CheckContext(link, facts, fly=True)
-    link.deadline = time.monotonic() + CLEANUP_S
+    link.deadline = link.clock() + CLEANUP_S
     try:
         flight.land_and_disarm(ctx)
     except (CheckFailed, CheckTimeout) as exc:
