@@ -133,3 +133,25 @@ def test_the_retired_env_seed_reads_at_its_old_default_and_is_refused_when_set(t
     old["env"]["seed"] = 3
     with pytest.raises(ConfigError, match="env.seed = 3: retired"):
         config_from_dict(old)
+
+
+def test_the_learner_reads_no_setting_of_the_kestrel_env():
+    """The env's own sections ([kestrel], [env]) belong to its env source (mission/train.py):
+    no module of the learner reads them, so a gymnasium run and a Kestrel run share every
+    line of the loop. Only the config's own I/O and the policy file (which rebuilds the env's
+    observation when a trained policy flies) may name them."""
+    import ast
+    from pathlib import Path
+
+    import agent.learn
+
+    owners = {"config.py", "policy.py"}
+    for path in sorted(Path(agent.learn.__file__).parent.glob("*.py")):
+        if path.name in owners:
+            continue
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+            if isinstance(node, ast.Attribute) and node.attr in ("kestrel", "env"):
+                base = ast.unparse(node.value)
+                assert not base.endswith(("config", "cfg")), f"{path.name}: {ast.unparse(node)}"
+            if isinstance(node, ast.ImportFrom) and node.module:
+                assert not node.module.startswith(("agent.link", "sim_bridge")), path.name
