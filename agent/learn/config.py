@@ -1,6 +1,7 @@
 """Configuration of the learner and the trainer: dataclasses, TOML in and out.
 
-One ``TrainConfig`` holds everything a run needs; ``config.toml`` in a run directory is its
+One ``TrainConfig`` holds everything the learner needs (a Kestrel run's env settings on top:
+agent/learn/kestrel_config.py); ``config.toml`` in a run directory is its
 fully resolved form and can be fed back with ``kestrel train --config``. Every field has a
 docstring with its unit; the defaults and why they were chosen are in ``docs/learning.md``.
 """
@@ -16,8 +17,6 @@ import typing
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
-
-from agent.env.config import EnvConfig
 
 from .domain import DomainConfig
 from .familiarity import FamiliarityConfig
@@ -225,36 +224,13 @@ class ExploreConfig:
 
 
 @dataclass
-class KestrelEnvSpec:
-    """Which world the Kestrel env flies and how the bridge is started."""
-
-    world: str = "simple"
-    """empty | simple | complex | a world file (own bridge only)."""
-    connect: str | None = None
-    """URL of a running lockstep bridge; None: start and supervise one."""
-    detector: bool = True
-    """Use the person detector (False: fly without, no box shaping)."""
-    bridge_render_threads: int = 1
-    """Render threads of the bridge the trainer starts."""
-    layout_per_episode: bool = True
-    """Each episode's obstacle layout comes from its world seed (the sim reset's layout
-    seed), so training, validation and test worlds are different layouts, not only other
-    starts and persons in one layout. False: every episode flies the bridge's own layout."""
-
-
-@dataclass
 class TrainConfig:
     """A whole training run."""
 
     env_id: str | None = None
-    """A registered gymnasium id (e.g. CartPole-v1) instead of the Kestrel env."""
-    kestrel: KestrelEnvSpec | None = None
-    """The Kestrel env's world and bridge (its env source's settings, mission/train.py). Filled
-    with the defaults for a Kestrel run; None — and absent from config.toml — for a run of
-    ``env_id``, which refuses it (nothing of the Kestrel env applies there)."""
-    env: EnvConfig | None = None
-    """The Kestrel env's config (reward weights, state size, frame_stack, max_steps…); like
-    ``kestrel``, None and absent for a run of ``env_id``."""
+    """A registered gymnasium id (e.g. CartPole-v1); None: the Kestrel env, whose own settings
+    (``[kestrel]``, ``[env]``) :class:`agent.learn.kestrel_config.KestrelTrainConfig` adds — the
+    learner reads none of them (its env source does)."""
     seed: int = 0
     """Seed of everything: networks, replay, exploration, training world seeds (episode i
     flies ``agent.learn.world_seeds.train_world_seed(seed, i)``; validation and test worlds
@@ -297,16 +273,6 @@ class TrainConfig:
     """Block size of the paper's curves (reward and steps per block) in reports."""
 
     def __post_init__(self) -> None:
-        if self.env_id is None:
-            self.kestrel = self.kestrel if self.kestrel is not None else KestrelEnvSpec()
-            self.env = self.env if self.env is not None else EnvConfig()
-        else:
-            given = [f"[{n}]" for n in ("kestrel", "env") if getattr(self, n) is not None]
-            if given:
-                raise ConfigError(
-                    f"{' and '.join(given)} configure the Kestrel env, but this run flies "
-                    f"env_id = {self.env_id!r}, which uses none of it: remove "
-                    f"{'them' if len(given) > 1 else 'it'} (or drop env_id to fly Kestrel)")
         for name in ("eval_every_episodes", "checkpoint_every_episodes"):
             _check(self, name, getattr(self, name) >= 0, ">= 0")
         _check(self, "eval_episodes", self.eval_episodes >= 1, ">= 1")
@@ -453,6 +419,8 @@ def _without_unused_sections(data: dict, where: Path) -> dict:
     if data.get("env_id") in (None, "none"):
         return data
     out = dict(data)
+    from .kestrel_config import EnvConfig, KestrelEnvSpec
+
     for key, cls in (("kestrel", KestrelEnvSpec), ("env", EnvConfig)):
         table = out.pop(key, None)
         if isinstance(table, dict):
@@ -480,7 +448,10 @@ def _without_retired(data: dict) -> dict:
 
 
 def config_from_dict(data: dict) -> TrainConfig:
-    """A nested dict (parsed TOML) → TrainConfig; ConfigError names a bad key or value.
+    """A nested dict (parsed TOML) → TrainConfig; ConfigError names a bad key or value. A run
+    of the Kestrel env (no ``env_id``) is a :class:`~agent.learn.kestrel_config.KestrelTrainConfig`
+    (with its ``[kestrel]`` and ``[env]``, at the defaults where absent); a gymnasium run a
+    plain ``TrainConfig``, which refuses those sections.
 
     ``replay.prioritized`` is not a knob of its own: it is resolved from
     ``d3qn.prioritized_replay`` and the strategy, and written to config.toml as resolved. A
@@ -488,8 +459,15 @@ def config_from_dict(data: dict) -> TrainConfig:
     config.toml) and refused when it does not (it used to be overwritten silently)."""
     replay = data.get("replay")
     given = replay.get("prioritized") if isinstance(replay, dict) else None
+    from .kestrel_config import KestrelTrainConfig, refuse_env_sections
+
     data = _without_retired(data)
-    cfg = _from_dict(TrainConfig, data)
+    if data.get("env_id") in (None, "none"):
+        cls = KestrelTrainConfig
+    else:
+        cls = TrainConfig
+        refuse_env_sections(data)
+    cfg = _from_dict(cls, data)
     if isinstance(given, bool) and given != cfg.replay.prioritized:
         knob = cfg.d3qn.prioritized_replay
         raise ConfigError(
@@ -600,8 +578,5 @@ def to_toml(cfg) -> str:
         for k, v in subs.items():
             emit(v, f"{prefix}.{k}" if prefix else k)
 
-    data = config_to_dict(cfg)
-    for key in [k for k, v in data.items() if v is None and k in ("kestrel", "env")]:
-        del data[key]  # a section the run does not have (a gymnasium env's run)
-    emit(data, "")
+    emit(config_to_dict(cfg), "")
     return "\n".join(lines).lstrip("\n") + "\n"

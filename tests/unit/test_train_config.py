@@ -5,6 +5,7 @@ import pytest
 
 from agent.learn.config import (ConfigError, ExploreKind, TargetUpdate, TrainConfig,
                                 apply_overrides, config_from_dict, load_config, to_toml)
+from agent.learn.kestrel_config import KestrelTrainConfig
 
 
 def test_toml_round_trip_is_exact(tmp_path):
@@ -88,15 +89,18 @@ def test_a_gymnasium_run_carries_no_kestrel_sections():
     from agent.learn.config import ConfigError, TrainConfig, apply_overrides, config_from_dict, to_toml
     text = to_toml(TrainConfig(env_id="CartPole-v1"))
     assert "[kestrel]" not in text and "[env]" not in text and "kestrel" not in text.split("[d3qn]")[0]
-    assert config_from_dict(tomllib.loads(text)).kestrel is None
+    assert type(config_from_dict(tomllib.loads(text))) is TrainConfig  # no env sections at all
     with pytest.raises(ConfigError, match=r"\[kestrel\] configure the Kestrel env.*CartPole-v1"):
         config_from_dict({"env_id": "CartPole-v1", "kestrel": {"world": "complex"}})
     with pytest.raises(ConfigError, match=r"\[env\]"):
         apply_overrides(TrainConfig(env_id="CartPole-v1"), {"env.max_steps": 50})
-    gym_run = apply_overrides(TrainConfig(), {"env_id": "CartPole-v1"})
-    assert gym_run.kestrel is None and gym_run.env is None
+    gym_run = apply_overrides(KestrelTrainConfig(), {"env_id": "CartPole-v1"})
+    assert type(gym_run) is TrainConfig and not hasattr(gym_run, "kestrel")
     back = apply_overrides(gym_run, {"env_id": None})
-    assert back.kestrel.world == "simple" and back.env.max_steps == TrainConfig().env.max_steps
+    assert isinstance(back, KestrelTrainConfig)
+    assert back.kestrel.world == "simple" and back.env.max_steps == KestrelTrainConfig().env.max_steps
+    with pytest.raises(ConfigError, match=r"\[kestrel\] and \[env\] configure the Kestrel env"):
+        KestrelTrainConfig(env_id="CartPole-v1")
 
 
 def test_an_older_gymnasium_runs_config_toml_still_reads(tmp_path, caplog):
@@ -106,30 +110,31 @@ def test_an_older_gymnasium_runs_config_toml_still_reads(tmp_path, caplog):
     import logging
 
     from agent.env.config import EnvConfig
-    from agent.learn.config import KestrelEnvSpec, config_to_dict, load_config, to_toml
+    from agent.learn.config import config_to_dict, load_config, to_toml
+    from agent.learn.kestrel_config import KestrelEnvSpec
     old = config_to_dict(TrainConfig(env_id="CartPole-v1"))
     old["kestrel"] = config_to_dict(KestrelEnvSpec())
     old["env"] = config_to_dict(EnvConfig())
     f = tmp_path / "config.toml"
     f.write_text(to_toml(old))
     with caplog.at_level(logging.WARNING):
-        assert load_config(f).kestrel is None
+        assert type(load_config(f)) is TrainConfig
     assert not caplog.records
     old["env"]["max_steps"] = 7
     f.write_text(to_toml(old))
     with caplog.at_level(logging.WARNING):
-        assert load_config(f).env is None
+        assert not hasattr(load_config(f), "env")
     assert "[env] is ignored" in caplog.text and "[kestrel]" not in caplog.text
 
 
 def test_the_retired_env_seed_reads_at_its_old_default_and_is_refused_when_set(tmp_path):
     """env.seed was a twin of reset(seed=); older config.toml files carry ``seed = "none"``."""
     from agent.learn.config import config_from_dict, config_to_dict, load_config, to_toml
-    old = config_to_dict(TrainConfig())
+    old = config_to_dict(KestrelTrainConfig())
     old["env"]["seed"] = None
     f = tmp_path / "config.toml"
     f.write_text(to_toml(old))
-    assert load_config(f).env == TrainConfig().env
+    assert load_config(f).env == KestrelTrainConfig().env
     old["env"]["seed"] = 3
     with pytest.raises(ConfigError, match="env.seed = 3: retired"):
         config_from_dict(old)
