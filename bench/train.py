@@ -117,6 +117,8 @@ class StepClock:
     t_first: float | None = None  # first reset's start
     t_learn: float | None = None  # end of step number learning_starts
     t_last: float | None = None  # end of the last step
+    wait_now: object = None  # () -> the trainer's learner_wait so far, s (our rows only)
+    wait_at_last: float = 0.0  # learner_wait at the end of the last step: waits in the window
 
 
 def _timed_env(env, clock: StepClock, reseed=None):
@@ -149,6 +151,8 @@ def _timed_env(env, clock: StepClock, reseed=None):
             if clock.steps == clock.learning_starts:
                 clock.t_learn = t1
             clock.t_last = t1
+            if clock.wait_now is not None:
+                clock.wait_at_last = clock.wait_now()
             return out
 
     return TimedEnv(env)
@@ -249,6 +253,9 @@ def run_ours(env: str, explore: str, steps: int, learning_starts: int, seed: int
         run_dir = Path(tmp)
         envs = _env_source(cfg, run_dir, clock, reseed=False)  # the trainer seeds every reset
         tr = BenchTrainer(cfg, run_dir, envs, progress=False, tensorboard=False)
+        # the acting thread's waits inside the timed window (first reset → last step), not the
+        # final join or evaluation after it: acting busy = window − these, never negative
+        clock.wait_now = lambda: tr.timers.s.get("learner_wait", 0.0)
         result = tr.run()
         if not getattr(tr, "hooked", False):  # a renamed build step must not leave 0 ms columns
             raise RuntimeError("bench/train.py: the timing hooks did not attach to the trainer")
@@ -272,6 +279,7 @@ def run_ours(env: str, explore: str, steps: int, learning_starts: int, seed: int
             "explorer_on": cfg.d3qn.explorer_learns_on.value,
             "torch_threads": torch.get_num_threads(),
             "learner_busy_s": tr.learner_busy_s,
+            "learner_wait_in_window_s": clock.wait_at_last,
             "helper": bool(cfg.d3qn.helper_thread),
             **extra,
         }
@@ -547,11 +555,13 @@ def _busy_ms(r: dict, ms) -> dict:
     """The threads' busy ms per env step (our rows): the learner thread (its update jobs
     less its waits for the helper; in line, without overlap, the acting thread runs them),
     the helper thread (its tasks, ``d3qn.helper_thread``) and the acting thread (the loop's
-    wall time less its waits for the learner at the hand-overs)."""
+    wall time less its waits for the learner at the hand-overs inside that window — the final
+    join after the last step is outside it)."""
     t = r["timers_s"]
     return {"learner busy": ms(r.get("learner_busy_s", 0.0)),
             "helper busy": ms(t.get("helper_busy", 0.0)) if r.get("helper") else None,
-            "acting busy": ms(r["wall_s"] - t.get("learner_wait", 0.0))}
+            "acting busy": ms(r["wall_s"] - r.get("learner_wait_in_window_s",
+                                                    t.get("learner_wait", 0.0)))}
 
 
 def summarise(results: dict[str, list[dict]]) -> dict[str, dict]:

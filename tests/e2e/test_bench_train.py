@@ -126,6 +126,10 @@ def test_busy_columns_come_from_the_threads_timers():
     assert cols["helper busy"] == pytest.approx(0.4)
     assert cols["acting busy"] == pytest.approx(3.5)  # wall less the waits for the learner
     assert bench._stage_ms(dict(r, helper=False))["helper busy"] is None
+    # the final join after the last step is outside the timed window: only the waits inside
+    # it count (a short run's last wait once made acting busy negative, -0.08 ms per step)
+    tail = dict(r, timers_s=dict(timers, learner_wait=4.2), learner_wait_in_window_s=0.5)
+    assert bench._stage_ms(tail)["acting busy"] == pytest.approx(3.5)
 
 
 @pytest.mark.timeout(180)
