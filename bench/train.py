@@ -83,6 +83,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from datetime import datetime, timezone
 from pathlib import Path
@@ -117,7 +118,7 @@ class StepClock:
     t_first: float | None = None  # first reset's start
     t_learn: float | None = None  # end of step number learning_starts
     t_last: float | None = None  # end of the last step
-    wait_now: object = None  # () -> the trainer's learner_wait so far, s (our rows only)
+    wait_now: Callable[[], float] | None = None  # the trainer's learner_wait so far, s (ours)
     wait_at_last: float = 0.0  # learner_wait at the end of the last step: waits in the window
 
 

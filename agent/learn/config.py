@@ -520,7 +520,9 @@ def apply_overrides(cfg: TrainConfig, overrides: dict[str, Any]) -> TrainConfig:
                                   "table (no field below it)")
         node[leaf] = value.value if isinstance(value, enum.Enum) else value
     if "env_id" in overrides:  # the env changes: its sections go, unless set here too
-        for section in ("kestrel", "env"):
+        from .kestrel_config import ENV_SECTIONS
+
+        for section in ENV_SECTIONS:
             if not any(k.startswith(section + ".") for k in overrides):
                 data.pop(section, None)
     if "replay.prioritized" not in overrides:  # derived: resolved again from the overrides

@@ -50,10 +50,7 @@ class KestrelTrainConfig(TrainConfig):
 
     def __post_init__(self) -> None:
         if self.env_id is not None:
-            raise ConfigError(
-                f"[kestrel] and [env] configure the Kestrel env, but this run flies env_id = "
-                f"{self.env_id!r}, which uses none of it: remove them (or drop env_id to fly "
-                "Kestrel)")
+            refuse_env_sections({"env_id": self.env_id, "kestrel": self.kestrel, "env": self.env})
         super().__post_init__()
 
 
