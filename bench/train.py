@@ -47,6 +47,13 @@ loop's wall time less its waits for the learner: act, env incl. the bridge, dete
 sync; without overlap, or for SB3, it includes the updates). The row's ms per env step is
 1000 / SPS: the thread whose busy column comes nearest to it sets the pace.
 
+CPU columns: CPU ms/step is the user + system CPU time, over the same window, of the row's
+process (every thread) and its children (the bridge and its renderer), read from /proc
+(``mission.proc_stats.tree_cpu_s``), per env step; SPS ceiling is CPUs × 1000 / that — the
+rate the row would reach if every CPU were busy all the time. A goal above a row's ceiling
+cannot be met by overlap or scheduling, only by less work per step: the "CPU budget" lines
+under the table say this for each of issue 23's goals.
+
 ``--variant LABEL:KEY=VALUE[,...]`` adds, beside each exploration's row, the same run with those
 overrides (row ``<explore> [LABEL]``), interleaved with the others in every repeat: how each
 candidate speed-up was measured (BENCHMARKS.md).
@@ -93,6 +100,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from rich.console import Console  # noqa: E402
 
 from bench.tables import emit  # noqa: E402
+from mission.proc_stats import tree_cpu_s  # noqa: E402
 
 RESULT_TAG = "BENCH_TRAIN_RESULT "
 EXPLORES = ("epsilon", "convergence", "guidance")
@@ -100,6 +108,8 @@ RSS_CAPACITY = 50_000
 RSS_LIMIT_MB = 1536.0  # the issue's 1.5 GB
 GOAL_SPS = 50.0
 GOAL_RATIO = 1.5
+GOAL_EPS_RATIO = 2.0  # issue 23: ε-greedy ≥ 2× SB3 DQN
+GOAL_ALONE = 0.6  # issue 23: guidance ≥ 0.6× the env alone
 SB3 = "SB3 DQN"
 ENV_ALONE = "env alone, no learner"
 
@@ -120,6 +130,16 @@ class StepClock:
     t_last: float | None = None  # end of the last step
     wait_now: Callable[[], float] | None = None  # the trainer's learner_wait so far, s (ours)
     wait_at_last: float = 0.0  # learner_wait at the end of the last step: waits in the window
+    total_steps: int = 0  # the run's budget: the step at which the CPU is read a second time
+    cpu_first: float | None = None  # CPU s of this process and its children at the first reset
+    cpu_last: float | None = None  # the same at the end of step total_steps
+
+    def cpu_window_s(self) -> float | None:
+        """CPU seconds that this process (every thread) and its children (the bridge) spent
+        between the first reset and the last step: the work the window's steps cost."""
+        if self.cpu_first is None or self.cpu_last is None:
+            return None
+        return self.cpu_last - self.cpu_first
 
 
 def _timed_env(env, clock: StepClock, reseed=None):
@@ -130,6 +150,7 @@ def _timed_env(env, clock: StepClock, reseed=None):
     class TimedEnv(gym.Wrapper):
         def reset(self, *, seed=None, options=None):
             if clock.t_first is None:
+                clock.cpu_first = tree_cpu_s()
                 clock.t_first = time.perf_counter()
             if reseed is not None:
                 if seed is None:
@@ -152,6 +173,8 @@ def _timed_env(env, clock: StepClock, reseed=None):
             if clock.steps == clock.learning_starts:
                 clock.t_learn = t1
             clock.t_last = t1
+            if clock.steps == clock.total_steps:
+                clock.cpu_last = tree_cpu_s()
             if clock.wait_now is not None:
                 clock.wait_at_last = clock.wait_now()
             return out
@@ -224,7 +247,7 @@ def run_ours(env: str, explore: str, steps: int, learning_starts: int, seed: int
     from agent.learn.trainer import Trainer
 
     cfg = _config(env, explore, steps, learning_starts, seed, sets)
-    clock = StepClock(learning_starts=learning_starts)
+    clock = StepClock(learning_starts=learning_starts, total_steps=steps)
     extra = {"bgmm_fit_s": 0.0, "bgmm_score_s": 0.0, "domain_predict_s": 0.0}
 
     def timed(fn, key, result_ms=False):
@@ -285,6 +308,7 @@ def run_ours(env: str, explore: str, steps: int, learning_starts: int, seed: int
             **extra,
         }
     out["wall_s"], out["sps"], out["sps_learn"] = _rates(clock)
+    out["cpu_window_s"] = clock.cpu_window_s()
     out["peak_rss_mb"] = _peak_rss_mb()
     return out
 
@@ -298,7 +322,7 @@ def run_env_alone(env: str, steps: int, learning_starts: int, seed: int,
 
     from agent.learn.trainer import train_world_seed
     cfg = _config(env, "epsilon", steps, learning_starts, seed, sets)
-    clock = StepClock(learning_starts=learning_starts)
+    clock = StepClock(learning_starts=learning_starts, total_steps=steps)
     rng = np.random.default_rng(seed)
     with tempfile.TemporaryDirectory(prefix="bench-train-env-") as tmp:
         envs = _env_source(cfg, Path(tmp), clock, reseed=False)
@@ -322,6 +346,7 @@ def run_env_alone(env: str, steps: int, learning_starts: int, seed: int,
            "resets": clock.resets, "env_s": clock.env_s, "detect_s": clock.detect_s,
            "link_s": clock.link_s}
     out["wall_s"], out["sps"], out["sps_learn"] = _rates(clock)
+    out["cpu_window_s"] = clock.cpu_window_s()
     out["peak_rss_mb"] = _peak_rss_mb()
     return out
 
@@ -335,7 +360,7 @@ def run_sb3(env: str, steps: int, learning_starts: int, seed: int,
 
     cfg = _config(env, "epsilon", steps, learning_starts, seed, sets)
     d, e = cfg.d3qn, cfg.explore
-    clock = StepClock(learning_starts=learning_starts)
+    clock = StepClock(learning_starts=learning_starts, total_steps=steps)
     tm = {"act": 0.0, "replay_add": 0.0, "replay_sample": 0.0, "train": 0.0}
 
     class TimedDQN(DQN):
@@ -401,6 +426,7 @@ def run_sb3(env: str, steps: int, learning_starts: int, seed: int,
            "link_s": clock.link_s, "sb3_s": tm, "updates": updates, "q_params": params,
            "torch_threads": threads, "policy": policy}
     out["wall_s"], out["sps"], out["sps_learn"] = _rates(clock)
+    out["cpu_window_s"] = clock.cpu_window_s()
     out["peak_rss_mb"] = _peak_rss_mb()
     return out
 
@@ -577,6 +603,8 @@ def summarise(results: dict[str, list[dict]]) -> dict[str, dict]:
              "sps_learn": _med([r["sps_learn"] for r in rs]),
              "sps_all": [r["sps"] for r in rs],
              "peak_rss_mb": _med([r["peak_rss_mb"] for r in rs]),
+             "cpu_ms": _med([1e3 * r["cpu_window_s"] / r["steps"] for r in rs
+                             if r.get("cpu_window_s") is not None and r["steps"]]),
              "stages": {k: (None if stages[0][k] is None else _med([st[k] for st in stages]))
                         for k in stages[0]},
              "last": rs[-1]}
@@ -600,11 +628,27 @@ STAGE_COLS = ("act", "env", "detector", "replay", "update", "domain", "bgmm", "w
               "learner busy", "helper busy", "acting busy")
 
 
-def throughput_rows(summary: dict) -> tuple[list[str], list[list[str]]]:
-    """Header and rows of the throughput table (strings)."""
+def n_cpus() -> int:
+    """The CPUs this process may run on (its affinity), else os.cpu_count()."""
+    if hasattr(os, "sched_getaffinity"):
+        return len(os.sched_getaffinity(0))
+    return os.cpu_count() or 1
+
+
+def cpu_ceiling_sps(cpu_ms: float, cpus: int) -> float:
+    """The most env steps/s that ``cpu_ms`` of CPU work per step (every thread of the row's
+    process and the bridge) allows on ``cpus`` CPUs, were every CPU busy all the time: the
+    bound no overlap or scheduling can pass — only less work per step can."""
+    return cpus * 1e3 / cpu_ms if cpu_ms and not math.isnan(cpu_ms) else float("nan")
+
+
+def throughput_rows(summary: dict, cpus: int | None = None) -> tuple[list[str], list[list[str]]]:
+    """Header and rows of the throughput table (strings). ``cpus``: the CPU count of the
+    "SPS ceiling" column (default: this process's)."""
+    cpus = cpus or n_cpus()
     head = ["row", "SPS", "SPS learning", "× SB3", "× env alone",
             *[{"bgmm": "BGMM fit", "wait": "learner wait+sync"}.get(c, c) for c in STAGE_COLS],
-            "BGMM fits / last ms", "peak RSS MB"]
+            "CPU ms/step", f"SPS ceiling ({cpus} CPUs)", "BGMM fits / last ms", "peak RSS MB"]
     rows = []
     for key, s in summary.items():
         env, row = key.split(":", 1)
@@ -621,7 +665,9 @@ def throughput_rows(summary: dict) -> tuple[list[str], list[list[str]]]:
         rows.append([f"{env}/{label}", _fmt(s["sps"], 1),
                      _fmt(s["sps_learn"], 1), _fmt(ratio) if ratio is not None else "",
                      _fmt(ceiling) if ceiling is not None else "",
-                     *[_fmt(st[c]) if st[c] is not None else "" for c in STAGE_COLS], fits,
+                     *[_fmt(st[c]) if st[c] is not None else "" for c in STAGE_COLS],
+                     _fmt(s.get("cpu_ms", float("nan"))),
+                     _fmt(cpu_ceiling_sps(s.get("cpu_ms", float("nan")), cpus), 1), fits,
                      _fmt(s["peak_rss_mb"], 0)])
     return head, rows
 
@@ -684,6 +730,34 @@ def notes(summary: dict) -> list[str]:
                      + (f" — below {GOAL_SPS:.0f}, so no learner can meet the SPS goal on "
                         "this machine now" if alone["sps"] < GOAL_SPS else ""))
         out.append(line)
+    out += budget_lines(summary)
+    return out
+
+
+def budget_lines(summary: dict, cpus: int | None = None) -> list[str]:
+    """For each of issue 23's goals, the SPS it needs (from the SB3 and env-alone rows of
+    this run) against the row's CPU ceiling (``cpu_ceiling_sps``): a goal above the ceiling
+    cannot be met by overlapping or scheduling the same work, only by less CPU per step."""
+    cpus = cpus or n_cpus()
+    sb3, alone = summary.get("kestrel:sb3"), summary.get("kestrel:env")
+    goals = [("kestrel:epsilon", "ε-greedy", sb3, GOAL_EPS_RATIO, "SB3 DQN"),
+             ("kestrel:guidance", "guidance", sb3, GOAL_RATIO, "SB3 DQN"),
+             ("kestrel:guidance", "guidance", alone, GOAL_ALONE, "the env alone")]
+    out = []
+    for key, name, ref, factor, ref_name in goals:
+        row = summary.get(key)
+        if row is None or ref is None:
+            continue
+        need = factor * ref["sps"]
+        ceiling = cpu_ceiling_sps(row.get("cpu_ms", float("nan")), cpus)
+        if math.isnan(ceiling):
+            continue
+        verdict = ("within it: better overlap could reach the goal" if need <= ceiling else
+                   f"above it: the goal needs ≤ {cpus * 1e3 / need:.1f} CPU ms per step "
+                   f"(now {row['cpu_ms']:.1f}), i.e. less work, not better overlap")
+        out.append(f"CPU budget: {name} ≥ {factor}× {ref_name} needs {need:.1f} SPS; its "
+                   f"{row['cpu_ms']:.1f} CPU ms per step (every thread and the bridge) allow "
+                   f"at most {ceiling:.1f} SPS on {cpus} CPUs — {verdict}")
     return out
 
 

@@ -77,3 +77,36 @@ class CpuMeter:
             pct = 100.0 * (s.cpu_s - self._last.cpu_s) / (s.wall_s - self._last.wall_s)
         self._last = s
         return s, pct
+
+
+def descendants(pid: int) -> list[int]:
+    """The live descendants of ``pid`` (children, their children, …), from each thread's
+    ``/proc/PID/task/TID/children``; [] where that is unreadable."""
+    out, todo = [], [pid]
+    while todo:
+        p = todo.pop()
+        try:
+            tasks = os.listdir(f"/proc/{p}/task")
+        except OSError:
+            continue
+        for tid in tasks:
+            try:
+                kids = Path(f"/proc/{p}/task/{tid}/children").read_text().split()
+            except OSError:
+                continue
+            for k in kids:
+                if int(k) not in out:
+                    out.append(int(k))
+                    todo.append(int(k))
+    return out
+
+
+def tree_cpu_s(pid: int | None = None) -> float | None:
+    """User + system CPU seconds of ``pid`` (default: this process, all its threads) and of
+    its live descendants (a bridge it started, the bridge's own children), or None where
+    /proc is absent. Clock-tick resolution (10 ms): difference two readings seconds apart."""
+    pid = os.getpid() if pid is None else pid
+    root = read_proc(pid)
+    if root is None:
+        return None
+    return root.cpu_s + sum(s.cpu_s for s in map(read_proc, descendants(pid)) if s is not None)

@@ -112,6 +112,7 @@ def test_variant_rows_and_thread_busy_columns(capsys):
     assert set(rows) == {"cartpole/epsilon", "cartpole/epsilon [helper]", "cartpole/SB3 DQN"}
     for name, r in rows.items():
         assert float(r["learner busy"]) > 0 and float(r["acting busy"]) > 0, (name, r)
+        assert float(r["CPU ms/step"]) > 0, (name, r)  # read from /proc around the window
     assert float(rows["cartpole/epsilon [helper]"]["helper busy"]) >= 0  # the helper ran
     assert rows["cartpole/epsilon"]["helper busy"] == ""  # the default has no helper
 
@@ -148,3 +149,27 @@ def test_guidance_row_times_its_mixture_fits(capsys):
     row = next(line for line in out.splitlines() if line.startswith("| kestrel/guidance |"))
     r = dict(zip(cols, [c.strip() for c in row.strip("|").split("|")]))
     assert float(r["BGMM fit"]) > 0, r
+
+
+def test_cpu_budget_says_whether_overlap_could_reach_a_goal():
+    """The CPU ceiling is CPUs × 1000 / CPU ms per step; a goal above it is reported as
+    needing less work per step, one within it as reachable by overlap."""
+    bench = _load_bench()
+    assert bench.cpu_ceiling_sps(25.0, 2) == pytest.approx(80.0)
+    summary = {"kestrel:epsilon": dict(_row(50.0), cpu_ms=36.0),
+               "kestrel:guidance": dict(_row(35.0), cpu_ms=40.0),
+               "kestrel:sb3": dict(_row(30.0), cpu_ms=50.0),
+               "kestrel:env": dict(_row(90.0), cpu_ms=15.0)}
+    lines = bench.budget_lines(summary, cpus=2)
+    assert len(lines) == 3, lines
+    eps, g_sb3, g_alone = lines
+    # ε ≥ 2× SB3 needs 60 SPS; 36 ms per step allows 55.6 on 2 CPUs: above the ceiling
+    assert "needs 60.0 SPS" in eps and "at most 55.6 SPS" in eps and "≤ 33.3 CPU ms" in eps
+    # guidance ≥ 1.5× SB3 needs 45 SPS; 40 ms allows 50: within
+    assert "needs 45.0 SPS" in g_sb3 and "within it" in g_sb3
+    # guidance ≥ 0.6× the env alone needs 54 SPS: above 50
+    assert "needs 54.0 SPS" in g_alone and "less work" in g_alone
+    head, rows = bench.throughput_rows(summary, cpus=2)
+    by = {r[0]: dict(zip(head, r)) for r in rows}
+    assert by["kestrel/epsilon"]["CPU ms/step"] == "36.00"
+    assert by["kestrel/epsilon"]["SPS ceiling (2 CPUs)"] == "55.6"
