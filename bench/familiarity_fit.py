@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import argparse
 import platform
-import time
 
 import sys
 from pathlib import Path
@@ -28,6 +27,7 @@ from rich.console import Console  # noqa: E402
 
 from agent.learn.familiarity import Familiarity, FamiliarityConfig, FeatureTransform  # noqa: E402
 from bench.tables import emit  # noqa: E402
+from bench.timing import median_s  # noqa: E402
 from mission.provenance import cpu_model  # noqa: E402
 
 
@@ -43,15 +43,6 @@ def _window(rows: int, seed: int) -> np.ndarray:
     return np.clip(x, 0, 1)
 
 
-def _median_ms(fn, repeats: int) -> float:
-    ts = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        ts.append(time.perf_counter() - t0)
-    return float(np.median(ts)) * 1e3
-
-
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--rows", type=int, default=512)
@@ -63,14 +54,14 @@ def main() -> None:
     z = (w - w.mean(0)) / np.maximum(w.std(0), cfg.std_floor)
     f, k = z.shape[1], cfg.pca_components
     with threadpool_limits(1):
-        svd = _median_ms(lambda: np.linalg.svd(z, full_matrices=False), args.repeats)
-        now = _median_ms(lambda: FeatureTransform.fit(w, cfg), args.repeats)
+        svd = 1e3 * median_s(lambda: np.linalg.svd(z, full_matrices=False), args.repeats)
+        now = 1e3 * median_s(lambda: FeatureTransform.fit(w, cfg), args.repeats)
 
         def fit():
             fam = Familiarity(cfg, f)
             fam.add(w)
             fam.step()
-        whole = _median_ms(fit, args.repeats)
+        whole = 1e3 * median_s(fit, args.repeats)
     cpu = cpu_model() or platform.machine()
     emit(Console(), f"window {args.rows} x {f}, k = {k}, one thread, {cpu}, medians of "
          f"{args.repeats}", ["part", "ms", "x SVD"],

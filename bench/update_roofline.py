@@ -21,7 +21,6 @@ from __future__ import annotations
 import argparse
 import platform
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -39,6 +38,7 @@ from agent.learn.config import D3QNConfig  # noqa: E402
 from agent.learn.d3qn import D3QN  # noqa: E402
 from agent.learn.replay import Batch  # noqa: E402
 from bench.tables import emit  # noqa: E402
+from bench.timing import median_s  # noqa: E402
 from mission.provenance import cpu_model  # noqa: E402
 
 #: profiler op name → the row it is counted in (self CPU time; everything else is "other")
@@ -82,15 +82,6 @@ def update_flops(agent: D3QN, batch: Batch) -> dict[str, int]:
         if row is not None:
             counts[row] = counts.get(row, 0) + int(n)
     return counts
-
-
-def median_s(fn, repeats: int) -> float:
-    ts = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        ts.append(time.perf_counter() - t0)
-    return float(np.median(ts))
 
 
 def sgemm_gflops(m: int, k: int, n: int, repeats: int, transposed_b: bool = False) -> float:
