@@ -755,9 +755,18 @@ def budget_lines(summary: dict, cpus: int | None = None) -> list[str]:
         verdict = ("within it: better overlap could reach the goal" if need <= ceiling else
                    f"above it: the goal needs ≤ {cpus * 1e3 / need:.1f} CPU ms per step "
                    f"(now {row['cpu_ms']:.1f}), i.e. less work, not better overlap")
-        out.append(f"CPU budget: {name} ≥ {factor}× {ref_name} needs {need:.1f} SPS; its "
-                   f"{row['cpu_ms']:.1f} CPU ms per step (every thread and the bridge) allow "
-                   f"at most {ceiling:.1f} SPS on {cpus} CPUs — {verdict}")
+        line = (f"CPU budget: {name} ≥ {factor}× {ref_name} needs {need:.1f} SPS; its "
+                f"{row['cpu_ms']:.1f} CPU ms per step (every thread and the bridge) allow "
+                f"at most {ceiling:.1f} SPS on {cpus} CPUs — {verdict}")
+        st = row.get("stages", {})
+        busy = [(st.get(k), k) for k in ("learner busy", "acting busy") if st.get(k)]
+        if busy:
+            ms, which = max(busy)
+            line += (f"; its busiest thread ({which.split()[0]}, {ms:.1f} ms per step) alone "
+                     f"allows at most {1e3 / ms:.1f} SPS"
+                     + (" — below the goal unless work moves off that thread"
+                        if 1e3 / ms < need else ""))
+        out.append(line)
     return out
 
 

@@ -156,7 +156,8 @@ def test_cpu_budget_says_whether_overlap_could_reach_a_goal():
     needing less work per step, one within it as reachable by overlap."""
     bench = _load_bench()
     assert bench.cpu_ceiling_sps(25.0, 2) == pytest.approx(80.0)
-    summary = {"kestrel:epsilon": dict(_row(50.0), cpu_ms=36.0),
+    summary = {"kestrel:epsilon": dict(_row(50.0, **{"learner busy": 18.0,
+                                                     "acting busy": 15.0}), cpu_ms=36.0),
                "kestrel:guidance": dict(_row(35.0), cpu_ms=40.0),
                "kestrel:sb3": dict(_row(30.0), cpu_ms=50.0),
                "kestrel:env": dict(_row(90.0), cpu_ms=15.0)}
@@ -165,6 +166,10 @@ def test_cpu_budget_says_whether_overlap_could_reach_a_goal():
     eps, g_sb3, g_alone = lines
     # ε ≥ 2× SB3 needs 60 SPS; 36 ms per step allows 55.6 on 2 CPUs: above the ceiling
     assert "needs 60.0 SPS" in eps and "at most 55.6 SPS" in eps and "≤ 33.3 CPU ms" in eps
+    # the learner thread alone (18 ms per step) allows 55.6 SPS: below the 60 needed
+    assert "busiest thread (learner, 18.0 ms per step) alone allows at most 55.6 SPS" in eps
+    assert "unless work moves off that thread" in eps
+    assert "busiest thread" not in g_sb3  # no thread columns in that row
     # guidance ≥ 1.5× SB3 needs 45 SPS; 40 ms allows 50: within
     assert "needs 45.0 SPS" in g_sb3 and "within it" in g_sb3
     # guidance ≥ 0.6× the env alone needs 54 SPS: above 50
