@@ -101,6 +101,7 @@ from rich.console import Console  # noqa: E402
 
 from bench.tables import emit  # noqa: E402
 from mission.proc_stats import tree_cpu_s  # noqa: E402
+from mission.provenance import cpu_model  # noqa: E402
 
 RESULT_TAG = "BENCH_TRAIN_RESULT "
 EXPLORES = ("epsilon", "convergence", "guidance")
@@ -513,17 +514,9 @@ def machine_info() -> dict:
         sb3 = stable_baselines3.__version__
     except ImportError:
         sb3 = "not installed"
-    cpu = platform.processor() or platform.machine()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
     return {"date": datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
-            "nproc": len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity")
-            else os.cpu_count(), "cpu": cpu, "python": platform.python_version(),
+            "nproc": n_cpus(), "cpu": cpu_model() or platform.processor() or platform.machine(),
+            "python": platform.python_version(),
             "torch": torch.__version__, "sb3": sb3, "torch_threads": TrainConfig().torch_threads,
             "load": " ".join(f"{x:.2f}" for x in os.getloadavg())}
 
