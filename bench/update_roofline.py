@@ -19,6 +19,7 @@ Medians over repeats. Random states: the arithmetic does not depend on the value
 from __future__ import annotations
 
 import argparse
+import itertools
 import platform
 import sys
 from pathlib import Path
@@ -130,12 +131,8 @@ def main(argv: list[str] | None = None) -> int:
     for b, t in zip(batches, tensors):  # warm: oneDNN primitives, Adam state
         agent.update(b, t)
     flops = update_flops(agent, batches[0])
-    turn = iter(range(10 ** 9))
-
-    def one_update() -> None:
-        j = next(turn) % len(batches)
-        agent.update(batches[j], tensors[j])
-    upd_s = median_s(one_update, args.repeats)
+    pairs = itertools.cycle(zip(batches, tensors))
+    upd_s = median_s(lambda: agent.update(*next(pairs)), args.repeats)
     feat = agent.online.advantage[0].in_features
     hidden = agent.online.advantage[0].out_features
     square = sgemm_gflops(1024, 1024, 1024, max(5, args.repeats // 3))

@@ -82,7 +82,7 @@ class CpuMeter:
 def descendants(pid: int) -> list[int]:
     """The live descendants of ``pid`` (children, their children, …), from each thread's
     ``/proc/PID/task/TID/children``; [] where that is unreadable."""
-    out, todo = [], [pid]
+    out, seen, todo = [], {pid}, [pid]
     while todo:
         p = todo.pop()
         try:
@@ -94,10 +94,11 @@ def descendants(pid: int) -> list[int]:
                 kids = Path(f"/proc/{p}/task/{tid}/children").read_text().split()
             except OSError:
                 continue
-            for k in kids:
-                if int(k) not in out:
-                    out.append(int(k))
-                    todo.append(int(k))
+            for k in map(int, kids):
+                if k not in seen:
+                    seen.add(k)
+                    out.append(k)
+                    todo.append(k)
     return out
 
 

@@ -3,6 +3,7 @@ bench's "CPU ms/step" counts the bridge this way)."""
 from __future__ import annotations
 
 import os
+import signal
 import subprocess
 import sys
 
@@ -34,7 +35,7 @@ def test_a_busy_child_and_grandchild_are_counted():
         assert tree_cpu_s(child.pid) >= 0.5 and tree_cpu_s() >= own + 0.5
     finally:
         for pid in descendants(child.pid):
-            subprocess.run(["kill", str(pid)], check=False)
+            os.kill(pid, signal.SIGKILL)
         child.kill()
         child.wait()
 
