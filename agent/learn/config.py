@@ -260,7 +260,9 @@ class TrainConfig:
     worlds (held out from training and validation; the same for every trial and for the
     baselines). 0: no test."""
     checkpoint_every_episodes: int = 5
-    """Checkpoint every this many episodes (and at the end and on a clean stop)."""
+    """Checkpoint every this many episodes (and at the end and on a clean stop). It does not
+    change the run: every episode end hands the updates in flight over, checkpoint or not
+    (tests/unit/test_updater.py)."""
     keep_checkpoints: int = 3
     """How many periodic checkpoints are kept (plus best.pt)."""
     checkpoint_replay: bool = True

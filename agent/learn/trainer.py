@@ -141,6 +141,10 @@ class Trainer:
             while not self._budget_done():
                 row = self.train_episode()
                 self._record(row)
+                # every episode end is a hand-over, so that where checkpoints fall (each
+                # checkpoint hands over) does not change the run: with prioritized replay an
+                # early hand-over changed guidance's choices after the first checkpoint
+                self.updater.join(self.global_step)
                 if bar is not None:
                     bar.update(1 if cfg.episodes else row.steps)
                     bar.set_postfix(self._postfix(), refresh=False)

@@ -11,8 +11,9 @@ Three ways to run, chosen by ``d3qn.overlap`` and ``d3qn.learner_thread``:
 - **overlapped on a learner thread** (the default): the call's updates run on a second thread
   while the env steps on; acting keeps copies of the networks (and of the exploration's own,
   e.g. guidance's domain network), refreshed only when the updates are *handed over* — at the
-  next training call, a hard target copy, a checkpoint or an evaluation. Acting is therefore
-  one update behind, deterministically;
+  next training call, a hard target copy, the end of every episode, a checkpoint (always at
+  an episode's end, so it adds no hand-over of its own and where checkpoints fall does not
+  change the run) or an evaluation. Acting is therefore one update behind, deterministically;
 - **overlapped, inline** (``learner_thread = false``): the same hand-overs, the updates run on
   the acting thread when they are submitted. Same batches, same operations, same hand-overs:
   the run equals the threaded one bit for bit (tests/unit/test_updater.py).

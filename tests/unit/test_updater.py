@@ -95,3 +95,21 @@ def test_guidance_sees_the_domain_updates_only_at_a_hand_over():
     assert g.domain_updates == 2 and not g.domain_ready
     g.sync_acting()
     assert g.domain_ready
+
+
+@pytest.mark.parametrize("explore", ["epsilon", "guidance"])
+def test_where_checkpoints_fall_does_not_change_the_run(tmp_path, explore):
+    """Every episode end hands the updates over, so a checkpoint (which must hand over to save
+    a consistent state) adds no hand-over of its own: a checkpoint after every episode and one
+    only at the end give the same run. Before, each checkpoint refreshed acting's copies
+    early, and guidance on the image chain diverged after its first checkpoint (2026-12-25)."""
+    (ra, a), (rb, b) = (_run(tmp_path, f"ckpt-{n}", _cfg(explore, **{
+        "checkpoint_every_episodes": n, "episodes": 6, "eval_every_episodes": 0}))
+        for n in (1, 6))
+    for name in ("episodes.csv", "choices.csv"):
+        assert _csv(ra / name) == _csv(rb / name), name
+    assert a["agent"]["updates"] == b["agent"]["updates"] > 0
+    for net in ("online", "target"):
+        assert _same(a["agent"][net], b["agent"][net]), net
+    if explore == "guidance":
+        assert _same(a["explore"]["domain"]["net"], b["explore"]["domain"]["net"])
