@@ -97,13 +97,14 @@ def test_guidance_sees_the_domain_updates_only_at_a_hand_over():
     assert g.domain_ready
 
 
-@pytest.mark.parametrize("explore", ["epsilon", "guidance"])
-def test_where_checkpoints_fall_does_not_change_the_run(tmp_path, explore):
+def test_where_checkpoints_fall_does_not_change_the_run(tmp_path):
     """Every episode end hands the updates over, so a checkpoint (which must hand over to save
     a consistent state) adds no hand-over of its own: a checkpoint after every episode and one
     only at the end give the same run. Before, each checkpoint refreshed acting's copies
-    early, and guidance on the image chain diverged after its first checkpoint (2026-12-25)."""
-    (ra, a), (rb, b) = (_run(tmp_path, f"ckpt-{n}", _cfg(explore, **{
+    early, and guidance on the image chain diverged after its first checkpoint (2026-12-25;
+    this test failed then). Guidance, because its prioritized replay and domain network make
+    it the exploration that a changed hand-over moves."""
+    (ra, a), (rb, b) = (_run(tmp_path, f"ckpt-{n}", _cfg("guidance", **{
         "checkpoint_every_episodes": n, "episodes": 6, "eval_every_episodes": 0}))
         for n in (1, 6))
     for name in ("episodes.csv", "choices.csv"):
@@ -111,5 +112,4 @@ def test_where_checkpoints_fall_does_not_change_the_run(tmp_path, explore):
     assert a["agent"]["updates"] == b["agent"]["updates"] > 0
     for net in ("online", "target"):
         assert _same(a["agent"][net], b["agent"][net]), net
-    if explore == "guidance":
-        assert _same(a["explore"]["domain"]["net"], b["explore"]["domain"]["net"])
+    assert _same(a["explore"]["domain"]["net"], b["explore"]["domain"]["net"])
