@@ -1,50 +1,55 @@
 """The top action's share of guidance's exploration choices per 500-step window, with the
-number of choices in the window (issue 19's spread criterion: <= 50 % in every window after
+number of choices in the window, in the report's windows (agent.learn.diagnostics.window_shares;
+issue 19's spread criterion: <= 50 % in every window after
 step 1,000). Reads the ``choices.csv`` of the 12k simple-world trials.
 
     python window_shares.py > window_shares.txt
 """
 from __future__ import annotations
 
-import collections
 import csv
 from pathlib import Path
+
+import numpy as np
+
+from agent.learn.diagnostics import window_shares
+from mission.exploration_report import MIN_WINDOW_CHOICES, SKIP_STEPS, WINDOW_STEPS
 
 RESULTS = Path(__file__).resolve().parent.parent
 RUNS = {"K = 5": RESULTS / "2026-12-25-paper-simple-12k" / "trials",
         "K = 10": RESULTS / "2026-12-25-paper-simple-12k-k10" / "trials"}
-WINDOW, START, END = 500, 1000, 12000
 DENSE = 100
 """Windows with at least this many exploration choices count as dense (ε >= ~0.2)."""
 
 
-def windows(choices: Path) -> list[tuple[int, int, int, float]]:
-    """(first step, choices, top action, its share) per window after START."""
-    rows = [r for r in csv.DictReader(open(choices)) if r["explored"] == "1"]
-    out = []
-    for w0 in range(START, END, WINDOW):
-        acts = [int(r["action"]) for r in rows if w0 < int(r["global_step"]) <= w0 + WINDOW]
-        if acts:
-            a, n = collections.Counter(acts).most_common(1)[0]
-            out.append((w0, len(acts), a, n / len(acts)))
-    return out
+def windows(choices: Path) -> list[dict]:
+    """The report's windows of one trial's choices.csv (those with >= MIN_WINDOW_CHOICES)."""
+    with open(choices, newline="") as f:
+        rows = list(csv.DictReader(f))
+    wins = window_shares(np.array([int(r["action"]) for r in rows]),
+                         np.array([r["explored"] == "1" for r in rows]),
+                         np.array([int(r["global_step"]) for r in rows]),
+                         WINDOW_STEPS, SKIP_STEPS)
+    return [w for w in wins if w["n"] >= MIN_WINDOW_CHOICES]
 
 
 def main() -> None:
-    print(f"window {WINDOW} env steps; dense: >= {DENSE} exploration choices in the window")
+    print(f"window {WINDOW_STEPS} env steps from step {SKIP_STEPS}, >= {MIN_WINDOW_CHOICES} "
+          f"choices (as kestrel report); dense: >= {DENSE} exploration choices in the window")
     print("mixture | seed | dense windows: top share min-max (top action) | sparse windows: "
-          "top share min-max | worst window: share, choices, step")
+          "top share min-max | worst window: share, choices, steps")
     for name, trials in RUNS.items():
         for seed in range(5):
             w = windows(trials / f"guidance-s{seed}" / "choices.csv")
-            dense = [x for x in w if x[1] >= DENSE]
-            sparse = [x for x in w if x[1] < DENSE]
-            worst = max(w, key=lambda x: x[3])
-            tops = sorted({x[2] for x in dense})
-            print(f"{name} | {seed} | {min(x[3] for x in dense):.2f}-{max(x[3] for x in dense):.2f}"
-                  f" (a{','.join(map(str, tops))}) | "
-                  f"{min(x[3] for x in sparse):.2f}-{max(x[3] for x in sparse):.2f} | "
-                  f"{worst[3]:.2f}, {worst[1]}, {worst[0]}-{worst[0] + WINDOW}")
+            dense = [x for x in w if x["n"] >= DENSE]
+            sparse = [x for x in w if x["n"] < DENSE]
+            worst = max(w, key=lambda x: x["top_share"])
+            tops = sorted({x["top_action"] for x in dense})
+            span = lambda ws: (f"{min(x['top_share'] for x in ws):.2f}-"
+                               f"{max(x['top_share'] for x in ws):.2f}")
+            print(f"{name} | {seed} | {span(dense)} (a{','.join(map(str, tops))}) | "
+                  f"{span(sparse)} | {worst['top_share']:.2f}, {worst['n']}, "
+                  f"{worst['start']}-{worst['end']}")
 
 
 if __name__ == "__main__":
