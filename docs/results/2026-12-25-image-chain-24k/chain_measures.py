@@ -20,9 +20,13 @@ HERE = Path(__file__).resolve().parent
 ARMS = ("epsilon", "epsilon_per", "guidance")
 
 
+def _rows(path: Path) -> list[dict]:
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
 def trial(d: Path) -> dict[str, float]:
-    eps = list(csv.DictReader(open(d / "episodes.csv")))
-    ev = list(csv.DictReader(open(d / "eval.csv")))
+    eps, ev = (_rows(d / name) for name in ("episodes.csv", "eval.csv"))
     goals = [int(r["global_step"]) for r in eps if float(r["reward"]) >= 1]
     val = [float(r["reward"]) for r in ev if r["split"] == "val"]
     test = [float(r["reward"]) for r in ev if r["split"] == "test"]

@@ -20,13 +20,14 @@ def main() -> None:
     for s in (0, 1):
         for name, d in (("update every 4 steps", REF / f"epsilon-s{s}"),
                         ("update every step", HERE / "trials" / f"eps-te1-s{s}")):
-            ev = list(csv.DictReader(open(d / "eval.csv")))
+            with open(d / "eval.csv", newline="") as f:
+                ev = list(csv.DictReader(f))
             steps = sorted({int(r["global_step"]) for r in ev if r["split"] == "val"})
             val = [statistics.fmean(float(r["reward"]) for r in ev
                                     if r["split"] == "val" and int(r["global_step"]) == st)
                    for st in steps]
             test = statistics.fmean(float(r["reward"]) for r in ev if r["split"] == "test")
-            sm = json.load(open(d / "summary.json"))
+            sm = json.loads((d / "summary.json").read_text())
             print(f"seed {s} | {name} | validation " +
                   ", ".join(f"{st}: {v:.1f}" for st, v in zip(steps, val)) +
                   f" | test {test:.1f} | last-20 reward {sm['last20_reward']:.1f} | "
